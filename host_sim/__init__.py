@@ -1,0 +1,1 @@
+"""Host-side simulation: plant, sensors, closed-loop runner, metrics and plots."""

@@ -1,0 +1,158 @@
+"""Closed loop: controller at the control rate against the exact plant.
+
+Timing (DESIGN.md section 6): at ``t_k`` the ADC samples the plant, the step
+computes compare values, and they take effect at the next timer update, so
+they drive the plant over ``[t_{k+1}, t_{k+2})``: one period of delay. The plant
+is integrated exactly between samples with the converter voltage held.
+Events happen on the sample grid (``t`` rounded to the nearest period).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from pll_codegen.config import Config, ConfigError
+from pll_codegen.frames import park, wrap_pi
+from pll_codegen.model import FloatController
+from pll_codegen.powerflow import operating_point
+from pll_codegen.scenario import Scenario
+
+from .plant import Plant
+
+__all__ = ["RunResult", "CONTROLLERS", "make_controller", "run_scenario", "COLUMNS"]
+
+CONTROLLERS = ("float",)
+
+#: recorded signals: name -> unit
+COLUMNS = {
+    "t_s": "s",
+    "phi_err_deg": "deg",      # true grid-voltage angle in the controller frame minus phi_ref
+    "phi_deg": "deg",          # true grid-voltage angle in the controller frame
+    "phi_ref_deg": "deg",      # its reference
+    "id_a": "A", "iq_a": "A",  # converter current in the controller frame (true plant value)
+    "id_ref_a": "A", "iq_ref_a": "A",          # reference given to the current PI
+    "id_target_a": "A", "iq_target_a": "A",    # steady-state reference (power flow)
+    "f_hat_hz": "Hz", "vg_hat_v": "V",
+    "f_true_hz": "Hz", "vg_true_v": "V",
+    "e_phi_deg": "deg",        # phase-detector output (the controller's own estimate)
+    "ccr1": "counts", "ccr2": "counts", "ccr3": "counts",
+    "state": "", "enable": "", "fault": "", "saturated": "",
+}
+
+
+@dataclass
+class RunResult:
+    """Everything a closed-loop run recorded, one row per control period."""
+    cfg: Config
+    scenario: Scenario
+    controller: str
+    pll: str
+    data: dict[str, np.ndarray]
+    event_samples: list[int]     #: sample index of each scenario event
+    i_rated_a: float             #: magnitude of the current reference at rated power [A]
+    wall_s: float
+    tripped: bool
+
+
+def make_controller(kind: str, cfg: Config, p_ref_w: float):
+    """The controller implementation named ``kind`` (``float``)."""
+    if kind == "float":
+        return FloatController(cfg, p_ref_w)
+    raise ConfigError("--controller", kind, "must be one of " + ", ".join(CONTROLLERS))
+
+
+def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
+                 progress: Callable[[float], None] | None = None) -> RunResult:
+    """Run ``scn`` in closed loop with the controller ``controller``."""
+    ts = cfg.ts_s
+    n = int(round(scn.duration / ts))
+    ctrl = make_controller(controller, cfg, scn.p_ref)
+    plant = Plant(cfg.plant, ts, scn.grid_frequency, scn.grid_amplitude)
+    ev_at: dict[int, list] = {}
+    ev_samples = []
+    for ev in scn.events:
+        k = int(round(ev.t / ts))
+        ev_at.setdefault(k, []).append(ev)
+        ev_samples.append(k)
+    cols = {name: np.zeros(n) for name in COLUMNS}
+    target = operating_point(cfg, scn.p_ref).i_ref
+    i_rated = math.hypot(*operating_point(cfg, cfg.reference.p_ref_w).i_ref)
+    vdc = cfg.converter.vdc_v
+    arr = ctrl.arr
+    pending = None              # pole voltages for the next period (None: outputs off)
+    phi_ref = ctrl.phi_ref
+    t0 = time.perf_counter()
+    step_report = max(1, n // 100)
+    tripped = False
+    for k in range(n):
+        for ev in ev_at.get(k, ()):
+            if ev.kind == "p_ref":
+                ctrl.set_power(ev.value)
+                phi_ref = ctrl.phi_ref
+                target = operating_point(cfg, ev.value).i_ref
+            elif ev.kind == "grid_frequency":
+                plant.set_frequency(ev.value)
+            elif ev.kind == "grid_amplitude":
+                plant.set_amplitude(ev.value)
+            elif ev.kind == "grid_phase_jump":
+                plant.phase_jump(ev.value)
+        i_abc, ig_abc, v_abc = plant.measure()
+        out = ctrl.step(i_abc, ig_abc, v_abc, 0)
+        x = plant.x
+        th = out.theta
+        vgd, vgq = park(x[6], x[7], th)
+        idt, iqt = park(x[0], x[1], th)
+        cols["t_s"][k] = k * ts
+        phi = math.atan2(vgq, vgd)
+        cols["phi_deg"][k] = math.degrees(phi)
+        cols["phi_ref_deg"][k] = math.degrees(phi_ref)
+        cols["phi_err_deg"][k] = math.degrees(wrap_pi(phi - phi_ref))
+        cols["id_a"][k] = idt
+        cols["iq_a"][k] = iqt
+        cols["id_ref_a"][k] = out.i_ref[0]
+        cols["iq_ref_a"][k] = out.i_ref[1]
+        cols["id_target_a"][k] = target[0]
+        cols["iq_target_a"][k] = target[1]
+        cols["f_hat_hz"][k] = out.f_hat_hz
+        cols["vg_hat_v"][k] = out.vg_hat_v
+        cols["f_true_hz"][k] = plant.f_hz
+        cols["vg_true_v"][k] = plant.vg_amp
+        cols["e_phi_deg"][k] = math.degrees(out.e_phi)
+        cols["ccr1"][k], cols["ccr2"][k], cols["ccr3"][k] = out.ccr
+        cols["state"][k] = out.state
+        cols["enable"][k] = out.enable
+        cols["fault"][k] = out.fault
+        cols["saturated"][k] = out.saturated
+        tripped = tripped or bool(out.fault)
+        plant.advance(pending)
+        if out.enable:
+            pending = tuple(vdc * (c / arr - 0.5) for c in out.ccr)
+        else:
+            pending = None
+        if progress is not None and k % step_report == 0:
+            progress(k / n)
+    wall = time.perf_counter() - t0
+    if progress is not None:
+        progress(1.0)
+    return RunResult(cfg=cfg, scenario=scn, controller=controller, pll=cfg.pll.kind, data=cols,
+                     event_samples=ev_samples, i_rated_a=i_rated, wall_s=wall, tripped=tripped)
+
+
+def terminal_progress(label: str) -> Callable[[float], None] | None:
+    """A progress callback that draws a bar on stderr, or None when not a terminal."""
+    if not sys.stderr.isatty():
+        return None
+
+    def cb(frac: float) -> None:
+        width = 30
+        fill = int(frac * width)
+        sys.stderr.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {frac * 100:5.1f}%")
+        if frac >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+    return cb

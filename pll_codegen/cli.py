@@ -1,0 +1,182 @@
+"""Command line: ``pll-codegen <command>``.
+
+Errors in the configuration, a scenario or an argument end the program with
+exit status 2 and one line on stderr that names the field, the value and the
+reason.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .config import ConfigError, config_to_toml, load_config, with_overrides
+
+__all__ = ["main"]
+
+PLL_FAMILIES = ("adaptive", "conventional")
+
+
+def _cfg(args) -> "Config":  # noqa: F821
+    cfg = load_config(args.config)
+    if getattr(args, "pll", None):
+        detector = cfg.pll.kind.split("_", 1)[1]
+        cfg = with_overrides(cfg, pll={"kind": f"{args.pll}_{detector}"})
+    scale = getattr(args, "pll_gain_scale", None)
+    if scale is not None:
+        if not scale > 0:
+            raise ConfigError("--pll-gain-scale", scale, "must be > 0")
+        cfg = with_overrides(cfg, pll={"kp": cfg.pll.kp * scale, "ki": cfg.pll.ki * scale})
+    return cfg
+
+
+def cmd_config_show(args) -> int:
+    sys.stdout.write(config_to_toml(_cfg(args)))
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    from .scenario import builtin_names, load_scenario
+    for name in builtin_names():
+        s = load_scenario(name)
+        print(f"{name:16s} {s.duration:5.2f} s  {s.description}")
+    return 0
+
+
+def cmd_stability(args) -> int:
+    from .stability import current_stable_range, stability_report
+    cfg = _cfg(args)
+    for rep in stability_report(cfg):
+        verdict = "stable" if rep.stable else "UNSTABLE"
+        gains = ", ".join(f"{k} = {v:g}" for k, v in rep.gains.items())
+        print(f"{rep.name}: spectral radius {rep.radius:.6f} ({verdict}; {gains})")
+    rng = current_stable_range(cfg)
+    if rng:
+        print(f"current loop stable for Kp in [{rng[0]:.3g}, {rng[1]:.3g}] V/A with Ki = 40 Kp")
+    return 0
+
+
+def run_one(cfg, scenario: str, controller: str, out: Path, decimate: int = 1, plots: bool = True,
+            quiet: bool = False) -> dict:
+    """Run one scenario and write metrics.json, waveforms.csv and plots into ``out``."""
+    from host_sim.metrics import compute_metrics, write_metrics, write_waveforms
+    from host_sim.runner import run_scenario, terminal_progress
+    from .scenario import load_scenario
+    from .stability import check_gains
+    scn = load_scenario(scenario)
+    check_gains(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    label = f"{scn.name} ({cfg.pll.kind}, {controller})"
+    progress = None if quiet else terminal_progress(label)
+    res = run_scenario(cfg, scn, controller, progress=progress)
+    metrics = compute_metrics(res)
+    write_metrics(metrics, out / "metrics.json")
+    write_waveforms(res, out / "waveforms.csv", decimate)
+    if plots:
+        from host_sim.plots import plot_run
+        plot_run(res, out)
+    return metrics
+
+
+def cmd_sim(args) -> int:
+    if args.decimate < 1:
+        raise ConfigError("--decimate", args.decimate, "must be >= 1")
+    cfg = _cfg(args)
+    out = Path(args.out) if args.out else Path("out") / "sim" / f"{Path(args.scenario).stem}_{cfg.pll.kind}_{args.controller}"
+    m = run_one(cfg, args.scenario, args.controller, out, args.decimate, not args.no_plots)
+    _print_metrics(m)
+    print(f"wrote {out}/metrics.json, waveforms.csv" + ("" if args.no_plots else ", *.png"))
+    return 0
+
+
+def _fmt(x, unit="", nd=4):
+    return "-" if x is None else f"{x:.{nd}g}{unit}"
+
+
+def _print_metrics(m: dict) -> None:
+    print(f"{m['scenario']}: pll {m['pll']}, controller {m['controller']}, {m['duration_s']} s simulated "
+          f"in {m['wall_s']} s (x{m['real_time_factor']} real time), tripped: {m['tripped']}"
+          + (f" at {m['trip_t_s']} s ({', '.join(m['faults'])})" if m["tripped"] else ""))
+    for ev in m["events"]:
+        val = f" = {ev['value']:g}" if "value" in ev else ""
+        print(f"  t = {ev['t_s']:g} s {ev['kind']}{val}: phase settles in {_fmt(ev['phase_settle_s'], ' s')}, "
+              f"current in {_fmt(ev['current_settle_s'], ' s')}")
+    f = m["final"]
+    print(f"  final: phi err {f['phi_err_deg']:.4f} deg, f_hat {f['f_hat_hz']:.4f} Hz (true {f['f_true_hz']:g}), "
+          f"Vg_hat {f['vg_hat_v']:.3f} V (true {f['vg_true_v']:g}), current err {f['i_err_pct']:.3f} %")
+
+
+def cmd_demo(args) -> int:
+    from .summary import DEMO_RUNS, write_summary
+    base = _cfg(args)
+    out = Path(args.out)
+    results = []
+    for run in DEMO_RUNS:
+        cfg = with_overrides(base, pll={"kind": run["kind"], "kp": base.pll.kp * run["gain_scale"],
+                                        "ki": base.pll.ki * run["gain_scale"]})
+        d = out / run["dir"]
+        m = run_one(cfg, run["scenario"], "float", d, plots=True)
+        _print_metrics(m)
+        results.append((run, m))
+    path = write_summary(base, results, out)
+    print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pll-codegen", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"pll-codegen {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def add_config(sp):
+        sp.add_argument("--config", metavar="F", help="converter TOML merged onto the embedded default")
+
+    c = sub.add_parser("config", help="configuration commands")
+    csub = c.add_subparsers(dest="config_command", required=True)
+    cs = csub.add_parser("show", help="print the effective configuration")
+    add_config(cs)
+    cs.set_defaults(func=cmd_config_show)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s.set_defaults(func=cmd_scenarios)
+
+    st = sub.add_parser("stability", help="spectral radius of the sampled loops for the configured gains")
+    add_config(st)
+    st.add_argument("--pll", choices=PLL_FAMILIES)
+    st.add_argument("--pll-gain-scale", type=float, metavar="X", help="scale the PLL gains by X")
+    st.set_defaults(func=cmd_stability)
+
+    sm = sub.add_parser("sim", help="run a scenario in closed loop")
+    sm.add_argument("--scenario", required=True, metavar="S", help="built-in name or path of a scenario TOML")
+    add_config(sm)
+    sm.add_argument("--controller", default="float", choices=("float",), help="controller implementation")
+    sm.add_argument("--pll", choices=PLL_FAMILIES, help="PLL family (the detector, ATAN or SRF, from the config)")
+    sm.add_argument("--pll-gain-scale", type=float, metavar="X", help="scale the PLL gains by X")
+    sm.add_argument("--out", metavar="DIR", help="output folder (default out/sim/<scenario>_<pll>_<controller>)")
+    sm.add_argument("--decimate", type=int, default=1, metavar="N", help="write every N-th row of waveforms.csv")
+    sm.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    sm.set_defaults(func=cmd_sim)
+
+    d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
+    add_config(d)
+    d.add_argument("--out", default="out", metavar="DIR")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"pll-codegen: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pll-codegen: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

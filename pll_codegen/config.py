@@ -1,0 +1,419 @@
+"""Typed, validated converter configuration.
+
+The configuration is a TOML file with one table per section below. Every
+field carries its unit in its name (``l_h`` is in henry, ``f_pwm_hz`` in
+hertz) and in its documentation. A user file only needs the fields that
+differ from the embedded default (the paper's converter); it is merged onto
+the default, and every key is checked: an unknown key, a wrong type or a
+value out of range raises :class:`ConfigError`, which names the field, the
+value and the reason.
+
+Examples
+--------
+>>> cfg = load_config()
+>>> cfg.plant.lg_h
+0.282
+>>> cfg.converter.f_pwm_hz
+30000.0
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+__all__ = [
+    "ConfigError",
+    "Config",
+    "PlantConfig",
+    "GridConfig",
+    "ConverterConfig",
+    "ReferenceConfig",
+    "PllConfig",
+    "LsConfig",
+    "CurrentConfig",
+    "StartupConfig",
+    "ProtectionConfig",
+    "VoltageSensorConfig",
+    "CurrentSensorConfig",
+    "AdcConfig",
+    "BoardConfig",
+    "PLL_KINDS",
+    "default_config_text",
+    "load_config",
+    "config_from_dict",
+    "config_to_toml",
+    "with_overrides",
+]
+
+PLL_KINDS = ("adaptive_atan", "adaptive_srf", "conventional_atan", "conventional_srf")
+
+
+class ConfigError(ValueError):
+    """A configuration or scenario value is unacceptable.
+
+    ``str(err)`` is one line: ``<field> = <value>: <reason>``.
+    """
+
+    def __init__(self, field_name: str, value: Any, reason: str):
+        self.field = field_name
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field_name} = {value!r}: {reason}")
+
+
+# --- field helpers -----------------------------------------------------------------
+
+def _f(default, unit: str, doc: str, *, gt=None, ge=None, lt=None, le=None, choices=None):
+    """A configuration field with its unit, documentation and bounds."""
+    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices}
+    return field(default=default, metadata=meta)
+
+
+def _check_field(name: str, value: Any, f: dataclasses.Field) -> Any:
+    m = f.metadata
+    default = f.default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(name, value, "must be true or false")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(name, value, f"must be a number [{m['unit']}]")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(name, value, "must be finite")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(name, value, f"must be an integer [{m['unit']}]")
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(name, value, "must be a string")
+    unit = f" [{m['unit']}]" if m["unit"] else ""
+    if m["choices"] is not None and value not in m["choices"]:
+        raise ConfigError(name, value, "must be one of " + ", ".join(map(str, m["choices"])))
+    if m["gt"] is not None and not value > m["gt"]:
+        raise ConfigError(name, value, f"must be > {m['gt']}{unit}")
+    if m["ge"] is not None and not value >= m["ge"]:
+        raise ConfigError(name, value, f"must be >= {m['ge']}{unit}")
+    if m["lt"] is not None and not value < m["lt"]:
+        raise ConfigError(name, value, f"must be < {m['lt']}{unit}")
+    if m["le"] is not None and not value <= m["le"]:
+        raise ConfigError(name, value, f"must be <= {m['le']}{unit}")
+    return value
+
+
+# --- sections -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """LC filter and Thevenin grid impedance (paper, Tables I and II)."""
+    l_h: float = _f(9.5e-3, "H", "converter-side filter inductance L", gt=0.0)
+    r_ohm: float = _f(0.64, "ohm", "resistance of L", ge=0.0)
+    c_f: float = _f(4.6e-6, "F", "filter capacitance C (per phase, star)", gt=0.0)
+    lg_h: float = _f(0.282, "H", "grid inductance Lg (known to the observer)", gt=0.0)
+    rg_ohm: float = _f(12.8, "ohm", "grid resistance rg (known to the observer)", ge=0.0)
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Nominal grid, used for the power-flow references."""
+    f_hz: float = _f(50.0, "Hz", "nominal grid frequency", gt=1.0, lt=1000.0)
+    vg_v: float = _f(310.2687, "V", "nominal grid voltage amplitude (phase peak)", gt=0.0)
+
+
+@dataclass(frozen=True)
+class ConverterConfig:
+    """DC link and switching."""
+    vdc_v: float = _f(700.0, "V", "DC-link voltage (not given by the paper)", gt=0.0)
+    f_pwm_hz: float = _f(30000.0, "Hz", "PWM frequency = control (ISR) rate", ge=1000.0, le=200000.0)
+    modulation: str = _f("minmax", "", "zero-sequence injection: 'minmax' (reach Vdc/sqrt3) or 'sine' (Vdc/2)",
+                         choices=("minmax", "sine"))
+    delay_comp: bool = _f(True, "", "advance the output angle by 1.5 periods (computation + PWM delay)")
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """Power-flow references, computed once at nominal parameters."""
+    p_ref_w: float = _f(600.0, "W", "active power delivered at the PCC", ge=0.0)
+    v_ref_v_ll_rms: float = _f(380.0, "V", "PCC voltage, line-to-line RMS (380 V = 310.27 V phase peak)", gt=0.0)
+
+
+@dataclass(frozen=True)
+class PllConfig:
+    """PLL kind and PI gains (paper: Kp = 200, Ki = 5000)."""
+    kind: str = _f("adaptive_atan", "", "adaptive_atan, adaptive_srf, conventional_atan or conventional_srf",
+                   choices=PLL_KINDS)
+    kp: float = _f(200.0, "rad/s per rad", "proportional gain", gt=0.0)
+    ki: float = _f(5000.0, "rad/s^2 per rad", "integral gain", gt=0.0)
+    feedforward: bool = _f(True, "", "add the nominal grid frequency to u1 (cuts cold-start lock ~165 -> ~16 ms)")
+
+
+@dataclass(frozen=True)
+class LsConfig:
+    """GPEBO filter and least squares with forgetting (paper: 1000, 600, 500, 100, 1)."""
+    lambda_rad_s: float = _f(1000.0, "rad/s", "pole of F(p) = lambda/(p + lambda)", gt=0.0)
+    alpha: float = _f(600.0, "1/s", "adaptation gain alpha", gt=0.0)
+    beta: float = _f(500.0, "1/s", "forgetting rate beta", ge=0.0)
+    m: float = _f(100.0, "", "bound M on the gain ||F||", gt=0.0)
+    f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0)
+
+
+@dataclass(frozen=True)
+class CurrentConfig:
+    """dq PI of the converter current, with voltage feed-forward and decoupling.
+
+    The paper's Kp = 1250, Ki = 50000 are continuous-time values, unstable when
+    sampled at 30 kHz with one period of delay (see ``pll_codegen.stability``);
+    the default is a bandwidth of about fs/20.
+    """
+    kp_v_per_a: float = _f(89.5, "V/A", "proportional gain", gt=0.0)
+    ki_v_per_as: float = _f(3580.0, "V/(A s)", "integral gain", ge=0.0)
+
+
+@dataclass(frozen=True)
+class StartupConfig:
+    """Start-up state machine: INIT -> SYNC (outputs off) -> RUN (ramp)."""
+    init_s: float = _f(0.001, "s", "time in INIT before SYNC", ge=0.0)
+    lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0)
+    lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0)
+    ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0)
+
+
+@dataclass(frozen=True)
+class ProtectionConfig:
+    """Trip limits. A trip latches until an explicit reset."""
+    i_trip_a: float = _f(4.0, "A", "software overcurrent limit, any phase current (instantaneous)", gt=0.0)
+    i_hw_trip_a: float = _f(5.0, "A", "hardware (TLC372 -> BKIN) overcurrent threshold", gt=0.0)
+    v_max_v: float = _f(480.0, "V", "PCC over-voltage limit (amplitude)", gt=0.0)
+    v_min_v: float = _f(100.0, "V", "PCC under-voltage limit (amplitude) in RUN", ge=0.0)
+
+
+@dataclass(frozen=True)
+class VoltageSensorConfig:
+    """Divider -> AMC1301 -> difference amplifier -> ADC (same chain on every phase)."""
+    r_top_ohm: float = _f(1.8e6, "ohm", "divider top resistor", gt=0.0)
+    r_bottom_ohm: float = _f(1.0e3, "ohm", "divider bottom resistor (across the AMC1301 input)", gt=0.0)
+    amc_input_ohm: float = _f(22e3, "ohm", "AMC1301 differential input impedance", gt=0.0)
+    amc_gain: float = _f(8.2, "V/V", "AMC1301 gain", gt=0.0)
+    amc_linear_v: float = _f(0.250, "V", "AMC1301 linear input range (+-)", gt=0.0)
+    amc_clip_v: float = _f(0.302, "V", "AMC1301 input where the output clips (+-)", gt=0.0)
+    diffamp_gain: float = _f(0.667, "V/V", "difference amplifier gain", gt=0.0)
+    offset_v: float = _f(1.65, "V", "difference amplifier output offset", gt=0.0)
+
+
+@dataclass(frozen=True)
+class CurrentSensorConfig:
+    """LEM LA 100-P -> burden -> level shift -> ADC (same chain on every phase)."""
+    ratio: float = _f(2000.0, "", "conversion ratio (1:2000)", gt=0.0)
+    primary_turns: int = _f(10, "", "primary turns through the sensor", ge=1)
+    burden_ohm: float = _f(47.0, "ohm", "measuring (burden) resistor", gt=0.0)
+    gain: float = _f(1.0, "V/V", "level-shifter gain", gt=0.0)
+    offset_v: float = _f(1.65, "V", "level-shifter output offset", gt=0.0)
+
+
+@dataclass(frozen=True)
+class AdcConfig:
+    """ADC and channel map (triple simultaneous: phase a on ADC1, b on ADC2, c on ADC3)."""
+    vref_v: float = _f(3.3, "V", "ADC reference voltage", gt=0.0)
+    bits: int = _f(12, "bit", "ADC resolution", ge=6, le=16)
+    sample_cycles: int = _f(15, "ADC cycles", "sample time", choices=(3, 15, 28, 56, 84, 112, 144, 480))
+    ch_ia: int = _f(8, "", "ADC1 channel of converter current a (IN8 = PB0)", ge=0, le=15)
+    ch_ib: int = _f(9, "", "ADC2 channel of converter current b (IN9 = PB1)", ge=0, le=15)
+    ch_ic: int = _f(1, "", "ADC3 channel of converter current c (IN1 = PA1)", ge=0, le=15)
+    ch_iga: int = _f(14, "", "ADC1 channel of grid current a (IN14 = PC4)", ge=0, le=15)
+    ch_igb: int = _f(15, "", "ADC2 channel of grid current b (IN15 = PC5)", ge=0, le=15)
+    ch_igc: int = _f(2, "", "ADC3 channel of grid current c (IN2 = PA2)", ge=0, le=15)
+    ch_va: int = _f(11, "", "ADC1 channel of PCC voltage a (IN11 = PC1)", ge=0, le=15)
+    ch_vb: int = _f(12, "", "ADC2 channel of PCC voltage b (IN12 = PC2)", ge=0, le=15)
+    ch_vc: int = _f(3, "", "ADC3 channel of PCC voltage c (IN3 = PA3)", ge=0, le=15)
+
+
+@dataclass(frozen=True)
+class BoardConfig:
+    """STM32F407 board: clock, timer, pins, watchdog."""
+    hse_hz: float = _f(8e6, "Hz", "external crystal frequency", ge=4e6, le=26e6)
+    sysclk_hz: float = _f(168e6, "Hz", "system clock (TIM1 runs at this rate)", gt=0.0, le=168e6)
+    dead_time_ns: float = _f(1500.0, "ns", "dead time of each complementary pair", ge=0.0)
+    bkin_active_high: bool = _f(False, "", "BKIN polarity (TLC372 open drain pulls low on a fault)")
+    iwdg_timeout_ms: float = _f(10.0, "ms", "independent watchdog timeout", gt=0.0)
+    pwm_pins: str = _f("PE9,PE11,PE13,PE8,PE10,PE12", "", "TIM1 CH1,CH2,CH3,CH1N,CH2N,CH3N pins (AF1)")
+    bkin_pin: str = _f("PE15", "", "TIM1 BKIN pin (AF1)")
+
+
+_SECTIONS: dict[str, type] = {
+    "plant": PlantConfig,
+    "grid": GridConfig,
+    "converter": ConverterConfig,
+    "reference": ReferenceConfig,
+    "pll": PllConfig,
+    "ls": LsConfig,
+    "current": CurrentConfig,
+    "startup": StartupConfig,
+    "protection": ProtectionConfig,
+    "voltage_sensor": VoltageSensorConfig,
+    "current_sensor": CurrentSensorConfig,
+    "adc": AdcConfig,
+    "board": BoardConfig,
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole converter description; one attribute per TOML table."""
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+    converter: ConverterConfig = field(default_factory=ConverterConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    pll: PllConfig = field(default_factory=PllConfig)
+    ls: LsConfig = field(default_factory=LsConfig)
+    current: CurrentConfig = field(default_factory=CurrentConfig)
+    startup: StartupConfig = field(default_factory=StartupConfig)
+    protection: ProtectionConfig = field(default_factory=ProtectionConfig)
+    voltage_sensor: VoltageSensorConfig = field(default_factory=VoltageSensorConfig)
+    current_sensor: CurrentSensorConfig = field(default_factory=CurrentSensorConfig)
+    adc: AdcConfig = field(default_factory=AdcConfig)
+    board: BoardConfig = field(default_factory=BoardConfig)
+    source: str = "<default>"
+
+    @property
+    def ts_s(self) -> float:
+        """Control period [s]."""
+        return 1.0 / self.converter.f_pwm_hz
+
+    @property
+    def omega_nom(self) -> float:
+        """Nominal grid angular frequency [rad/s]."""
+        return 2.0 * math.pi * self.grid.f_hz
+
+    @property
+    def v_ref_peak_v(self) -> float:
+        """PCC voltage reference as a phase peak [V]."""
+        return self.reference.v_ref_v_ll_rms * math.sqrt(2.0 / 3.0)
+
+
+def default_config_text() -> str:
+    """The embedded default configuration (the paper's converter) as TOML text."""
+    return resources.files("pll_codegen").joinpath("data/default.toml").read_text(encoding="utf-8")
+
+
+def _merge(base: dict, over: Mapping, prefix: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for key, val in over.items():
+        name = f"{prefix}{key}"
+        if key not in out:
+            raise ConfigError(name, val, "unknown field")
+        if isinstance(out[key], dict):
+            if not isinstance(val, Mapping):
+                raise ConfigError(name, val, "must be a table")
+            out[key] = _merge(out[key], val, name + ".")
+        else:
+            out[key] = val
+    return out
+
+
+def _section_dict(cls) -> dict:
+    return {f.name: f.default for f in fields(cls)}
+
+
+def config_from_dict(data: Mapping, source: str = "<dict>") -> Config:
+    """Build a validated :class:`Config` from a mapping of TOML tables.
+
+    Missing fields take their default; unknown ones are refused.
+    """
+    base = {name: _section_dict(cls) for name, cls in _SECTIONS.items()}
+    merged = _merge(base, data)
+    sections = {}
+    for sec_name, cls in _SECTIONS.items():
+        values = {}
+        for f in fields(cls):
+            values[f.name] = _check_field(f"{sec_name}.{f.name}", merged[sec_name][f.name], f)
+        sections[sec_name] = cls(**values)
+    cfg = Config(**sections, source=source)
+    _check_cross(cfg)
+    return cfg
+
+
+def _check_cross(cfg: Config) -> None:
+    """Checks that involve more than one field."""
+    if cfg.protection.i_hw_trip_a < cfg.protection.i_trip_a:
+        raise ConfigError("protection.i_hw_trip_a", cfg.protection.i_hw_trip_a,
+                          f"must be >= protection.i_trip_a = {cfg.protection.i_trip_a} [A] "
+                          "(the hardware trip backs up the software one)")
+    if cfg.protection.v_min_v >= cfg.protection.v_max_v:
+        raise ConfigError("protection.v_min_v", cfg.protection.v_min_v,
+                          f"must be < protection.v_max_v = {cfg.protection.v_max_v} [V]")
+    if cfg.voltage_sensor.amc_clip_v < cfg.voltage_sensor.amc_linear_v:
+        raise ConfigError("voltage_sensor.amc_clip_v", cfg.voltage_sensor.amc_clip_v,
+                          "must be >= voltage_sensor.amc_linear_v")
+    reach = cfg.converter.vdc_v / (math.sqrt(3.0) if cfg.converter.modulation == "minmax" else 2.0)
+    if cfg.v_ref_peak_v >= reach:
+        raise ConfigError("reference.v_ref_v_ll_rms", cfg.reference.v_ref_v_ll_rms,
+                          f"PCC peak {cfg.v_ref_peak_v:.1f} V is beyond the modulator's reach "
+                          f"{reach:.1f} V at converter.vdc_v = {cfg.converter.vdc_v} V")
+    nyq = cfg.converter.f_pwm_hz / 2.0
+    if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
+        raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,
+                          f"filter pole must be well below the Nyquist rate {nyq:.0f} Hz")
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load the default configuration, with the TOML file ``path`` merged onto it.
+
+    Raises
+    ------
+    ConfigError
+        On an unreadable file, a TOML syntax error or an invalid field.
+    """
+    default = tomllib.loads(default_config_text())
+    if path is None:
+        return config_from_dict(default, "<default>")
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("--config", str(path), f"cannot read: {exc.strerror}") from None
+    try:
+        user = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("--config", str(path), f"TOML syntax error: {exc}") from None
+    base = {name: _section_dict(cls) for name, cls in _SECTIONS.items()}
+    return config_from_dict(_merge(_merge(base, default), user), str(path))
+
+
+def with_overrides(cfg: Config, **sections: Mapping[str, Any]) -> Config:
+    """A copy of ``cfg`` with some fields replaced, validated again.
+
+    >>> cfg = with_overrides(load_config(), pll={"kind": "conventional_atan"})
+    >>> cfg.pll.kind
+    'conventional_atan'
+    """
+    data = {name: dataclasses.asdict(getattr(cfg, name)) for name in _SECTIONS}
+    data = _merge(data, sections)
+    return config_from_dict(data, cfg.source)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(v)
+
+
+def config_to_toml(cfg: Config) -> str:
+    """The effective configuration as TOML, each field commented with unit and meaning."""
+    lines = [f"# effective configuration (source: {cfg.source})"]
+    for name, cls in _SECTIONS.items():
+        sec = getattr(cfg, name)
+        lines.append("")
+        lines.append(f"[{name}]")
+        for f in fields(cls):
+            unit = f" [{f.metadata['unit']}]" if f.metadata["unit"] else ""
+            lines.append(f"{f.name} = {_toml_value(getattr(sec, f.name))}  # {f.metadata['doc']}{unit}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,416 @@
+"""The float64 reference controller: the executable spec at the control rate.
+
+One call of :meth:`FloatController.step` is one control interrupt: it takes the
+sampled measurements (converter current ``i``, grid current ``i_g`` and PCC
+voltage ``v``, each in abc [A], [V]) and returns the three TIM1 compare values
+that take effect one period later, the output enable, the state and telemetry.
+
+The adaptive PLL (paper, Proposition 1), discretised at ``Ts``:
+
+* frame: ``x_dq = T(theta - pi/2) x_abc`` (see :mod:`pll_codegen.frames`);
+* dynamic extension ``z``: integrated in the stationary frame, where
+  ``dz_s/dt = -J (v - rg i_g)/Lg`` is a sinusoid at the grid frequency, by the
+  trapezoid rule prewarped at the nominal frequency (exact for a sinusoid at
+  ``f_nom``), then rotated into the frame. ``Phi`` is the rotation by ``theta``
+  (``Phi(0) = I`` with ``theta(0) = 0``), computed, not integrated;
+* ``w = -z + J y12``; ``F(p) = lambda/(p + lambda)`` by Tustin on every signal;
+  ``Y = lambda (y12 - F[y12]) - F[(u1 J - rg/Lg) y12 + y34/Lg]``,
+  ``Omega = -F[[w | Phi]]``, so that ``Y = Omega theta`` with ``theta = [w; c]``;
+* least squares in information form, the exact hold of
+  ``dR/dt = alpha Omega^T Omega - beta (R - I/M)``:
+  ``R+ = lam R + (1 - lam) I/M + gam Omega^T Omega``, ``lam = exp(-beta Ts)``,
+  ``gam = alpha (1 - lam)/beta``; ``theta+ = theta + gam R+^-1 Omega^T (Y - Omega theta)``.
+  ``R >= I/M`` always, i.e. ``||F|| <= M``, without a test, and ``R(0) = f0 I``;
+* ``x_hat = [w | Phi] theta_hat``; ATAN detector ``e = wrap(phi_ref - atan2(x2, x1))``
+  (the paper's typeset sign is positive feedback in this frame: DESIGN.md section 9);
+  SRF detector ``(sin(phi_ref) x1 - cos(phi_ref) x2)/(Vg/Lg)`` (normalised so the
+  gains mean the same); ``u1 = w_ff + Kp e + Ki xc``, ``theta+ = theta + Ts u1``.
+
+The conventional PLLs use the measured PCC voltage ``v_dq`` instead of ``x_hat``
+with ``phi_ref = 0`` (PCC voltage on d).
+
+Current loop: dq PI on the converter current with feed-forward of ``v_dq`` and
+decoupling ``-u1 L J i_dq`` (the ``+u1 L J i`` term of the paper's frame),
+conditional-integration anti-windup, magnitude limit at the modulator's reach,
+output angle advanced by 1.5 periods for the computation and PWM delay,
+min-max zero-sequence injection, compare values rounded to timer counts.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .config import Config
+from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
+from .powerflow import OperatingPoint, operating_point
+
+__all__ = [
+    "State", "FLAG_BREAK", "FLAG_RESET", "FAULT_OVERCURRENT", "FAULT_BREAK",
+    "FAULT_OVERVOLTAGE", "FAULT_UNDERVOLTAGE", "FAULT_LOST_LOCK",
+    "StepOutput", "FloatController", "modulator_reach",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+class State:
+    """Start-up state machine codes (same numbers in the C)."""
+    INIT = 0
+    SYNC = 1
+    RUN = 2
+    FAULT = 3
+    NAMES = ("INIT", "SYNC", "RUN", "FAULT")
+
+
+FLAG_BREAK = 1 << 0     #: input flag: hardware break (BKIN) seen
+FLAG_RESET = 1 << 1     #: input flag: operator reset request
+
+FAULT_OVERCURRENT = 1 << 0
+FAULT_BREAK = 1 << 1
+FAULT_OVERVOLTAGE = 1 << 2
+FAULT_UNDERVOLTAGE = 1 << 3
+FAULT_LOST_LOCK = 1 << 4
+
+
+def modulator_reach(cfg: Config) -> float:
+    """Largest phase-peak voltage the modulator makes without saturating [V]."""
+    return cfg.converter.vdc_v / (SQRT3 if cfg.converter.modulation == "minmax" else 2.0)
+
+
+@dataclass
+class StepOutput:
+    """What one control step writes: TIM1 compares, enable, state, telemetry."""
+    ccr: tuple[int, int, int]
+    enable: bool
+    state: int
+    fault: int
+    theta: float        #: frame angle used for this sample [rad]
+    e_phi: float        #: phase-detector output (phase-error estimate) [rad]
+    f_hat_hz: float     #: frequency estimate [Hz]
+    vg_hat_v: float     #: grid amplitude estimate [V]
+    i_dq: tuple[float, float]       #: measured converter current in the frame [A]
+    i_ref: tuple[float, float]      #: current reference given to the PI [A]
+    u_dq: tuple[float, float]       #: voltage command [V]
+    saturated: bool
+
+
+@dataclass
+class _Tustin2:
+    """Two-channel first-order low-pass lambda/(p + lambda) by Tustin."""
+    a: float
+    b: float
+    y: list = field(default_factory=lambda: [0.0, 0.0])
+    u: list = field(default_factory=lambda: [0.0, 0.0])
+
+    def reset(self, u0: tuple[float, float]) -> None:
+        self.y = [u0[0], u0[1]]
+        self.u = [u0[0], u0[1]]
+
+    def __call__(self, u0: float, u1: float) -> tuple[float, float]:
+        y0 = self.a * self.y[0] + self.b * (u0 + self.u[0])
+        y1 = self.a * self.y[1] + self.b * (u1 + self.u[1])
+        self.y = [y0, y1]
+        self.u = [u0, u1]
+        return y0, y1
+
+
+class FloatController:
+    """The float64 reference of the control interrupt.
+
+    Parameters
+    ----------
+    cfg : Config
+        Converter description.
+    p_ref_w : float, optional
+        Initial active-power reference [W]; default ``cfg.reference.p_ref_w``.
+    """
+
+    def __init__(self, cfg: Config, p_ref_w: float | None = None):
+        self.cfg = cfg
+        self.ts = cfg.ts_s
+        self.arr = round(cfg.board.sysclk_hz / (2.0 * cfg.converter.f_pwm_hz))
+        self.kind = cfg.pll.kind
+        self.adaptive = self.kind.startswith("adaptive")
+        self.atan = self.kind.endswith("atan")
+        pl = cfg.plant
+        self.inv_lg = 1.0 / pl.lg_h
+        self.rg_lg = pl.rg_ohm / pl.lg_h
+        w0 = cfg.omega_nom
+        self.w0 = w0
+        # prewarped trapezoid: exact integral of a sinusoid at the nominal frequency
+        half = 0.5 * w0 * self.ts
+        self.k_int = 0.5 * self.ts * math.tan(half) / half
+        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * self.ts
+        self.fa = (1.0 - lam_ts2) / (1.0 + lam_ts2)
+        self.fb = lam_ts2 / (1.0 + lam_ts2)
+        ls = cfg.ls
+        if ls.beta > 0.0:
+            self.lam = math.exp(-ls.beta * self.ts)
+            self.gam = ls.alpha * (1.0 - self.lam) / ls.beta
+        else:
+            self.lam, self.gam = 1.0, ls.alpha * self.ts
+        self.leak = (1.0 - self.lam) / ls.m
+        self.reach = modulator_reach(cfg)
+        self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
+        self.v_norm = cfg.v_ref_peak_v
+        self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
+        self.reset()
+
+    # -- references -------------------------------------------------------------------
+    def set_power(self, p_w: float) -> None:
+        """New active-power reference [W]: references from the nominal power flow."""
+        self.op: OperatingPoint = operating_point(self.cfg, p_w)
+        self.phi_ref = self.op.phi_ref_rad if self.adaptive else 0.0
+        self.i_target = self.op.i_ref
+
+    # -- state ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Cold start: everything at its initial value, state INIT."""
+        cfg = self.cfg
+        self.state = State.INIT
+        self.fault = 0
+        self.count = 0              # samples spent in the current state (saturating)
+        self.lock_count = 0
+        self.theta = 0.0
+        self.xc = 0.0
+        self.u1 = self.w0 if cfg.pll.feedforward else 0.0
+        self.zs = [0.0, 0.0]
+        self.f_prev = None
+        self.f_y = _Tustin2(self.fa, self.fb)
+        self.f_g = _Tustin2(self.fa, self.fb)
+        self.f_w = _Tustin2(self.fa, self.fb)
+        self.f_phi = _Tustin2(self.fa, self.fb)   # filtered (cos, sin) of Phi
+        self.filters_started = False
+        f0 = cfg.ls.f0
+        self.R = [[f0, 0.0, 0.0], [0.0, f0, 0.0], [0.0, 0.0, f0]]
+        self.th = [self.w0, 0.0, 0.0]
+        self.xi = [0.0, 0.0]
+        self.ramp = 0.0
+        self.e_phi = 0.0
+        self.x_hat = (0.0, 0.0)
+
+    # -- the step ---------------------------------------------------------------------
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> StepOutput:
+        """One control period. Measurements in [A] and [V], abc."""
+        cfg = self.cfg
+        ts = self.ts
+        theta = self.theta
+        ia, ib = clarke(*i_abc)
+        iga, igb = clarke(*ig_abc)
+        va, vb = clarke(*v_abc)
+        y1, y2 = park(iga, igb, theta)
+        y3, y4 = park(va, vb, theta)
+        y5, y6 = park(ia, ib, theta)
+
+        # --- protection (same sample) ---
+        fault = 0
+        ilim = cfg.protection.i_trip_a
+        if max(abs(i_abc[0]), abs(i_abc[1]), abs(i_abc[2])) > ilim:
+            fault |= FAULT_OVERCURRENT
+        if flags & FLAG_BREAK:
+            fault |= FAULT_BREAK
+        v_amp = math.hypot(y3, y4)
+        if v_amp > cfg.protection.v_max_v:
+            fault |= FAULT_OVERVOLTAGE
+
+        # --- observer ---
+        if self.adaptive:
+            e, f_hat, vg_hat = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta)
+        else:
+            if self.atan:
+                e = wrap_pi(-math.atan2(y4, y3))
+            else:
+                e = -y4 / self.v_norm
+            f_hat = self.u1 / TWO_PI
+            vg_hat = v_amp
+        self.e_phi = e
+
+        # --- PLL ---
+        ff = self.w0 if cfg.pll.feedforward else 0.0
+        xc_new = self.xc + ts * e
+        u1 = ff + cfg.pll.kp * e + cfg.pll.ki * xc_new
+        u1_max = 2.0 * self.w0
+        if 0.0 <= u1 <= u1_max:
+            self.xc = xc_new
+        else:
+            u1 = min(max(ff + cfg.pll.kp * e + cfg.pll.ki * self.xc, 0.0), u1_max)
+        self.u1 = u1
+        self.theta = (theta + ts * u1) % TWO_PI
+
+        # --- state machine ---
+        self._state_machine(fault, flags, e, f_hat, vg_hat, v_amp)
+
+        # --- current loop and modulation ---
+        half = self.arr // 2
+        if self.state == State.RUN:
+            ramp_n = max(1, round(cfg.startup.ramp_s / ts))
+            self.ramp = min(1.0, self.ramp + 1.0 / ramp_n)
+            ir = (self.ramp * self.i_target[0], self.ramp * self.i_target[1])
+            ud, uq, sat = self._current_pi(ir, y5, y6, y3, y4, u1)
+            ang = theta + (1.5 * ts * u1 if cfg.converter.delay_comp else 0.0)
+            ccr = self._modulate(ud, uq, ang)
+            enable = True
+        else:
+            ir = (0.0, 0.0)
+            ud = uq = 0.0
+            sat = False
+            self.ramp = 0.0
+            self.xi = [0.0, 0.0]
+            ccr = (half, half, half)
+            enable = False
+        return StepOutput(ccr=ccr, enable=enable, state=self.state, fault=self.fault,
+                          theta=theta, e_phi=e, f_hat_hz=f_hat, vg_hat_v=vg_hat,
+                          i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat)
+
+    def _observer(self, y1, y2, y3, y4, va, vb, iga, igb, theta):
+        """GPEBO + least squares; returns (e_phi, f_hat [Hz], vg_hat [V])."""
+        cfg = self.cfg
+        # z in the stationary frame: dz_s/dt = -J f, f = (v - rg ig)/Lg
+        fa = (va - cfg.plant.rg_ohm * iga) * self.inv_lg
+        fb = (vb - cfg.plant.rg_ohm * igb) * self.inv_lg
+        if self.f_prev is not None:
+            ia_ = self.k_int * (fa + self.f_prev[0])
+            ib_ = self.k_int * (fb + self.f_prev[1])
+            # -J [a, b] = [b, -a]
+            self.zs[0] += ib_
+            self.zs[1] -= ia_
+        self.f_prev = (fa, fb)
+        z1, z2 = park(self.zs[0], self.zs[1], theta)
+        # w = -z + J y12,  J y12 = [-y2, y1]
+        w1 = -z1 - y2
+        w2 = -z2 + y1
+        c = math.cos(theta)
+        s = math.sin(theta)
+        u1 = self.u1
+        g1 = -u1 * y2 - self.rg_lg * y1 + y3 * self.inv_lg
+        g2 = u1 * y1 - self.rg_lg * y2 + y4 * self.inv_lg
+        if not self.filters_started:
+            for flt, val in ((self.f_y, (y1, y2)), (self.f_g, (g1, g2)),
+                             (self.f_w, (w1, w2)), (self.f_phi, (c, s))):
+                flt.reset(val)
+            self.filters_started = True
+        fy1, fy2 = self.f_y(y1, y2)
+        fg1, fg2 = self.f_g(g1, g2)
+        fw1, fw2 = self.f_w(w1, w2)
+        fc, fs = self.f_phi(c, s)
+        lam = cfg.ls.lambda_rad_s
+        Y = (lam * (y1 - fy1) - fg1, lam * (y2 - fy2) - fg2)
+        # Omega = -[Fw | F Phi], F Phi = [[fc, -fs], [fs, fc]]
+        O = ((-fw1, -fc, fs), (-fw2, -fs, -fc))
+        R = self.R
+        g = self.gam
+        for i in range(3):
+            for j in range(i, 3):
+                r = self.lam * R[i][j] + g * (O[0][i] * O[0][j] + O[1][i] * O[1][j])
+                if i == j:
+                    r += self.leak
+                R[i][j] = r
+                R[j][i] = r
+        th = self.th
+        err0 = Y[0] - (O[0][0] * th[0] + O[0][1] * th[1] + O[0][2] * th[2])
+        err1 = Y[1] - (O[1][0] * th[0] + O[1][1] * th[1] + O[1][2] * th[2])
+        rhs = [g * (O[0][k] * err0 + O[1][k] * err1) for k in range(3)]
+        dth = _solve3_spd(R, rhs)
+        for k in range(3):
+            th[k] += dth[k]
+        # x_hat = [w | Phi] theta, Phi = [[c, -s], [s, c]]
+        x1 = w1 * th[0] + c * th[1] - s * th[2]
+        x2 = w2 * th[0] + s * th[1] + c * th[2]
+        self.x_hat = (x1, x2)
+        if self.atan:
+            e = wrap_pi(self.phi_ref - math.atan2(x2, x1))
+        else:
+            e = (math.sin(self.phi_ref) * x1 - math.cos(self.phi_ref) * x2) / self.x_norm
+        return e, th[0] / TWO_PI, cfg.plant.lg_h * math.hypot(x1, x2)
+
+    def _state_machine(self, fault, flags, e, f_hat, vg_hat, v_amp):
+        cfg = self.cfg
+        st = cfg.startup
+        ts = self.ts
+        if self.state == State.FAULT:
+            if flags & FLAG_RESET and not fault:
+                self._enter(State.INIT)
+                self.fault = 0
+            return
+        if fault:
+            self.fault |= fault
+            self._enter(State.FAULT)
+            return
+        self.count += 1
+        if self.state == State.INIT:
+            if self.count >= round(st.init_s / ts):
+                self._enter(State.SYNC)
+        elif self.state == State.SYNC:
+            f_ok = abs(f_hat - cfg.grid.f_hz) < 0.1 * cfg.grid.f_hz
+            v_ok = 0.5 * cfg.grid.vg_v < vg_hat < 1.5 * cfg.grid.vg_v
+            if abs(e) < math.radians(st.lock_tol_deg) and f_ok and v_ok:
+                self.lock_count += 1
+            else:
+                self.lock_count = 0
+            if self.lock_count >= round(st.lock_hold_s / ts):
+                self._enter(State.RUN)
+        elif self.state == State.RUN:
+            if v_amp < cfg.protection.v_min_v:
+                self.fault |= FAULT_UNDERVOLTAGE
+                self._enter(State.FAULT)
+
+    def _enter(self, state: int) -> None:
+        self.state = state
+        self.count = 0
+        self.lock_count = 0
+
+    def _current_pi(self, ir, i1, i2, v1, v2, u1):
+        cfg = self.cfg
+        kp = cfg.current.kp_v_per_a
+        kits = cfg.current.ki_v_per_as * self.ts
+        e1 = ir[0] - i1
+        e2 = ir[1] - i2
+        xi1 = self.xi[0] + kits * e1
+        xi2 = self.xi[1] + kits * e2
+        wl = u1 * cfg.plant.l_h
+        # decoupling: cancel +u1 L J i (J i = [-i2, i1])
+        ff1 = v1 + wl * i2
+        ff2 = v2 - wl * i1
+        ud = kp * e1 + xi1 + ff1
+        uq = kp * e2 + xi2 + ff2
+        mag = math.hypot(ud, uq)
+        if mag > self.reach:
+            k = self.reach / mag
+            ud *= k
+            uq *= k
+            return ud, uq, True          # conditional integration: xi held
+        self.xi = [xi1, xi2]
+        return ud, uq, False
+
+    def _modulate(self, ud, uq, ang):
+        ua, ub = inv_park(ud, uq, ang)
+        pa, pb, pc = inv_clarke(ua, ub)
+        if self.cfg.converter.modulation == "minmax":
+            u0 = -0.5 * (max(pa, pb, pc) + min(pa, pb, pc))
+            pa += u0
+            pb += u0
+            pc += u0
+        vdc = self.cfg.converter.vdc_v
+        arr = self.arr
+        out = []
+        for p in (pa, pb, pc):
+            c = round((0.5 + p / vdc) * arr)
+            out.append(min(max(c, 0), arr))
+        return tuple(out)
+
+
+def _solve3_spd(R, b):
+    """Solve R x = b for a symmetric positive-definite 3x3 R by LDL^T."""
+    d0 = R[0][0]
+    l10 = R[1][0] / d0
+    l20 = R[2][0] / d0
+    d1 = R[1][1] - l10 * l10 * d0
+    l21 = (R[2][1] - l20 * l10 * d0) / d1
+    d2 = R[2][2] - l20 * l20 * d0 - l21 * l21 * d1
+    y0 = b[0]
+    y1 = b[1] - l10 * y0
+    y2 = b[2] - l20 * y0 - l21 * y1
+    x2 = y2 / d2
+    x1 = y1 / d1 - l21 * x2
+    x0 = y0 / d0 - l10 * x1 - l20 * x2
+    return [x0, x1, x2]

@@ -1,0 +1,265 @@
+"""Discrete stability of the sampled loops, with the one-period delay.
+
+Current loop. The LC filter and the grid are linear and isotropic in the
+stationary frame, so a complex scalar per pair of axes describes them. With the
+converter voltage held over each period the exact discretisation is
+``s[k+1] = Ad s[k] + Bd U_k`` (``s = [i, v, i_g]``). In a frame turning at the
+nominal ``w`` (a rotation; the paper's frame is a reflection, which conjugates
+every quantity and leaves the eigenvalues' moduli unchanged)
+``s_dq[k+1] = e^{-jwTs} (Ad s_dq[k] + Bd U_dq[k])``. The PI with feed-forward of
+the measured ``v`` and decoupling computes ``c_k`` from ``s_dq[k]``; it is applied
+one period later, rotated by the output-angle advance ``a`` (1.5 periods with
+delay compensation): ``U_dq[k+1] = e^{j(a - wTs)} c_k``. The closed loop is a
+complex 5x5 matrix; it is stable when its spectral radius is below 1.
+
+PLL loop (adaptive, with the estimate taken as exact): ``phi[k+1] = phi[k] +
+Ts (u1[k] - w)``, ``u1 = w_ff + Kp e + Ki xc``, ``xc[k] = xc[k-1] + Ts e[k]``,
+``e = phi_ref - phi``.
+
+The conventional PLL on the PCC voltage of a weak grid couples with the current
+loop; its linearisation is numerical (:func:`conventional_pll_radius`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from .config import Config, ConfigError, with_overrides
+
+__all__ = ["LoopReport", "current_loop_matrix", "current_loop_radius", "current_stable_range",
+           "propose_current_gains", "pll_loop_radius", "check_gains", "stability_report",
+           "conventional_pll_radius"]
+
+
+@dataclass(frozen=True)
+class LoopReport:
+    """Spectral radius of one sampled loop."""
+    name: str
+    radius: float
+    gains: dict
+
+    @property
+    def stable(self) -> bool:
+        return self.radius < 1.0
+
+
+def _plant_discrete(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    p = cfg.plant
+    a = np.array([[-p.r_ohm / p.l_h, -1.0 / p.l_h, 0.0],
+                  [1.0 / p.c_f, 0.0, -1.0 / p.c_f],
+                  [0.0, 1.0 / p.lg_h, -p.rg_ohm / p.lg_h]])
+    b = np.array([1.0 / p.l_h, 0.0, 0.0])
+    m = np.zeros((4, 4))
+    m[:3, :3] = a
+    m[:3, 3] = b
+    e = expm(m * cfg.ts_s)
+    return e[:3, :3], e[:3, 3]
+
+
+def current_loop_matrix(cfg: Config, kp: float, ki: float) -> np.ndarray:
+    """Closed-loop matrix (complex 5x5) of the sampled converter-current loop.
+
+    State: ``[i, v, i_g, U, q]``: plant in the frame, the voltage being applied,
+    the integrator before this sample's update.
+    """
+    ts = cfg.ts_s
+    w = cfg.omega_nom
+    ad, bd = _plant_discrete(cfg)
+    rot = np.exp(-1j * w * ts)
+    adv = 1.5 * w * ts if cfg.converter.delay_comp else 0.0
+    out_rot = np.exp(1j * (adv - w * ts))
+    wl = w * cfg.plant.l_h
+    # c_k = Kp e + (q + Ki Ts e) + v + j w L i,  e = -i (small signal, i* = 0)
+    c_row = np.array([-(kp + ki * ts) + 1j * wl, 1.0, 0.0, 0.0, 1.0], dtype=complex)
+    m = np.zeros((5, 5), dtype=complex)
+    m[:3, :3] = rot * ad
+    m[:3, 3] = rot * bd
+    m[3, :] = out_rot * c_row
+    m[4, :] = np.array([-ki * ts, 0.0, 0.0, 0.0, 1.0])
+    return m
+
+
+def current_loop_radius(cfg: Config, kp: float, ki: float) -> float:
+    """Spectral radius of :func:`current_loop_matrix`."""
+    return float(np.max(np.abs(np.linalg.eigvals(current_loop_matrix(cfg, kp, ki)))))
+
+
+def current_stable_range(cfg: Config, ratio: float = 40.0, kp_max: float = 1e4) -> tuple[float, float] | None:
+    """The range of Kp [V/A] (with Ki = ratio Kp) that keeps the loop stable,
+    found on a logarithmic grid refined by bisection; None if there is none."""
+    grid = np.logspace(-2, math.log10(kp_max), 400)
+    ok = np.array([current_loop_radius(cfg, k, ratio * k) < 1.0 for k in grid])
+    if not ok.any():
+        return None
+    idx = np.nonzero(ok)[0]
+    lo_i, hi_i = idx[0], idx[-1]
+
+    def bisect(a, b, stable_at_b):
+        for _ in range(40):
+            mid = math.sqrt(a * b)
+            if (current_loop_radius(cfg, mid, ratio * mid) < 1.0) == stable_at_b:
+                b = mid
+            else:
+                a = mid
+        return b
+
+    lo = grid[0] if lo_i == 0 else bisect(grid[lo_i - 1], grid[lo_i], True)
+    hi = grid[-1] if hi_i == len(grid) - 1 else bisect(grid[hi_i + 1], grid[hi_i], True)
+    return float(lo), float(hi)
+
+
+def propose_current_gains(cfg: Config) -> tuple[float, float]:
+    """Stable current gains: bandwidth about fs/20 (``Kp = 2 pi fs/20 L``,
+    ``Ki = 40 Kp``), moved into the stable range if needed."""
+    kp = 2.0 * math.pi * cfg.converter.f_pwm_hz / 20.0 * cfg.plant.l_h
+    rng = current_stable_range(cfg)
+    if rng is None:
+        raise ConfigError("current.kp_v_per_a", cfg.current.kp_v_per_a,
+                          "no stable proportional gain exists for this plant and sample rate")
+    lo, hi = rng
+    if not (lo * 1.5 < kp < hi / 1.5):
+        kp = math.sqrt(lo * hi)
+    return round(kp, 1), round(40.0 * kp, 0)
+
+
+def pll_loop_radius(cfg: Config, kp: float | None = None, ki: float | None = None) -> float:
+    """Spectral radius of the sampled PLL loop with an exact phase detector."""
+    kp = cfg.pll.kp if kp is None else kp
+    ki = cfg.pll.ki if ki is None else ki
+    ts = cfg.ts_s
+    # state [phi_k, xc_{k-1}], e = -phi (small signal):
+    # xc_k = xc_{k-1} - Ts phi_k;  phi_{k+1} = phi_k + Ts (-Kp phi_k + Ki xc_k)
+    m = np.array([[1.0 - ts * kp + ts * ts * ki, ts * ki],
+                  [-ts, 1.0]])
+    return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+
+def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: float = 1.0) -> float:
+    """Spectral radius of the conventional ATAN-PLL on the PCC voltage, coupled
+    with the current loop and the weak grid, linearised numerically around the
+    operating point (grid amplitude ``vg_scale`` x nominal, references fixed).
+
+    The one-step map of the sampled closed loop is written in a frame turning
+    with the grid at the nominal frequency; its fixed point is found by Newton
+    iteration from the nominal power flow, and its Jacobian by central
+    differences.
+    """
+    from .powerflow import operating_point
+    ts = cfg.ts_s
+    w = cfg.omega_nom
+    ad, bd = _plant_discrete(cfg)
+    p = cfg.plant
+    kp_i, ki_i = cfg.current.kp_v_per_a, cfg.current.ki_v_per_as
+    kp, ki = cfg.pll.kp * gain_scale, cfg.pll.ki * gain_scale
+    op = operating_point(cfg, cfg.reference.p_ref_w)
+    # this function works in rotation frames (x_dq = e^{-j angle} x): the
+    # conjugates of the paper's reflected dq quantities
+    iref = complex(op.i_ref[0], -op.i_ref[1])
+    vg = vg_scale * cfg.grid.vg_v
+    # grid frame: turning at w with the grid voltage on the real axis; the
+    # grid voltage is held like the converter voltage over a period (an
+    # O(w Ts) approximation of its rotation, which moves the fixed point, not
+    # the stability)
+    m = np.zeros((5, 5))
+    m[:3, :3] = np.array([[-p.r_ohm / p.l_h, -1.0 / p.l_h, 0.0],
+                          [1.0 / p.c_f, 0.0, -1.0 / p.c_f],
+                          [0.0, 1.0 / p.lg_h, -p.rg_ohm / p.lg_h]])
+    m[0, 3] = 1.0 / p.l_h
+    m[2, 4] = -1.0 / p.lg_h
+    e = expm(m * ts)
+    a3, bu, bg = e[:3, :3], e[:3, 3], e[:3, 4]
+    rot = np.exp(-1j * w * ts)
+    adv = 1.5 * w * ts if cfg.converter.delay_comp else 0.0
+    wl = w * p.l_h
+
+    def f(x):
+        # x = [Re s (3), Im s (3), U, q (complex each), delta, xc]; delta: the
+        # controller frame's angle relative to the grid frame
+        s = x[0:3] + 1j * x[3:6]
+        u = x[6] + 1j * x[7]
+        q = x[8] + 1j * x[9]
+        delta, xc = x[10], x[11]
+        s_new = rot * (a3 @ s + bu * u + bg * vg)
+        r = np.exp(-1j * delta)
+        i_c, v_c = s[0] * r, s[1] * r
+        eph = math.atan2(v_c.imag, v_c.real)         # PCC voltage onto the d axis
+        xc_new = xc + ts * eph
+        u1 = w + kp * eph + ki * xc_new
+        err = iref - i_c
+        q_new = q + ki_i * ts * err
+        c = kp_i * err + q_new + v_c + 1j * wl * i_c
+        u_new = c * np.exp(1j * (delta + adv)) * rot  # into the grid frame at k+1
+        delta_new = delta + ts * (u1 - w)
+        return np.concatenate([s_new.real, s_new.imag,
+                               [u_new.real, u_new.imag, q_new.real, q_new.imag, delta_new, xc_new]])
+
+    # initial guess: the nominal power flow, PCC voltage on the controller's d axis
+    d0 = op.phi_ref_rad
+    to_grid = np.exp(1j * d0)
+    s0 = np.conj(np.array([complex(*op.i_ref), complex(*op.v_dq), complex(*op.ig_ref)])) * to_grid
+    u0 = np.conj(complex(*op.u_dq)) * to_grid
+    x = np.concatenate([s0.real, s0.imag, [u0.real, u0.imag, 0.0, 0.0, d0, 0.0]])
+    n = len(x)
+    for _ in range(30):
+        r = f(x) - x
+        try:
+            dx = np.linalg.solve(_jacobian(f, x) - np.eye(n), -r)
+        except np.linalg.LinAlgError:
+            break
+        x = x + dx
+        if np.max(np.abs(dx)) < 1e-10:
+            break
+    return float(np.max(np.abs(np.linalg.eigvals(_jacobian(f, x)))))
+
+
+def _jacobian(f, x, h=1e-6):
+    n = len(x)
+    jac = np.zeros((n, n))
+    for k in range(n):
+        dx = np.zeros(n)
+        dx[k] = h * max(1.0, abs(x[k]))
+        jac[:, k] = (f(x + dx) - f(x - dx)) / (2 * dx[k])
+    return jac
+
+
+def stability_report(cfg: Config) -> list[LoopReport]:
+    """Spectral radius of every sampled loop for the configured gains."""
+    out = [LoopReport("current loop (converter current, dq PI + feed-forward + decoupling)",
+                      current_loop_radius(cfg, cfg.current.kp_v_per_a, cfg.current.ki_v_per_as),
+                      {"kp_v_per_a": cfg.current.kp_v_per_a, "ki_v_per_as": cfg.current.ki_v_per_as})]
+    out.append(LoopReport("PLL loop (exact phase detector)", pll_loop_radius(cfg),
+                          {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))
+    if cfg.pll.kind.startswith("conventional"):
+        out.append(LoopReport("conventional PLL on the PCC voltage, weak grid, nominal",
+                              conventional_pll_radius(cfg), {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))
+    return out
+
+
+def check_gains(cfg: Config) -> None:
+    """Refuse gains whose sampled loop is unstable, proposing stable ones.
+
+    The conventional PLL's weak-grid instability is the paper's subject, so it
+    is reported (``stability_report``), not refused.
+
+    Raises
+    ------
+    ConfigError
+        Naming the gain, its value, the spectral radius and a stable proposal.
+    """
+    kp, ki = cfg.current.kp_v_per_a, cfg.current.ki_v_per_as
+    rho = current_loop_radius(cfg, kp, ki)
+    if rho >= 1.0:
+        pkp, pki = propose_current_gains(cfg)
+        rng = current_stable_range(cfg)
+        raise ConfigError("current.kp_v_per_a", kp,
+                          f"with current.ki_v_per_as = {ki:g} the sampled current loop at "
+                          f"{cfg.converter.f_pwm_hz:g} Hz with one period of delay is unstable "
+                          f"(spectral radius {rho:.3f}); stable for Kp in [{rng[0]:.3g}, {rng[1]:.3g}] V/A "
+                          f"with Ki = 40 Kp; try kp_v_per_a = {pkp:g}, ki_v_per_as = {pki:g}")
+    rho = pll_loop_radius(cfg)
+    if rho >= 1.0:
+        raise ConfigError("pll.kp", cfg.pll.kp, f"with pll.ki = {cfg.pll.ki:g} the sampled PLL loop is "
+                          f"unstable (spectral radius {rho:.4f})")
