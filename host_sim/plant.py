@@ -51,6 +51,7 @@ class Plant:
         self.ts = ts
         self._cache: dict[tuple[float, bool], np.ndarray] = {}
         self.x = np.zeros(10)
+        self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
         self.grid_angle = 0.0        # tracked separately for metrics [rad]
         self.vg_amp = vg_v
@@ -77,6 +78,7 @@ class Plant:
 
     def set_frequency(self, f_hz: float) -> None:
         """Grid frequency step [Hz], phase-continuous."""
+        self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
 
     def set_amplitude(self, vg_v: float) -> None:
@@ -142,4 +144,4 @@ class Plant:
     @property
     def f_hz(self) -> float:
         """Present grid frequency [Hz]."""
-        return self.w / (2.0 * math.pi)
+        return self._f_hz

@@ -80,12 +80,14 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
         ev_at.setdefault(k, []).append(ev)
         ev_samples.append(k)
     cols = {name: np.zeros(n) for name in COLUMNS}
-    target = operating_point(cfg, scn.p_ref).i_ref
+    # the grid-voltage angle of the power flow is the reference of phi for any
+    # PLL (the conventional one locks the PCC voltage to d instead)
+    op = operating_point(cfg, scn.p_ref)
+    phi_ref, target = op.phi_ref_rad, op.i_ref
     i_rated = math.hypot(*operating_point(cfg, cfg.reference.p_ref_w).i_ref)
     vdc = cfg.converter.vdc_v
     arr = ctrl.arr
     pending = None              # pole voltages for the next period (None: outputs off)
-    phi_ref = ctrl.phi_ref
     t0 = time.perf_counter()
     step_report = max(1, n // 100)
     tripped = False
@@ -93,8 +95,8 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
         for ev in ev_at.get(k, ()):
             if ev.kind == "p_ref":
                 ctrl.set_power(ev.value)
-                phi_ref = ctrl.phi_ref
-                target = operating_point(cfg, ev.value).i_ref
+                op = operating_point(cfg, ev.value)
+                phi_ref, target = op.phi_ref_rad, op.i_ref
             elif ev.kind == "grid_frequency":
                 plant.set_frequency(ev.value)
             elif ev.kind == "grid_amplitude":

@@ -30,7 +30,8 @@ The conventional PLLs use the measured PCC voltage ``v_dq`` instead of ``x_hat``
 with ``phi_ref = 0`` (PCC voltage on d).
 
 Current loop: dq PI on the converter current with feed-forward of ``v_dq`` and
-decoupling ``-u1 L J i_dq`` (the ``+u1 L J i`` term of the paper's frame),
+decoupling ``-w L J i_dq`` (the ``+u1 L J i`` term of the paper's frame, at the
+nominal ``w``),
 conditional-integration anti-windup, magnitude limit at the modulator's reach,
 output angle advanced by 1.5 periods for the computation and PWM delay,
 min-max zero-sequence injection, compare values rounded to timer counts.
@@ -151,6 +152,12 @@ class FloatController:
             self.lam, self.gam = 1.0, ls.alpha * self.ts
         self.leak = (1.0 - self.lam) / ls.m
         self.reach = modulator_reach(cfg)
+        # decoupling and the output-angle advance use the nominal w, not the PLL's
+        # u1: that keeps the PLL out of the current loop (with u1 the conventional
+        # PLL's weak-grid stability limit drops from 0.61 to 0.52 x the paper's
+        # gains), at a cost of 0.16 V of decoupling error for a 2 Hz deviation
+        self.wl = w0 * cfg.plant.l_h
+        self.adv = 1.5 * self.ts * w0 if cfg.converter.delay_comp else 0.0
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -246,8 +253,8 @@ class FloatController:
             ramp_n = max(1, round(cfg.startup.ramp_s / ts))
             self.ramp = min(1.0, self.ramp + 1.0 / ramp_n)
             ir = (self.ramp * self.i_target[0], self.ramp * self.i_target[1])
-            ud, uq, sat = self._current_pi(ir, y5, y6, y3, y4, u1)
-            ang = theta + (1.5 * ts * u1 if cfg.converter.delay_comp else 0.0)
+            ud, uq, sat = self._current_pi(ir, y5, y6, y3, y4)
+            ang = theta + self.adv
             ccr = self._modulate(ud, uq, ang)
             enable = True
         else:
@@ -359,7 +366,7 @@ class FloatController:
         self.count = 0
         self.lock_count = 0
 
-    def _current_pi(self, ir, i1, i2, v1, v2, u1):
+    def _current_pi(self, ir, i1, i2, v1, v2):
         cfg = self.cfg
         kp = cfg.current.kp_v_per_a
         kits = cfg.current.ki_v_per_as * self.ts
@@ -367,8 +374,9 @@ class FloatController:
         e2 = ir[1] - i2
         xi1 = self.xi[0] + kits * e1
         xi2 = self.xi[1] + kits * e2
-        wl = u1 * cfg.plant.l_h
-        # decoupling: cancel +u1 L J i (J i = [-i2, i1])
+        wl = self.wl
+        # decoupling: cancel +u1 L J i (J i = [-i2, i1]), at the nominal w
+
         ff1 = v1 + wl * i2
         ff2 = v2 - wl * i1
         ud = kp * e1 + xi1 + ff1

@@ -173,7 +173,6 @@ def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: floa
     a3, bu, bg = e[:3, :3], e[:3, 3], e[:3, 4]
     rot = np.exp(-1j * w * ts)
     adv = 1.5 * w * ts if cfg.converter.delay_comp else 0.0
-    wl = w * p.l_h
 
     def f(x):
         # x = [Re s (3), Im s (3), U, q (complex each), delta, xc]; delta: the
@@ -190,7 +189,8 @@ def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: floa
         u1 = w + kp * eph + ki * xc_new
         err = iref - i_c
         q_new = q + ki_i * ts * err
-        c = kp_i * err + q_new + v_c + 1j * wl * i_c
+        # decoupling and output-angle advance at the nominal w, as in the controller
+        c = kp_i * err + q_new + v_c + 1j * w * p.l_h * i_c
         u_new = c * np.exp(1j * (delta + adv)) * rot  # into the grid frame at k+1
         delta_new = delta + ts * (u1 - w)
         return np.concatenate([s_new.real, s_new.imag,
