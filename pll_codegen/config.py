@@ -197,7 +197,7 @@ class ProtectionConfig:
 @dataclass(frozen=True)
 class VoltageSensorConfig:
     """Divider -> AMC1301 -> difference amplifier -> ADC (same chain on every phase)."""
-    r_top_ohm: float = _f(1.8e6, "ohm", "divider top resistor", gt=0.0)
+    r_top_ohm: float = _f(2.0e6, "ohm", "divider top resistor (linear to 523 V with the defaults)", gt=0.0)
     r_bottom_ohm: float = _f(1.0e3, "ohm", "divider bottom resistor (across the AMC1301 input)", gt=0.0)
     amc_input_ohm: float = _f(22e3, "ohm", "AMC1301 differential input impedance", gt=0.0)
     amc_gain: float = _f(8.2, "V/V", "AMC1301 gain", gt=0.0)

@@ -1,0 +1,519 @@
+/**
+ * @file  pllc_fixed.h
+ * @brief Fixed-point runtime of the pll-codegen controller: saturation, rounding
+ *        shifts, binary angles, sin/cos, atan2, integer square root.
+ *
+ * Hand-written, portable C99 (host gcc and arm-none-eabi-gcc, Cortex-M4). Every
+ * function has a bit-exact Python mirror of the same name without the `pllc_`
+ * prefix in pll_codegen/fixedpoint.py; tests/test_fixed_runtime.py checks the two
+ * against each other, against float64, under -fsanitize=undefined,address, and
+ * on the ARM build.
+ *
+ * Formats (a type name states its format, as CMSIS `q31_t` does):
+ *   pllc_q31_t   int32, value * 2^31           pllc_q30_t  int32, value * 2^30
+ *   pllc_bam32_t uint32 binary angle, 2^32 LSB = one turn (2 pi rad); wraps
+ *                modulo 2^32 by unsigned overflow, which C defines.
+ *   "s32 angle"  the same angle as int32 in [-pi, pi) (see pllc_bam_to_s32).
+ * Other Q formats are plain int32_t/int64_t with the format in a comment; the
+ * shift arguments `n` below convert between them.
+ *
+ * Rounding: every right shift that drops bits rounds half up (towards +inf).
+ * Overflow: no function has signed overflow for ANY value of its argument types
+ * (within the stated shift-count preconditions); results that do not fit are
+ * saturated where the doc comment says so, and cannot occur elsewhere.
+ * Shift counts `n` are preconditions, not checked (generated code passes
+ * constants): out of range they are undefined behaviour here and a ValueError in
+ * the Python mirror.
+ * Tables: `static const` in this header, so each translation unit that uses them
+ * holds its own copy (1 KB each; the generated controller is one unit).
+ */
+#ifndef PLLC_FIXED_H
+#define PLLC_FIXED_H
+
+#include <stdint.h>
+
+/** Runtime version; generated code checks it with #error. Bump on any change of results. */
+#define PLLC_FIXED_VERSION 1
+
+/*
+ * THE implementation-defined assumption (C99 6.5.7p5): `>>` of a negative signed
+ * integer is an arithmetic (sign-extending, i.e. flooring) shift. GCC documents
+ * this for every target, host x86-64 and ARM alike; this header and the generated
+ * code rely on it for rounding shifts. A compiler that does otherwise fails here:
+ * the array size becomes negative.
+ * (Left shifts of negative values are undefined behaviour: this header never does
+ * one; it multiplies by a power of two instead. Out-of-range unsigned->signed
+ * conversions are implementation-defined: this header never does one either.)
+ */
+typedef char pllc_assert_arithmetic_shift_[((-1 >> 1) == -1 && (INT32_C(-5) >> 1) == INT32_C(-3) &&
+                                             (INT64_C(-5) >> 1) == INT64_C(-3)) ? 1 : -1];
+
+typedef int32_t  pllc_q31_t;   /**< Q1.31: value * 2^31, [-1, 1). */
+typedef int32_t  pllc_q30_t;   /**< Q2.30: value * 2^30, [-2, 2); holds +-1.0 exactly. */
+typedef uint32_t pllc_bam32_t; /**< Binary angle: 2^32 LSB = 2 pi rad, wraps. */
+
+/* ------------------------------------------------------------------------- */
+/* Saturation                                                                */
+/* ------------------------------------------------------------------------- */
+
+/**
+ * int64 -> int32, clamped to [INT32_MIN, INT32_MAX]. Format unchanged.
+ * x fits in int32 exactly when its high word is the sign extension of its low
+ * word: on Cortex-M4 that is one `cmp hi, lo, asr #31` on the in-range path
+ * (3 instructions instead of 7 for the two 64-bit comparisons).
+ */
+static inline int32_t pllc_sat32(int64_t x)
+{
+    const uint32_t lo = (uint32_t)x;                      /* modulo 2^32: defined */
+    const uint32_t hi = (uint32_t)((uint64_t)x >> 32);
+    if (hi == 0u - (lo >> 31)) {
+        return (int32_t)x;                                /* in range: exact conversion */
+    }
+    return x < 0 ? INT32_MIN : INT32_MAX;
+}
+
+/**
+ * Clamp x to the signed n-bit range [-2^(n-1), 2^(n-1) - 1], 1 <= n <= 32
+ * (n = 32 returns x).
+ */
+static inline int32_t pllc_sat_bits(int32_t x, unsigned n)
+{
+    if (n >= 32u) {
+        return x;
+    }
+    const int32_t hi = (int32_t)((UINT32_C(1) << (n - 1u)) - 1u);
+    const int32_t lo = -hi - 1;
+    return x > hi ? hi : (x < lo ? lo : x);
+}
+
+/** a + b saturated to int32 (the sum is formed exactly in int64, then pllc_sat32). */
+static inline int32_t pllc_add_sat32(int32_t a, int32_t b)
+{
+    return pllc_sat32((int64_t)a + b);
+}
+
+/** a - b saturated to int32 (exact in int64, then pllc_sat32). */
+static inline int32_t pllc_sub_sat32(int32_t a, int32_t b)
+{
+    return pllc_sat32((int64_t)a - b);
+}
+
+/** -a saturated: -INT32_MIN (undefined in plain C) gives INT32_MAX. */
+static inline int32_t pllc_neg_sat32(int32_t a)
+{
+    return a == INT32_MIN ? INT32_MAX : -a;
+}
+
+/** a + b saturated to [INT64_MIN, INT64_MAX]; the test comes before the add, so no overflow. */
+static inline int64_t pllc_add_sat64(int64_t a, int64_t b)
+{
+    if (b > 0 && a > INT64_MAX - b) {
+        return INT64_MAX;
+    }
+    if (b < 0 && a < INT64_MIN - b) {
+        return INT64_MIN;
+    }
+    return a + b;
+}
+
+/**
+ * x * 2^n saturated to int32, 0 <= n <= 31: Q(m) -> Q(m + n).
+ * Trap: `x << n` is undefined for negative x in C99; the product is formed in
+ * int64 instead (|x| * 2^31 <= 2^62, exact), then saturated.
+ */
+static inline int32_t pllc_shl_sat32(int32_t x, unsigned n)
+{
+    return pllc_sat32((int64_t)x * (int64_t)(UINT64_C(1) << n));
+}
+
+/* ------------------------------------------------------------------------- */
+/* Rounding shifts and products                                              */
+/* ------------------------------------------------------------------------- */
+
+/**
+ * Rounding arithmetic right shift: floor((x + 2^(n-1)) / 2^n) (round half up),
+ * 1 <= n <= 63; n = 0 returns x. Exact and overflow-free for EVERY int64 x:
+ * the rounding constant is never added; instead bit n-1 of x (the half bit) is
+ * added to the floor-shifted value, which is the same number
+ * (x = q 2^n + r, 0 <= r < 2^n: round = q + [r >= 2^(n-1)] = q + bit_{n-1}(x)),
+ * and q + 1 <= 2^(63-n) cannot overflow. Relies on the arithmetic `>>` above.
+ */
+static inline int64_t pllc_rshr64(int64_t x, unsigned n)
+{
+    return n == 0u ? x : (x >> n) + ((x >> (n - 1u)) & 1);
+}
+
+/** sat32(rshr64(x, n)), 0 <= n <= 63: narrow an int64 Q(m) to int32 Q(m - n). */
+static inline int32_t pllc_rshr_sat32(int64_t x, unsigned n)
+{
+    return pllc_sat32(pllc_rshr64(x, n));
+}
+
+/**
+ * Fixed-point product: sat32(rshr64((int64)a * b, n)), 0 <= n <= 63.
+ * Q(p) x Q(q) -> Q(p + q - n), rounded half up, saturated. The int64 product is
+ * exact for all int32 inputs (|a b| <= 2^62), so this is the correctly rounded,
+ * saturated value for every input; e.g. mul_q(INT32_MIN, INT32_MIN, 31) =
+ * INT32_MAX. With a constant n it compiles to SMULL plus a few ALU instructions.
+ */
+static inline int32_t pllc_mul_q(int32_t a, int32_t b, unsigned n)
+{
+    return pllc_rshr_sat32((int64_t)a * b, n);
+}
+
+/**
+ * acc + (int64)a * b, saturated to int64 (the product is exact: Q(p + q), no
+ * shift). Note that two plain int64 sums of int32 products CAN overflow
+ * (2 * INT32_MIN^2 = 2^63); where the range analysis proves they cannot (e.g.
+ * one factor is a Q30 sin/cos, |.| <= 2^30), write acc + (int64_t)a * b directly
+ * (one SMLAL) instead of paying for the saturation.
+ */
+static inline int64_t pllc_mac_sat64(int64_t acc, int32_t a, int32_t b)
+{
+    return pllc_add_sat64(acc, (int64_t)a * b);
+}
+
+/* ------------------------------------------------------------------------- */
+/* Bit helpers                                                               */
+/* ------------------------------------------------------------------------- */
+
+/** Leading zeros of a uint32; pllc_clz32(0) = 32 (ARM CLZ). Portable fallback with -DPLLC_PORTABLE. */
+static inline unsigned pllc_clz32(uint32_t x)
+{
+#if defined(__GNUC__) && !defined(PLLC_PORTABLE)
+    return x == 0u ? 32u : (unsigned)__builtin_clz(x); /* __builtin_clz(0) is undefined */
+#else
+    unsigned n = 0u;
+    if (x == 0u) {
+        return 32u;
+    }
+    if (x <= UINT32_C(0x0000FFFF)) { n += 16u; x <<= 16; }
+    if (x <= UINT32_C(0x00FFFFFF)) { n += 8u;  x <<= 8; }
+    if (x <= UINT32_C(0x0FFFFFFF)) { n += 4u;  x <<= 4; }
+    if (x <= UINT32_C(0x3FFFFFFF)) { n += 2u;  x <<= 2; }
+    if (x <= UINT32_C(0x7FFFFFFF)) { n += 1u; }
+    return n;
+#endif
+}
+
+/** Leading zeros of a uint64; pllc_clz64(0) = 64. */
+static inline unsigned pllc_clz64(uint64_t x)
+{
+    const uint32_t hi = (uint32_t)(x >> 32);
+    return hi != 0u ? pllc_clz32(hi) : 32u + pllc_clz32((uint32_t)x);
+}
+
+/* ------------------------------------------------------------------------- */
+/* Binary angles                                                             */
+/* ------------------------------------------------------------------------- */
+
+/**
+ * bam32 -> signed angle in [-pi, pi): a if a < 2^31, else a - 2^32 (int32, same LSB).
+ * Written without the implementation-defined (int32_t) of a value > INT32_MAX;
+ * GCC compiles it to nothing.
+ */
+static inline int32_t pllc_bam_to_s32(pllc_bam32_t a)
+{
+    return a < UINT32_C(0x80000000) ? (int32_t)a : -(int32_t)(UINT32_C(0xFFFFFFFF) - a) - 1;
+}
+
+/** a + d modulo one turn, d a signed increment in bam32 LSB (conversion of d to uint32 is modulo 2^32, defined). */
+static inline pllc_bam32_t pllc_bam_add(pllc_bam32_t a, int32_t d)
+{
+    return a + (uint32_t)d;
+}
+
+/** Wrapped difference a - b as a signed angle in [-pi, pi) (e.g. the PLL phase error). */
+static inline int32_t pllc_bam_diff(pllc_bam32_t a, pllc_bam32_t b)
+{
+    return pllc_bam_to_s32(a - b);
+}
+
+/* ------------------------------------------------------------------------- */
+/* sin / cos                                                                 */
+/* ------------------------------------------------------------------------- */
+
+#define PLLC_SIN_TABLE_BITS 8 /**< 256 table entries per turn. */
+
+/** round(sin(2 pi k / 256) * 2^30), k = 0..255 (Q30). Mirror: fixedpoint.SIN_TABLE_Q30. */
+static const int32_t pllc_sin_table_q30_[256] = {
+               0,     26350943,     52686014,     78989349,    105245103,    131437462,
+       157550647,    183568930,    209476638,    235258165,    260897982,    286380643,
+       311690799,    336813204,    361732726,    386434353,    410903207,    435124548,
+       459083786,    482766489,    506158392,    529245404,    552013618,    574449320,
+       596538995,    618269338,    639627258,    660599890,    681174602,    701339000,
+       721080937,    740388522,    759250125,    777654384,    795590213,    813046808,
+       830013654,    846480531,    862437520,    877875009,    892783698,    907154608,
+       920979082,    934248793,    946955747,    959092290,    970651112,    981625251,
+       992008094,   1001793390,   1010975242,   1019548121,   1027506862,   1034846671,
+      1041563127,   1047652185,   1053110176,   1057933813,   1062120190,   1065666786,
+      1068571464,   1070832474,   1072448455,   1073418433,   1073741824,   1073418433,
+      1072448455,   1070832474,   1068571464,   1065666786,   1062120190,   1057933813,
+      1053110176,   1047652185,   1041563127,   1034846671,   1027506862,   1019548121,
+      1010975242,   1001793390,    992008094,    981625251,    970651112,    959092290,
+       946955747,    934248793,    920979082,    907154608,    892783698,    877875009,
+       862437520,    846480531,    830013654,    813046808,    795590213,    777654384,
+       759250125,    740388522,    721080937,    701339000,    681174602,    660599890,
+       639627258,    618269338,    596538995,    574449320,    552013618,    529245404,
+       506158392,    482766489,    459083786,    435124548,    410903207,    386434353,
+       361732726,    336813204,    311690799,    286380643,    260897982,    235258165,
+       209476638,    183568930,    157550647,    131437462,    105245103,     78989349,
+        52686014,     26350943,            0,    -26350943,    -52686014,    -78989349,
+      -105245103,   -131437462,   -157550647,   -183568930,   -209476638,   -235258165,
+      -260897982,   -286380643,   -311690799,   -336813204,   -361732726,   -386434353,
+      -410903207,   -435124548,   -459083786,   -482766489,   -506158392,   -529245404,
+      -552013618,   -574449320,   -596538995,   -618269338,   -639627258,   -660599890,
+      -681174602,   -701339000,   -721080937,   -740388522,   -759250125,   -777654384,
+      -795590213,   -813046808,   -830013654,   -846480531,   -862437520,   -877875009,
+      -892783698,   -907154608,   -920979082,   -934248793,   -946955747,   -959092290,
+      -970651112,   -981625251,   -992008094,  -1001793390,  -1010975242,  -1019548121,
+     -1027506862,  -1034846671,  -1041563127,  -1047652185,  -1053110176,  -1057933813,
+     -1062120190,  -1065666786,  -1068571464,  -1070832474,  -1072448455,  -1073418433,
+     -1073741824,  -1073418433,  -1072448455,  -1070832474,  -1068571464,  -1065666786,
+     -1062120190,  -1057933813,  -1053110176,  -1047652185,  -1041563127,  -1034846671,
+     -1027506862,  -1019548121,  -1010975242,  -1001793390,   -992008094,   -981625251,
+      -970651112,   -959092290,   -946955747,   -934248793,   -920979082,   -907154608,
+      -892783698,   -877875009,   -862437520,   -846480531,   -830013654,   -813046808,
+      -795590213,   -777654384,   -759250125,   -740388522,   -721080937,   -701339000,
+      -681174602,   -660599890,   -639627258,   -618269338,   -596538995,   -574449320,
+      -552013618,   -529245404,   -506158392,   -482766489,   -459083786,   -435124548,
+      -410903207,   -386434353,   -361732726,   -336813204,   -311690799,   -286380643,
+      -260897982,   -235258165,   -209476638,   -183568930,   -157550647,   -131437462,
+      -105245103,    -78989349,    -52686014,    -26350943,
+};
+
+/** round(pi * 2^29). With D = d * 2^8 (d in bam32 LSB), D * pi 2^29 / 2^32 = d * 2 pi / 2^32 rad in Q36. */
+#define PLLC_PI_Q29 INT32_C(1686629713)
+
+/**
+ * rshr64((int64)a * b, 32 + k) for 0 <= k <= 31, computed on the high word.
+ * Same value for every input (shift composition); written this way so that GCC
+ * emits one SMULL: through an int64 rshr64 followed by (int32_t), its range
+ * analysis drops the truncation and multiplies the result as int64 later.
+ * |a b| <= 2^62, so hi <= 2^30 and hi + 1 cannot overflow.
+ */
+static inline int32_t pllc_mulhi_rshr_(int32_t a, int32_t b, unsigned k)
+{
+    const int64_t p = (int64_t)a * b;
+    const int32_t hi = (int32_t)(p >> 32);
+    return k == 0u ? hi + (int32_t)((uint32_t)p >> 31) : (hi >> k) + ((hi >> (k - 1u)) & 1);
+}
+
+/**
+ * sin and cos of a bam32 angle, both Q30, in [-2^30, 2^30].
+ *
+ * Method: a = i 2^24 + d with i the NEAREST of the 256 table points and
+ * d in [-2^23, 2^23) (|d| <= pi/256 rad); s = sin, c = cos of the table point
+ * (cos read from the same table a quarter turn on); then second-order Taylor:
+ *   sin(a) ~ s + c d - s d^2/2,   cos(a) ~ c - s d - c d^2/2.
+ * d is converted to dr in Q36 rad (|dr| <= pi 2^28), dr^2/2 to Q41
+ * (<= pi^2 2^24); each product is int64 (< 2^60) and each term is rounded half
+ * up to Q30 separately. No step can overflow for any angle.
+ * Error vs float64, exhaustive over all 2^32 angles: max 331.95 LSB = 3.09e-7
+ * (documented bound 332 LSB), dominated by the truncated d^3/6 term; the output
+ * range [-2^30, 2^30] was also checked exhaustively. Cost on Cortex-M4 -O2:
+ * 25 instructions for one of them, 35 for both (pllc_sincos_q30); 3 or 5 SMULL,
+ * no division, no branch.
+ */
+static inline void pllc_sincos_q30(pllc_bam32_t a, pllc_q30_t *s_out, pllc_q30_t *c_out)
+{
+    const uint32_t u = a + UINT32_C(0x800000);                 /* wraps: rounds i to nearest */
+    const uint32_t i = u >> 24;                                /* 0..255 */
+    const int32_t dd = ((int32_t)(u & UINT32_C(0xFFFFFF)) - INT32_C(0x800000)) * 256; /* (a - i 2^24) 2^8 */
+    const int32_t s = pllc_sin_table_q30_[i];
+    const int32_t c = pllc_sin_table_q30_[(i + 64u) & 255u];
+    const int32_t dr = pllc_mulhi_rshr_(dd, PLLC_PI_Q29, 0);   /* offset [rad], Q36 */
+    const int32_t h = pllc_mulhi_rshr_(dr, dr, 0);             /* dr^2/2, Q41 */
+    *s_out = s + pllc_mulhi_rshr_(c, dr, 4) - pllc_mulhi_rshr_(s, h, 9);
+    *c_out = c - pllc_mulhi_rshr_(s, dr, 4) - pllc_mulhi_rshr_(c, h, 9);
+}
+
+/** sin of a bam32 angle, Q30; the same value as pllc_sincos_q30 gives. */
+static inline pllc_q30_t pllc_sin_q30(pllc_bam32_t a)
+{
+    pllc_q30_t s, c;
+    pllc_sincos_q30(a, &s, &c);
+    return s; /* the compiler drops the unused cosine */
+}
+
+/** cos of a bam32 angle, Q30; the same value as pllc_sincos_q30 gives. */
+static inline pllc_q30_t pllc_cos_q30(pllc_bam32_t a)
+{
+    pllc_q30_t s, c;
+    pllc_sincos_q30(a, &s, &c);
+    return c;
+}
+
+/* ------------------------------------------------------------------------- */
+/* Ratio and atan2                                                           */
+/* ------------------------------------------------------------------------- */
+
+/**
+ * n / d in Q31 for 0 <= n <= d, d > 0 (precondition, not checked), with no
+ * division wider than 32 bits (a 64-bit division is a library call on ARM).
+ *
+ * d is normalised to m in [2^31, 2^32) (CLZ); y0 = (2^32 - 1) / (m/2^16 + 1) is
+ * a Q16 reciprocal with relative error eps0 in [0, 1.5 2^-15] (one UDIV); one
+ * Newton step y1 = y0 (1 + eps0) gives Q31 with relative error <= eps0^2, all in
+ * uint32/uint64 ranges shown below; then n * y1 >> 32. Every step rounds down.
+ * Result: in [floor(n 2^31 / d) - 7, floor(n 2^31 / d)] (measured: -4..0), never
+ * above the exact value even for exact ratios (frac(1, 2) = 2^30 - 1), hence
+ * <= 2^31 - 1 (y1 < 2^63 / m strictly): a valid q31 in [0, 1).
+ * Cortex-M4 -O2: 20 instructions, one UDIV.
+ */
+static inline pllc_q31_t pllc_frac_q31(uint32_t n, uint32_t d)
+{
+    const unsigned sh = pllc_clz32(d);
+    const uint32_t m = d << sh;                                    /* [2^31, 2^32) */
+    const uint32_t y0 = UINT32_C(0xFFFFFFFF) / ((m >> 16) + 1u);   /* [65535, 131068] */
+    const uint32_t e = (uint32_t)(((UINT64_C(1) << 48) - (uint64_t)m * y0) >> 3); /* < 2^31 */
+    const uint32_t y1 = (y0 << 15) + (uint32_t)(((uint64_t)y0 * e) >> 30);        /* < 2^32 */
+    return (pllc_q31_t)(((uint64_t)(n << sh) * y1) >> 32);          /* n << sh <= m */
+}
+
+#define PLLC_ATAN_TABLE_BITS 8 /**< 256 segments of the ratio [0, 1]. */
+
+/** round(atan(k / 256) * 2^31 / pi), k = 0..256 (bam32, [0, 2^29]). Mirror: fixedpoint.ATAN_TABLE_BAM32. */
+static const uint32_t pllc_atan_table_bam32_[257] = {
+             0u,    2670163u,    5340245u,    8010164u,   10679838u,   13349187u,
+      16018129u,   18686582u,   21354465u,   24021698u,   26688200u,   29353889u,
+      32018685u,   34682507u,   37345276u,   40006910u,   42667331u,   45326458u,
+      47984212u,   50640513u,   53295284u,   55948444u,   58599915u,   61249621u,
+      63897482u,   66543421u,   69187361u,   71829226u,   74468939u,   77106424u,
+      79741605u,   82374407u,   85004756u,   87632577u,   90257796u,   92880340u,
+      95500135u,   98117110u,  100731191u,  103342309u,  105950391u,  108555367u,
+     111157167u,  113755721u,  116350962u,  118942819u,  121531227u,  124116117u,
+     126697423u,  129275078u,  131849018u,  134419178u,  136985493u,  139547900u,
+     142106335u,  144660738u,  147211045u,  149757197u,  152299132u,  154836791u,
+     157370116u,  159899047u,  162423527u,  164943499u,  167458907u,  169969696u,
+     172475810u,  174977196u,  177473799u,  179965568u,  182452450u,  184934394u,
+     187411349u,  189883266u,  192350096u,  194811789u,  197268300u,  199719579u,
+     202165583u,  204606264u,  207041579u,  209471483u,  211895933u,  214314887u,
+     216728303u,  219136141u,  221538359u,  223934919u,  226325781u,  228710908u,
+     231090262u,  233463808u,  235831508u,  238193329u,  240549235u,  242899194u,
+     245243172u,  247581137u,  249913059u,  252238905u,  254558647u,  256872255u,
+     259179700u,  261480955u,  263775993u,  266064788u,  268347313u,  270623543u,
+     272893455u,  275157025u,  277414230u,  279665048u,  281909457u,  284147437u,
+     286378966u,  288604026u,  290822599u,  293034664u,  295240206u,  297439207u,
+     299631651u,  301817523u,  303996806u,  306169488u,  308335554u,  310494991u,
+     312647786u,  314793928u,  316933406u,  319066208u,  321192324u,  323311746u,
+     325424463u,  327530468u,  329629752u,  331722309u,  333808132u,  335887214u,
+     337959550u,  340025134u,  342083962u,  344136031u,  346181336u,  348219874u,
+     350251643u,  352276640u,  354294865u,  356306316u,  358310992u,  360308894u,
+     362300021u,  364284375u,  366261957u,  368232767u,  370196809u,  372154086u,
+     374104599u,  376048352u,  377985350u,  379915596u,  381839095u,  383755852u,
+     385665872u,  387569162u,  389465727u,  391355574u,  393238710u,  395115141u,
+     396984877u,  398847924u,  400704291u,  402553986u,  404397019u,  406233399u,
+     408063135u,  409886237u,  411702716u,  413512582u,  415315845u,  417112518u,
+     418902610u,  420686135u,  422463104u,  424233528u,  425997422u,  427754796u,
+     429505665u,  431250041u,  432987938u,  434719370u,  436444350u,  438162893u,
+     439875013u,  441580724u,  443280042u,  444972981u,  446659557u,  448339785u,
+     450013680u,  451681259u,  453342536u,  454997530u,  456646255u,  458288728u,
+     459924966u,  461554985u,  463178803u,  464796437u,  466407904u,  468013221u,
+     469612406u,  471205476u,  472792449u,  474373344u,  475948178u,  477516969u,
+     479079736u,  480636498u,  482187271u,  483732076u,  485270931u,  486803855u,
+     488330866u,  489851983u,  491367227u,  492876615u,  494380167u,  495877903u,
+     497369841u,  498856002u,  500336404u,  501811068u,  503280012u,  504743258u,
+     506200824u,  507652730u,  509098996u,  510539643u,  511974689u,  513404156u,
+     514828063u,  516246430u,  517659277u,  519066625u,  520468494u,  521864904u,
+     523255875u,  524641427u,  526021581u,  527396357u,  528765775u,  530129856u,
+     531488619u,  532842087u,  534190278u,  535533213u,  536870912u,
+};
+
+/**
+ * Four-quadrant arctangent: the bam32 angle of the vector (x, y), atan2(y, x)
+ * mod 2 pi, in [0, 2^32). Any common scaling of x and y; any int32 values
+ * (|INT32_MIN| is formed in uint32, so no overflow); (0, 0) gives 0.
+ *
+ * Method: r = min(|x|,|y|) / max(|x|,|y|) in Q31 (pllc_frac_q31, one UDIV);
+ * atan(r) from the 257-entry table with linear interpolation (23-bit fraction,
+ * rounded half up) gives the first-octant angle in [0, 2^29]; then exact
+ * unsigned reflections: pi/2 - a if |y| > |x|, pi - a if x < 0, -a if y < 0.
+ * Error vs float64: bound 850 LSB = 1.24e-6 rad = 7.1e-5 deg (measured 848.0 on a
+ * dense sweep: the interpolation error h^2/8 max|atan''| = 1.24e-6 rad, plus
+ * < 2 LSB from rounding and the ratio). Cortex-M4 -O2: 82 instructions
+ * (static; about 55 on any one path), one UDIV, no library call.
+ */
+static inline pllc_bam32_t pllc_atan2_bam32(int32_t y, int32_t x)
+{
+    const uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;  /* |x| in [0, 2^31] */
+    const uint32_t ay = y < 0 ? 0u - (uint32_t)y : (uint32_t)y;
+    const int swap = ay > ax;                                      /* second octant */
+    const uint32_t m = swap ? ay : ax;
+    const uint32_t n = swap ? ax : ay;
+    if (m == 0u) {
+        return 0u;
+    }
+    const uint32_t r = (uint32_t)pllc_frac_q31(n, m);              /* [0, 2^31 - 1] */
+    const uint32_t i = r >> 23;                                    /* 0..255: i + 1 in range */
+    const uint32_t f = r & UINT32_C(0x7FFFFF);
+    const uint32_t t0 = pllc_atan_table_bam32_[i];
+    const uint32_t dt = pllc_atan_table_bam32_[i + 1u] - t0;       /* table increases */
+    uint32_t a = t0 + (uint32_t)(((uint64_t)dt * f + (UINT32_C(1) << 22)) >> 23);
+    if (swap) {
+        a = UINT32_C(0x40000000) - a;
+    }
+    if (x < 0) {
+        a = UINT32_C(0x80000000) - a;
+    }
+    if (y < 0) {
+        a = 0u - a;
+    }
+    return a;
+}
+
+/* ------------------------------------------------------------------------- */
+/* Integer square root                                                       */
+/* ------------------------------------------------------------------------- */
+
+/**
+ * Exact floor(sqrt(x)) of a uint64, result in [0, 2^32 - 1], no 64-bit division.
+ *
+ * xn = x << sh (sh even) in [2^62, 2^64); t = xn >> 32. A tangent-line seed
+ * (6 % error) and two integer Newton steps with 32-bit UDIV give s >= floor(sqrt t)
+ * (integer Newton never undershoots), one decrement makes it exact; one Newton
+ * step with a 32-bit UDIV on the remainder gives the low 16 bits to within one;
+ * the corrections make the root exact. Each while loop runs at most once, so the
+ * execution time is bounded: the first checked exhaustively over all top words t,
+ * the others by the error analysis in the comments and by the tests.
+ * Cortex-M4 -O2: 91 instructions static, 62 executed on average and 74 at most
+ * in the tests; 3 UDIV, no library call.
+ */
+static inline uint32_t pllc_isqrt64(uint64_t x)
+{
+    if (x == 0u) {
+        return 0u;
+    }
+    const unsigned sh = pllc_clz64(x) & ~1u;
+    const uint64_t xn = x << sh;                                   /* [2^62, 2^64) */
+    const uint32_t t = (uint32_t)(xn >> 32);                       /* [2^30, 2^32) */
+    uint32_t s = 23171u + (((t >> 16) * 46341u) >> 16);            /* [34756, 69511] */
+    s = (s + t / s) >> 1;                                          /* >= floor(sqrt t) */
+    s = (s + t / s) >> 1;                                          /* [32768, 65536] */
+    while ((uint64_t)s * s > t) {                                  /* s = 65536 is possible */
+        s--;
+    }
+    const uint64_t rem = xn - ((uint64_t)(s * s) << 32);           /* [0, (2s + 1) 2^32) */
+    const uint32_t q = (uint32_t)(rem >> 17) / s;                  /* <= 2^16 + 1 */
+    const uint64_t r0 = ((uint64_t)s << 16) + q;                   /* may reach 2^32 + 1 */
+    uint32_t r = r0 > UINT32_C(0xFFFFFFFF) ? UINT32_C(0xFFFFFFFF) : (uint32_t)r0; /* root < 2^32 */
+    while ((uint64_t)r * r > xn) {
+        r--;
+    }
+    while (xn - (uint64_t)r * r > 2u * (uint64_t)r) {              /* (r + 1)^2 <= xn */
+        r++;                                                       /* cannot wrap: r + 1 <= root */
+    }
+    return r >> (sh >> 1);                                         /* sh/2 <= 31 */
+}
+
+/**
+ * floor(sqrt(x^2 + y^2)) of two int32 (same scaling as x, y): the amplitude of a
+ * vector. Each square is <= 2^62 in int64; their sum (<= 2^63, which would overflow
+ * int64) is formed in uint64. Result <= 3037000499.
+ */
+static inline uint32_t pllc_hypot32(int32_t x, int32_t y)
+{
+    return pllc_isqrt64((uint64_t)((int64_t)x * x) + (uint64_t)((int64_t)y * y));
+}
+
+#endif /* PLLC_FIXED_H */

@@ -1,0 +1,147 @@
+/*
+ * control.c: the control interrupt and the break interrupt.
+ *
+ * ADC_IRQHandler runs once per PWM period when the triple injected sequence started by
+ * TIM1 TRGO has completed. It is a thin shell around the generated ctrl_step(): read the
+ * nine injected data registers, step, write CCR1..3 (active at the next update), gate the
+ * outputs with MOE, refresh the watchdog, and time itself with the DWT cycle counter.
+ *
+ * TIM1_BRK_TIM9_IRQHandler: BKIN (TLC372 overcurrent) has already cleared MOE in hardware,
+ * asynchronously. The handler only latches the event for the next ctrl_step input.
+ */
+#include "board_config.h"
+#include "firmware.h"
+#include "pllc_controller.h"
+#include "stm32f407_regs.h"
+
+#if BOARD_CONFIG_VERSION != 1
+#error "board_config.h was generated for another firmware version: regenerate it"
+#endif
+
+#ifndef CTRL_IN_BREAK
+#define CTRL_IN_BREAK (1u << 0)  /* contract of ctrl_input_t.flags */
+#endif
+#ifndef CTRL_IN_RESET
+#define CTRL_IN_RESET (1u << 1)
+#endif
+
+#define PRIO_BREAK   0x00u  /* highest: the break handler may preempt the control ISR */
+#define PRIO_CONTROL 0x10u
+
+/* Controller state and I/O in CCM RAM (data only, no DMA touches them). */
+#define CCM __attribute__((section(".ccmbss")))
+static ctrl_state_t ctrl_state CCM;
+static ctrl_input_t ctrl_in CCM;
+ctrl_output_t fw_ctrl_out CCM;  /* global: readable with a debugger */
+
+volatile fw_telemetry_t fw_telemetry;
+volatile uint32_t fw_reset_request;
+static volatile uint32_t break_latched;
+
+void control_init(void)
+{
+    ctrl_init(&ctrl_state);
+    NVIC_IPR(TIM1_BRK_TIM9_IRQn) = PRIO_BREAK;               /* break above control */
+    NVIC_IPR(ADC_IRQn) = PRIO_CONTROL;                       /* control ISR priority */
+    NVIC_ISER(TIM1_BRK_TIM9_IRQn / 32u) = 1u << (TIM1_BRK_TIM9_IRQn % 32u); /* enable break IRQ */
+    NVIC_ISER(ADC_IRQn / 32u) = 1u << (ADC_IRQn % 32u);      /* enable ADC IRQ */
+}
+
+/* After an operator reset: clear BIF and re-arm the break interrupt, unless BKIN is still
+ * active (BIF cannot be cleared then). Interrupts off so that a break arriving meanwhile
+ * cannot be lost between the test and the re-arm. */
+static void break_rearm(void)
+{
+    __asm__ volatile ("cpsid i" ::: "memory");
+    TIM_SR(TIM1_BASE) = ~TIM_SR_BIF;               /* rc_w0: clear BIF only */
+    if ((TIM_SR(TIM1_BASE) & TIM_SR_BIF) == 0u) {
+        break_latched = 0u;
+        TIM_DIER(TIM1_BASE) |= TIM_DIER_BIE;       /* break interrupt on again */
+    }
+    __asm__ volatile ("cpsie i" ::: "memory");
+}
+
+static uint32_t input_flags(void)
+{
+    uint32_t flags = 0u;
+    if (fw_reset_request != 0u) {
+        fw_reset_request = 0u;
+        flags |= CTRL_IN_RESET;
+        break_rearm();
+    }
+    if (break_latched != 0u || (TIM_SR(TIM1_BASE) & TIM_SR_BIF) != 0u) {
+        flags |= CTRL_IN_BREAK;
+    }
+    return flags;
+}
+
+static void read_inputs(ctrl_input_t *in)
+{
+    static const uint32_t adc[3] = {ADC1_BASE, ADC2_BASE, ADC3_BASE};  /* phases a, b, c */
+    for (uint32_t k = 0u; k < 3u; k++) {
+        in->i_abc[k] = (uint16_t)ADC_JDR(adc[k], ADC_RANK_I);
+        in->ig_abc[k] = (uint16_t)ADC_JDR(adc[k], ADC_RANK_IG);
+        in->v_abc[k] = (uint16_t)ADC_JDR(adc[k], ADC_RANK_V);
+    }
+    in->flags = input_flags();
+}
+
+static inline uint32_t ccr_clamp(uint32_t c)
+{
+    return c > PWM_ARR ? PWM_ARR : c;
+}
+
+static void write_outputs(const ctrl_output_t *out)
+{
+    TIM_CCR1(TIM1_BASE) = ccr_clamp(out->ccr[0]);  /* phase a, active at the next update */
+    TIM_CCR2(TIM1_BASE) = ccr_clamp(out->ccr[1]);  /* phase b */
+    TIM_CCR3(TIM1_BASE) = ccr_clamp(out->ccr[2]);  /* phase c */
+    /* A trip (fault word or a break) keeps the outputs off whatever enable says. Test and
+     * write with interrupts off: a short BKIN pulse arriving in between must not see its
+     * hardware MOE clear undone before the break handler has latched it. */
+    __asm__ volatile ("cpsid i" ::: "memory");
+    if (out->enable != 0u && out->fault == 0u && break_latched == 0u &&
+        (TIM_SR(TIM1_BASE) & TIM_SR_BIF) == 0u) {
+        TIM_BDTR(TIM1_BASE) |= TIM_BDTR_MOE;       /* outputs on (refused while BKIN is active) */
+    } else {
+        TIM_BDTR(TIM1_BASE) &= ~TIM_BDTR_MOE;      /* outputs to the idle level (OSSI = 1) */
+    }
+    __asm__ volatile ("cpsie i" ::: "memory");
+}
+
+void ADC_IRQHandler(void)
+{
+    const uint32_t t0 = DWT_CYCCNT;
+    if ((ADC_SR(ADC1_BASE) & ADC_SR_JEOC) == 0u) {
+        return;                                    /* only ADC1's JEOC is enabled */
+    }
+    ADC_SR(ADC1_BASE) = ~(ADC_SR_JEOC | ADC_SR_JSTRT);  /* rc_w0: clear JEOC and JSTRT */
+
+    read_inputs(&ctrl_in);
+    ctrl_step(&ctrl_state, &ctrl_in, &fw_ctrl_out);
+    write_outputs(&fw_ctrl_out);
+    IWDG_KR = IWDG_KR_KEY_RELOAD;                  /* refresh the watchdog */
+
+    if ((ADC_SR(ADC1_BASE) & ADC_SR_JEOC) != 0u) {
+        fw_telemetry.isr_overruns++;               /* the next sequence is already done */
+    }
+    const uint32_t dt = DWT_CYCCNT - t0;
+    fw_telemetry.isr_cycles = dt;
+    if (dt > fw_telemetry.isr_cycles_max) {
+        fw_telemetry.isr_cycles_max = dt;
+    }
+    fw_telemetry.isr_count++;
+}
+
+void TIM1_BRK_TIM9_IRQHandler(void)
+{
+    if ((TIM_SR(TIM1_BASE) & TIM_SR_BIF) == 0u) {
+        return;                                    /* TIM9 shares the vector; not used */
+    }
+    TIM_SR(TIM1_BASE) = ~TIM_SR_BIF;               /* rc_w0: clear BIF (stays set while BKIN is active) */
+    /* BKIN is level-sensitive: mask the interrupt until the operator reset, or it would
+     * fire continuously while the fault persists. */
+    TIM_DIER(TIM1_BASE) &= ~TIM_DIER_BIE;          /* break interrupt off */
+    break_latched = 1u;
+    fw_telemetry.break_count++;
+}

@@ -1,0 +1,70 @@
+/*
+ * gpio.c: hand the pins to their peripherals: the ADC inputs in analog mode, BKIN and the
+ * TIM1 outputs on AF1. gpio_pwm_setup() runs after tim1_setup(), so the outputs leave
+ * their reset (input) state already driven to the idle level.
+ */
+#include "board_config.h"
+#include "firmware.h"
+#include "stm32f407_regs.h"
+
+#define N_PORTS 5u  /* A..E on the LQFP100 */
+
+static const uint16_t pwm_mask[N_PORTS] = {
+    BOARD_GPIOA_PWM_MASK, BOARD_GPIOB_PWM_MASK, BOARD_GPIOC_PWM_MASK,
+    BOARD_GPIOD_PWM_MASK, BOARD_GPIOE_PWM_MASK,
+};
+static const uint16_t analog_mask[N_PORTS] = {
+    BOARD_GPIOA_ANALOG_MASK, BOARD_GPIOB_ANALOG_MASK, BOARD_GPIOC_ANALOG_MASK,
+    BOARD_GPIOD_ANALOG_MASK, BOARD_GPIOE_ANALOG_MASK,
+};
+
+/* reg with the 2-bit field of every pin in mask replaced by v (MODER, OSPEEDR and PUPDR
+ * share this layout) */
+static uint32_t set2(uint32_t reg, uint32_t mask, uint32_t v)
+{
+    for (uint32_t n = 0u; n < 16u; n++) {
+        if ((mask >> n) & 1u) {
+            reg = (reg & ~(0x3u << GPIO_MODER_MODER_SHIFT(n))) | (v << GPIO_MODER_MODER_SHIFT(n));
+        }
+    }
+    return reg;
+}
+
+static void gpio_alternate(uint32_t port, uint32_t mask, uint32_t pupd)
+{
+    uint32_t afrl = GPIO_AFRL(port), afrh = GPIO_AFRH(port);
+    for (uint32_t n = 0u; n < 16u; n++) {
+        if (((mask >> n) & 1u) && n < 8u) {
+            afrl = (afrl & ~(0xFu << GPIO_AFRL_AFRL_SHIFT(n))) | (GPIO_AF1 << GPIO_AFRL_AFRL_SHIFT(n));
+        } else if ((mask >> n) & 1u) {
+            afrh = (afrh & ~(0xFu << GPIO_AFRH_AFRH_SHIFT(n))) | (GPIO_AF1 << GPIO_AFRH_AFRH_SHIFT(n));
+        }
+    }
+    GPIO_AFRL(port) = afrl;                                       /* AF1 = TIM1 (pins 0..7) */
+    GPIO_AFRH(port) = afrh;                                       /* AF1 = TIM1 (pins 8..15) */
+    GPIO_OSPEEDR(port) = set2(GPIO_OSPEEDR(port), mask, GPIO_OSPEED_HIGH); /* sharp gate-driver edges */
+    GPIO_PUPDR(port) = set2(GPIO_PUPDR(port), mask, pupd);       /* pull as requested */
+    GPIO_MODER(port) = set2(GPIO_MODER(port), mask, GPIO_MODE_AF); /* last: pins switch to TIM1 */
+}
+
+void gpio_setup(void)
+{
+    RCC_AHB1ENR |= RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_GPIOCEN |
+                   RCC_AHB1ENR_GPIODEN | RCC_AHB1ENR_GPIOEEN;   /* clock ports A..E */
+    for (uint32_t p = 0u; p < N_PORTS; p++) {
+        const uint32_t port = GPIO_PORT_BASE(p);
+        GPIO_MODER(port) = set2(GPIO_MODER(port), analog_mask[p], GPIO_MODE_ANALOG); /* ADC inputs */
+    }
+    /* BKIN before TIM1 enables the break: its level must be valid by then. The TLC372
+     * output is open drain; the weak pull holds the inactive level when nothing pulls
+     * (the board's own pull-up is what makes the edge fast). */
+    gpio_alternate(GPIO_PORT_BASE(BOARD_BKIN_PORT), 1u << BOARD_BKIN_PIN,
+                   TIM1_BDTR_BKP ? GPIO_PUPD_DOWN : GPIO_PUPD_UP);
+}
+
+void gpio_pwm_setup(void)
+{
+    for (uint32_t p = 0u; p < N_PORTS; p++) {
+        gpio_alternate(GPIO_PORT_BASE(p), pwm_mask[p], GPIO_PUPD_NONE);  /* TIM1 CHx/CHxN */
+    }
+}

@@ -1,0 +1,749 @@
+"""STM32F407VG board constants derived from the configuration, and ``board_config.h``.
+
+Everything the hand-written firmware needs as a number comes from here: the
+clock tree, the TIM1 time base and dead time, the triple injected ADC layout,
+the pins and the watchdog. Each function checks its inputs and raises
+:class:`~pll_codegen.config.ConfigError` naming the configuration field, the
+value and the reason.
+
+Sampling and timing (DESIGN.md section 6). The injected conversions are
+triggered by TIM1 TRGO with ``TIM1_CR2.MMS = update``: with ``RCR = 1`` the
+centre-aligned counter produces one update per PWM period, at a turning point
+of the counter (at the overflow, because RCR is loaded before the counter
+starts; RM0090, repetition counter). The update is also the instant the
+preloaded CCR1..3 become active. So the conversions start exactly at the
+turning point, the ISR runs on their completion (JEOC of ADC1; the three ADCs
+convert simultaneously) and the compare values it writes take effect at the
+next update: one period of delay. T1_CC4 would do the same only with a fourth
+compare kept at the turning point, whose event in centre-aligned mode depends
+on CMS; TRGO needs no such bookkeeping.
+
+Rank order inside each ADC: 1 converter current, 2 grid current, 3 PCC
+voltage. The converter current is the regulated quantity and carries the
+switching ripple, whose period average is only found at the turning point: it
+is sampled first. The grid current (behind the LC filter) and the capacitor
+voltage are smooth and tolerate being sampled one and two conversions later.
+
+Examples
+--------
+>>> from pll_codegen.config import load_config
+>>> b = board_constants(load_config())
+>>> b.tim.arr, b.tim.psc, hex(b.dead.dtg)
+(2800, 0, '0xbe')
+>>> b.clock.pllm, b.clock.plln, b.clock.pllp, b.clock.pllq
+(4, 168, 2, 7)
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import jinja2
+
+from pll_codegen.config import Config, ConfigError, config_to_toml
+
+__all__ = [
+    "BOARD_CONFIG_VERSION",
+    "PwmTiming",
+    "DeadTime",
+    "ClockTree",
+    "Iwdg",
+    "AdcUnit",
+    "AdcLayout",
+    "PinMap",
+    "BoardConstants",
+    "tim1_timebase",
+    "dead_time",
+    "clock_tree",
+    "iwdg_config",
+    "adc_layout",
+    "tim1_pins",
+    "board_constants",
+    "render_board_config_h",
+]
+
+#: Checked by the firmware with ``#error``: bump when a macro changes meaning.
+BOARD_CONFIG_VERSION = 1
+
+TEMPLATE = "board_config.h.jinja"
+
+
+# --- TIM1 time base -----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PwmTiming:
+    """Centre-aligned TIM1 time base: ``f = f_tim / (2 (PSC+1) ARR)``.
+
+    Attributes
+    ----------
+    psc, arr, rcr : int
+        Register values (RCR = 1: one update per PWM period).
+    f_tim_hz, f_req_hz, f_hz : float
+        Timer clock, requested and achieved PWM frequency [Hz].
+    error_rel : float
+        ``f_hz / f_req_hz - 1`` [-].
+    """
+
+    psc: int
+    arr: int
+    rcr: int
+    f_tim_hz: float
+    f_req_hz: float
+    f_hz: float
+    error_rel: float
+
+    @property
+    def tick_ns(self) -> float:
+        """Counter tick [ns]."""
+        return 1e9 * (self.psc + 1) / self.f_tim_hz
+
+
+def tim1_timebase(f_pwm_hz: float, f_tim_hz: float, *, tol_rel: float = 1e-3,
+                  min_arr: int = 100) -> PwmTiming:
+    """PSC and ARR for a centre-aligned PWM frequency.
+
+    PSC is the smallest prescaler whose ARR fits 16 bits (PSC = 0 whenever it
+    can be), so the duty resolution is the finest possible.
+
+    Parameters
+    ----------
+    f_pwm_hz : float
+        Requested PWM (= control) frequency [Hz].
+    f_tim_hz : float
+        TIM1 kernel clock [Hz].
+    tol_rel : float, optional
+        Largest accepted relative frequency error [-] (default 0.1 %).
+    min_arr : int, optional
+        Smallest accepted ARR, i.e. duty resolution [counts].
+
+    Raises
+    ------
+    ConfigError
+        ``converter.f_pwm_hz`` when the error exceeds ``tol_rel`` or ARR is below
+        ``min_arr``; the message gives the nearest reachable frequencies.
+    """
+    psc = max(0, math.ceil(f_tim_hz / (2.0 * f_pwm_hz * 65535.0)) - 1)
+    div = 2.0 * (psc + 1)
+    arr = min(65535, max(1, round(f_tim_hz / (div * f_pwm_hz))))
+    f = f_tim_hz / (div * arr)
+    err = f / f_pwm_hz - 1.0
+
+    def near() -> str:
+        alts = [a for a in (arr - 1, arr, arr + 1) if 1 <= a <= 65535]
+        return ", ".join(f"ARR {a} -> {f_tim_hz / (div * a):.1f} Hz" for a in alts)
+
+    if arr < min_arr:
+        raise ConfigError("converter.f_pwm_hz", f_pwm_hz,
+                          f"ARR = {arr} at f_TIM = {f_tim_hz / 1e6:g} MHz is below the minimum "
+                          f"duty resolution of {min_arr} counts (highest allowed "
+                          f"{f_tim_hz / (2.0 * min_arr):.1f} Hz)")
+    if abs(err) > tol_rel:
+        raise ConfigError("converter.f_pwm_hz", f_pwm_hz,
+                          f"not reachable within {100 * tol_rel:g} % at f_TIM = "
+                          f"{f_tim_hz / 1e6:g} MHz, PSC = {psc} (nearest: {near()})")
+    return PwmTiming(psc=psc, arr=arr, rcr=1, f_tim_hz=f_tim_hz, f_req_hz=f_pwm_hz,
+                     f_hz=f, error_rel=err)
+
+
+# --- dead time ----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DeadTime:
+    """BDTR.DTG for a dead time.
+
+    Attributes
+    ----------
+    dtg : int
+        BDTR.DTG[7:0].
+    encoding : int
+        0: ``DTG[7]=0``, 1: ``DTG[7:6]=10``, 2: ``DTG[7:5]=110``, 3: ``DTG[7:5]=111``.
+    ns_req, ns : float
+        Requested and achieved dead time [ns].
+    t_dts_ns : float
+        Dead-time clock period (CKD = 00: one timer tick) [ns].
+    """
+
+    dtg: int
+    encoding: int
+    ns_req: float
+    ns: float
+    t_dts_ns: float
+
+
+def _dtg_ticks(dtg: int) -> tuple[int, int]:
+    """(dead time in t_DTS, encoding) of one DTG value (RM0090, TIMx_BDTR)."""
+    if dtg & 0x80 == 0:
+        return dtg & 0x7F, 0
+    if dtg & 0xC0 == 0x80:
+        return (64 + (dtg & 0x3F)) * 2, 1
+    if dtg & 0xE0 == 0xC0:
+        return (32 + (dtg & 0x1F)) * 8, 2
+    return (32 + (dtg & 0x1F)) * 16, 3
+
+
+def dead_time(dead_time_ns: float, f_tim_hz: float, *,
+              min_dead_time_ns: float = 500.0) -> DeadTime:
+    """The DTG value whose dead time is closest to ``dead_time_ns``.
+
+    Ties go to the longer dead time (the safe side).
+
+    Parameters
+    ----------
+    dead_time_ns : float
+        Requested dead time [ns].
+    f_tim_hz : float
+        TIM1 clock; with CKD = 00, ``t_DTS = 1 / f_tim_hz`` [Hz].
+    min_dead_time_ns : float, optional
+        Refuse anything shorter [ns]. 500 ns covers the HCPL-3120's
+        propagation-delay spread and pulse-width distortion; not a config field.
+
+    Raises
+    ------
+    ConfigError
+        ``board.dead_time_ns`` above the largest encodable value or below
+        ``min_dead_time_ns``.
+    """
+    t_ns = 1e9 / f_tim_hz
+    longest = _dtg_ticks(0xFF)[0] * t_ns
+    if dead_time_ns > longest * (1 + 1e-9):
+        raise ConfigError("board.dead_time_ns", dead_time_ns,
+                          f"above the largest encodable dead time {longest:.0f} ns "
+                          f"at t_DTS = {t_ns:.3f} ns")
+    if dead_time_ns < min_dead_time_ns:
+        raise ConfigError("board.dead_time_ns", dead_time_ns,
+                          f"below the minimum {min_dead_time_ns:g} ns for the HCPL-3120 gate "
+                          "drivers (propagation-delay spread and pulse-width distortion)")
+    best = min(range(256), key=lambda d: (abs(_dtg_ticks(d)[0] * t_ns - dead_time_ns),
+                                          -_dtg_ticks(d)[0]))
+    ticks, enc = _dtg_ticks(best)
+    return DeadTime(dtg=best, encoding=enc, ns_req=dead_time_ns, ns=ticks * t_ns, t_dts_ns=t_ns)
+
+
+# --- clock tree ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ClockTree:
+    """HSE -> PLL -> SYSCLK and the bus, flash and ADC settings (RM0090 section 6).
+
+    Attributes
+    ----------
+    hse_hz, vco_in_hz, vco_hz, sysclk_hz, usb_hz : float
+        [Hz]. ``usb_hz = vco / PLLQ``; USB needs 48 MHz exactly (``usb_ok``).
+    pllm, plln, pllp, pllq : int
+        PLL dividers (PLLP as the divisor 2/4/6/8).
+    hpre, ppre1, ppre2 : int
+        AHB, APB1, APB2 divisors.
+    hclk_hz, pclk1_hz, pclk2_hz, tim1_hz : float
+        Bus and TIM1 clocks [Hz]. TIM1 on APB2 runs at 2 x PCLK2 when PPRE2 != 1.
+    flash_ws : int
+        FLASH_ACR.LATENCY at 2.7-3.6 V.
+    adcpre : int
+        ADC prescaler (2/4/6/8) from PCLK2; ``adc_hz`` <= 36 MHz.
+    """
+
+    hse_hz: float
+    pllm: int
+    plln: int
+    pllp: int
+    pllq: int
+    vco_in_hz: float
+    vco_hz: float
+    sysclk_hz: float
+    usb_hz: float
+    usb_ok: bool
+    hpre: int
+    ppre1: int
+    ppre2: int
+    hclk_hz: float
+    pclk1_hz: float
+    pclk2_hz: float
+    tim1_hz: float
+    flash_ws: int
+    adcpre: int
+    adc_hz: float
+
+    @property
+    def pllp_bits(self) -> int:
+        """RCC_PLLCFGR.PLLP field: 0..3 for /2, /4, /6, /8."""
+        return self.pllp // 2 - 1
+
+    @property
+    def hpre_bits(self) -> int:
+        """RCC_CFGR.HPRE field."""
+        return 0 if self.hpre == 1 else 0x8 + int(math.log2(self.hpre)) - 1
+
+    @property
+    def ppre1_bits(self) -> int:
+        """RCC_CFGR.PPRE1 field."""
+        return _ppre_bits(self.ppre1)
+
+    @property
+    def ppre2_bits(self) -> int:
+        """RCC_CFGR.PPRE2 field."""
+        return _ppre_bits(self.ppre2)
+
+    @property
+    def adcpre_bits(self) -> int:
+        """ADC_CCR.ADCPRE field."""
+        return self.adcpre // 2 - 1
+
+
+def _ppre_bits(div: int) -> int:
+    return 0 if div == 1 else 0x4 + int(math.log2(div)) - 1
+
+
+def _close(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+
+
+def clock_tree(hse_hz: float, sysclk_hz: float) -> ClockTree:
+    """PLL and bus settings for ``sysclk_hz`` from the crystal ``hse_hz``.
+
+    Constraints (RM0090 RCC_PLLCFGR, DS8626): 2 <= PLLM <= 63 with a VCO input
+    of 1-2 MHz (2 MHz preferred: less jitter), 50 <= PLLN <= 432 with a VCO of
+    100-432 MHz, PLLP in 2/4/6/8, 2 <= PLLQ <= 15 (48 MHz for USB preferred);
+    APB1 <= 42 MHz, APB2 <= 84 MHz, ADC clock <= 36 MHz. The APB2 prescaler is
+    1 or 2, so TIM1 always runs at SYSCLK.
+
+    Raises
+    ------
+    ConfigError
+        ``board.hse_hz`` if no PLL setting gives ``sysclk_hz`` exactly.
+    """
+    cands = []
+    for m in range(2, 64):
+        vin = hse_hz / m
+        if not 1e6 <= vin <= 2e6:
+            continue
+        for p in (2, 4, 6, 8):
+            n = round(sysclk_hz * p / vin)
+            vco = vin * n
+            if not (50 <= n <= 432 and 100e6 <= vco <= 432e6 and _close(vco / p, sysclk_hz)):
+                continue
+            q = min(range(2, 16), key=lambda q: (vco / q > 48e6, abs(vco / q - 48e6)))
+            cands.append((not _close(vco / q, 48e6), -vin, p, m, n, q))
+    if not cands:
+        raise ConfigError("board.hse_hz", hse_hz,
+                          f"no PLLM/PLLN/PLLP gives board.sysclk_hz = {sysclk_hz / 1e6:g} MHz "
+                          "exactly with a VCO input of 1-2 MHz (e.g. 8, 12, 16 or 25 MHz do "
+                          "for 168 MHz)")
+    _, _, p, m, n, q = min(cands)
+    vin = hse_hz / m
+    vco = vin * n
+    sysclk = vco / p
+    ppre1 = next(d for d in (1, 2, 4, 8, 16) if sysclk / d <= 42e6)
+    ppre2 = 1 if sysclk <= 84e6 else 2
+    pclk2 = sysclk / ppre2
+    adcpre = next(d for d in (2, 4, 6, 8) if pclk2 / d <= 36e6)
+    return ClockTree(
+        hse_hz=hse_hz, pllm=m, plln=n, pllp=p, pllq=q, vco_in_hz=vin, vco_hz=vco,
+        sysclk_hz=sysclk, usb_hz=vco / q, usb_ok=_close(vco / q, 48e6),
+        hpre=1, ppre1=ppre1, ppre2=ppre2, hclk_hz=sysclk, pclk1_hz=sysclk / ppre1,
+        pclk2_hz=pclk2, tim1_hz=pclk2 if ppre2 == 1 else 2 * pclk2,
+        flash_ws=max(0, math.ceil(sysclk / 30e6) - 1), adcpre=adcpre, adc_hz=pclk2 / adcpre,
+    )
+
+
+# --- independent watchdog -----------------------------------------------------------
+
+@dataclass(frozen=True)
+class Iwdg:
+    """IWDG prescaler and reload: ``T = 4 * 2**PR * (RLR + 1) / f_LSI``.
+
+    Attributes
+    ----------
+    pr, rlr : int
+        IWDG_PR (0..6) and IWDG_RLR (0..4095).
+    timeout_ms, timeout_min_ms, timeout_max_ms : float
+        Timeout at the typical, fastest and slowest LSI [ms].
+    """
+
+    pr: int
+    rlr: int
+    timeout_ms: float
+    timeout_min_ms: float
+    timeout_max_ms: float
+
+
+def iwdg_config(timeout_ms: float, *, period_s: float | None = None, f_lsi_hz: float = 32e3,
+                f_lsi_min_hz: float = 17e3, f_lsi_max_hz: float = 47e3) -> Iwdg:
+    """PR and RLR for ``timeout_ms`` at the typical LSI (finest prescaler).
+
+    Parameters
+    ----------
+    timeout_ms : float
+        Wanted timeout at ``f_lsi_hz`` [ms].
+    period_s : float, optional
+        Refresh period (the control ISR); the shortest timeout (fastest LSI)
+        must exceed two of them [s].
+    f_lsi_hz, f_lsi_min_hz, f_lsi_max_hz : float, optional
+        LSI typical / min / max (DS8626: 32 / 17 / 47 kHz, to verify) [Hz].
+
+    Raises
+    ------
+    ConfigError
+        ``board.iwdg_timeout_ms`` out of the 12-bit reload range or too short.
+    """
+    ticks = timeout_ms * 1e-3 * f_lsi_hz / 4.0
+    pr = next((p for p in range(7) if round(ticks / 2 ** p) <= 4096), None)
+    if pr is None:
+        raise ConfigError("board.iwdg_timeout_ms", timeout_ms,
+                          f"above the longest IWDG timeout {4 * 256 * 4096 / f_lsi_hz * 1e3:.0f} ms")
+    rlr = round(ticks / 2 ** pr) - 1
+    if rlr < 0:
+        raise ConfigError("board.iwdg_timeout_ms", timeout_ms,
+                          f"below the shortest IWDG timeout {4e3 / f_lsi_hz:.3f} ms")
+    t = 4 * 2 ** pr * (rlr + 1) * 1e3
+    out = Iwdg(pr=pr, rlr=rlr, timeout_ms=t / f_lsi_hz, timeout_min_ms=t / f_lsi_max_hz,
+               timeout_max_ms=t / f_lsi_min_hz)
+    if period_s is not None and out.timeout_min_ms * 1e-3 < 2 * period_s:
+        raise ConfigError("board.iwdg_timeout_ms", timeout_ms,
+                          f"shortest timeout {out.timeout_min_ms:.3f} ms (LSI {f_lsi_max_hz / 1e3:g} kHz) "
+                          f"is under two control periods ({2e3 * period_s:.3f} ms)")
+    return out
+
+
+# --- pins ---------------------------------------------------------------------------
+
+#: ADC channel -> pin on the STM32F407VG (LQFP100), from ST's pin data.
+ADC_PINS = {0: "PA0", 1: "PA1", 2: "PA2", 3: "PA3", 4: "PA4", 5: "PA5", 6: "PA6", 7: "PA7",
+            8: "PB0", 9: "PB1", 10: "PC0", 11: "PC1", 12: "PC2", 13: "PC3", 14: "PC4", 15: "PC5"}
+#: ADC3's IN4-IN9 and IN14-15 are on port F, which the LQFP100 does not have.
+ADC3_CHANNELS = (0, 1, 2, 3, 10, 11, 12, 13)
+#: TIM1 signals on AF1 and the pins that carry them on the STM32F407VG (LQFP100).
+TIM1_AF1 = {"CH1": ("PA8", "PE9"), "CH2": ("PA9", "PE11"), "CH3": ("PA10", "PE13"),
+            "CH1N": ("PA7", "PB13", "PE8"), "CH2N": ("PB0", "PB14", "PE10"),
+            "CH3N": ("PB1", "PB15", "PE12"), "BKIN": ("PA6", "PB12", "PE15")}
+PWM_SIGNALS = ("CH1", "CH2", "CH3", "CH1N", "CH2N", "CH3N")
+PORTS = "ABCDE"
+
+
+def _pin(name: str) -> tuple[int, int]:
+    """'PE9' -> (port index 4, pin 9)."""
+    m = re.fullmatch(r"P([A-E])(\d{1,2})", name)
+    if not m or int(m.group(2)) > 15:
+        raise ValueError(name)
+    return PORTS.index(m.group(1)), int(m.group(2))
+
+
+@dataclass(frozen=True)
+class PinMap:
+    """The TIM1 pins in CH1, CH2, CH3, CH1N, CH2N, CH3N order, and BKIN."""
+
+    pwm: tuple[str, ...]
+    bkin: str
+
+
+def _check_pin(field: str, value: str, pin: str, signal: str) -> None:
+    if pin not in TIM1_AF1[signal]:
+        raise ConfigError(field, value, f"{pin} cannot carry TIM1_{signal} (AF1); on the "
+                          f"STM32F407VG it is on {' or '.join(TIM1_AF1[signal])}")
+
+
+def tim1_pins(pwm_pins: str, bkin_pin: str) -> PinMap:
+    """Parse and check ``board.pwm_pins`` and ``board.bkin_pin`` (AF1 pins).
+
+    The pin sets of the TIM1 signals are disjoint, so a valid list cannot use a
+    pin twice.
+
+    Raises
+    ------
+    ConfigError
+        A list that is not six pins, or a pin that cannot carry its TIM1 signal.
+    """
+    pins = tuple(p.strip().upper() for p in pwm_pins.split(","))
+    if len(pins) != len(PWM_SIGNALS):
+        raise ConfigError("board.pwm_pins", pwm_pins,
+                          "needs six pins: " + ", ".join(PWM_SIGNALS))
+    for pin, signal in zip(pins, PWM_SIGNALS):
+        _check_pin("board.pwm_pins", pwm_pins, pin, signal)
+    bkin = bkin_pin.strip().upper()
+    _check_pin("board.bkin_pin", bkin_pin, bkin, "BKIN")
+    return PinMap(pwm=pins, bkin=bkin)
+
+
+# --- ADC ----------------------------------------------------------------------------
+
+#: Sample time (cycles) -> SMPx code (RM0090 ADC_SMPR1/2).
+SMP_CODES = {3: 0, 15: 1, 28: 2, 56: 3, 84: 4, 112: 5, 144: 6, 480: 7}
+#: Rank order of the injected sequence: (signal, config fields for ADC1..3).
+RANKS = (("i", ("ch_ia", "ch_ib", "ch_ic")),
+         ("ig", ("ch_iga", "ch_igb", "ch_igc")),
+         ("v", ("ch_va", "ch_vb", "ch_vc")))
+JEXTSEL_T1_TRGO = 1
+TIM_MMS_UPDATE = 2
+
+
+@dataclass(frozen=True)
+class AdcUnit:
+    """One ADC's injected sequence (phase a on ADC1, b on ADC2, c on ADC3)."""
+
+    index: int
+    channels: tuple[int, ...]
+    pins: tuple[str, ...]
+    jsqr: int
+    smpr1: int
+    smpr2: int
+
+
+@dataclass(frozen=True)
+class AdcLayout:
+    """Triple injected simultaneous layout.
+
+    Attributes
+    ----------
+    units : tuple of AdcUnit
+        ADC1, ADC2, ADC3.
+    ranks : tuple of str
+        Signal of rank 1, 2, 3 (= JDR1, JDR2, JDR3).
+    sample_cycles : int
+        Sample time [ADC cycles].
+    seq_ns : float
+        Duration of one injected sequence [ns].
+    """
+
+    units: tuple[AdcUnit, ...]
+    ranks: tuple[str, ...]
+    sample_cycles: int
+    seq_ns: float
+
+
+def _jsqr(channels: tuple[int, ...]) -> int:
+    """JSQR for a sequence: with N conversions the hardware uses JSQ(5-N)..JSQ4."""
+    n = len(channels)
+    val = (n - 1) << 20                      # JL = N - 1
+    for k, ch in enumerate(channels):        # rank k+1 -> JSQ(5-N+k), at bit 5*(4-N+k)
+        val |= ch << (5 * (4 - n + k))
+    return val
+
+
+def _smpr(channels: tuple[int, ...], code: int) -> tuple[int, int]:
+    """SMPR1 (SMP10..18 at 3*(ch-10)), SMPR2 (SMP0..9 at 3*ch)."""
+    s1 = s2 = 0
+    for ch in channels:
+        if ch >= 10:
+            s1 |= code << (3 * (ch - 10))
+        else:
+            s2 |= code << (3 * ch)
+    return s1, s2
+
+
+def adc_layout(cfg: Config, clock: ClockTree, *, taken: dict[str, str] | None = None) -> AdcLayout:
+    """Check the nine channels and build JSQR/SMPR for ADC1..3.
+
+    Parameters
+    ----------
+    cfg : Config
+    clock : ClockTree
+        For the ADC clock (sequence duration).
+    taken : dict, optional
+        Pins already used (pin -> field), e.g. by TIM1.
+
+    Raises
+    ------
+    ConfigError
+        ``adc.ch_*``: a channel ADC3 cannot reach on the LQFP100, a pin used
+        twice, or a sequence longer than the PWM period.
+    """
+    a = cfg.adc
+    used = dict(taken or {})
+    units = []
+    for unit in range(3):
+        chans, pins = [], []
+        for _, fields in RANKS:
+            field = fields[unit]
+            ch = getattr(a, field)
+            if unit == 2 and ch not in ADC3_CHANNELS:
+                raise ConfigError(f"adc.{field}", ch,
+                                  f"ADC3 has no pin for IN{ch} on the STM32F407VG (LQFP100): it "
+                                  "reaches IN0-3 (PA0-3) and IN10-13 (PC0-3) only")
+            pin = ADC_PINS[ch]
+            if pin in used:
+                raise ConfigError(f"adc.{field}", ch, f"IN{ch} is {pin}, already used by {used[pin]}")
+            used[pin] = f"adc.{field}"
+            chans.append(ch)
+            pins.append(pin)
+        chans_t = tuple(chans)
+        s1, s2 = _smpr(chans_t, SMP_CODES[a.sample_cycles])
+        units.append(AdcUnit(index=unit + 1, channels=chans_t, pins=tuple(pins),
+                             jsqr=_jsqr(chans_t), smpr1=s1, smpr2=s2))
+    # 12-bit conversion = sample time + 12 ADC cycles (RM0090).
+    seq_ns = len(RANKS) * (a.sample_cycles + 12) / clock.adc_hz * 1e9
+    if seq_ns * 1e-9 >= 0.5 / cfg.converter.f_pwm_hz:
+        raise ConfigError("adc.sample_cycles", a.sample_cycles,
+                          f"the injected sequence takes {seq_ns / 1e3:.2f} us, more than half "
+                          f"the PWM period {0.5e6 / cfg.converter.f_pwm_hz:.2f} us: no time left "
+                          "for the control step")
+    return AdcLayout(units=tuple(units), ranks=tuple(r for r, _ in RANKS),
+                     sample_cycles=a.sample_cycles, seq_ns=seq_ns)
+
+
+# --- everything together ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BoardConstants:
+    """All board constants of one configuration (what ``board_config.h`` holds)."""
+
+    source: str
+    config_sha256: str
+    clock: ClockTree
+    tim: PwmTiming
+    dead: DeadTime
+    bkp: int
+    pins: PinMap
+    adc: AdcLayout
+    iwdg: Iwdg
+
+    @property
+    def isr_cycle_budget(self) -> int:
+        """CPU cycles per control period."""
+        return int(self.clock.hclk_hz / self.tim.f_hz)
+
+    def port_masks(self) -> dict[str, tuple[int, int]]:
+        """Per port A..E: (TIM1 PWM output mask, analog input mask)."""
+        masks = {p: [0, 0] for p in PORTS}
+        for pin in self.pins.pwm:
+            port, n = _pin(pin)
+            masks[PORTS[port]][0] |= 1 << n
+        for u in self.adc.units:
+            for pin in u.pins:
+                port, n = _pin(pin)
+                masks[PORTS[port]][1] |= 1 << n
+        return {p: (m[0], m[1]) for p, m in masks.items()}
+
+
+def board_constants(cfg: Config, *, f_tol_rel: float = 1e-3, min_arr: int = 100,
+                    min_dead_time_ns: float = 500.0) -> BoardConstants:
+    """Derive and check every board constant of ``cfg``.
+
+    Keyword arguments are forwarded to :func:`tim1_timebase` and :func:`dead_time`.
+    """
+    b = cfg.board
+    clock = clock_tree(b.hse_hz, b.sysclk_hz)
+    tim = tim1_timebase(cfg.converter.f_pwm_hz, clock.tim1_hz, tol_rel=f_tol_rel, min_arr=min_arr)
+    dead = dead_time(b.dead_time_ns, clock.tim1_hz, min_dead_time_ns=min_dead_time_ns)
+    pins = tim1_pins(b.pwm_pins, b.bkin_pin)
+    # The TIM1 signals' pin sets are disjoint, so TIM1 pins cannot collide among
+    # themselves; the ADC inputs can collide with them (PA6, PA7, PB0, PB1).
+    taken = {pin: "board.pwm_pins" for pin in pins.pwm}
+    taken[pins.bkin] = "board.bkin_pin"
+    adc = adc_layout(cfg, clock, taken=taken)
+    iwdg = iwdg_config(b.iwdg_timeout_ms, period_s=1.0 / tim.f_hz)
+    digest = hashlib.sha256(config_to_toml(cfg).encode()).hexdigest()[:16]
+    return BoardConstants(source=cfg.source, config_sha256=digest, clock=clock, tim=tim,
+                          dead=dead, bkp=int(b.bkin_active_high), pins=pins, adc=adc, iwdg=iwdg)
+
+
+# --- board_config.h -----------------------------------------------------------------
+
+def _smp_comment(channels: tuple[int, ...], high: bool, cycles: int) -> str:
+    used = [ch for ch in channels if (ch >= 10) == high]
+    return (", ".join(f"SMP{ch}" for ch in used) + f" = {cycles} cycles") if used else "no channel"
+
+
+def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]]:
+    """(title, [(macro, C value, comment)]) in header order."""
+    c, t, d, a, w = bc.clock, bc.tim, bc.dead, bc.adc, bc.iwdg
+    mhz = lambda f: f"{f / 1e6:g} MHz"  # noqa: E731
+    clock = [
+        ("BOARD_HSE_HZ", f"{int(c.hse_hz)}u", f"crystal {mhz(c.hse_hz)}"),
+        ("RCC_PLL_M", f"{c.pllm}u", f"PLLM: VCO input {mhz(c.vco_in_hz)}"),
+        ("RCC_PLL_N", f"{c.plln}u", f"PLLN: VCO output {mhz(c.vco_hz)}"),
+        ("RCC_PLL_P", f"{c.pllp}u", f"PLLP divisor: SYSCLK {mhz(c.sysclk_hz)}"),
+        ("RCC_PLL_P_BITS", f"{c.pllp_bits}u", f"RCC_PLLCFGR.PLLP field for /{c.pllp}"),
+        ("RCC_PLL_Q", f"{c.pllq}u", f"PLLQ: USB/SDIO clock {mhz(c.usb_hz)}"
+                                    + ("" if c.usb_ok else " (not 48 MHz: no USB)")),
+        ("RCC_HPRE_BITS", f"0x{c.hpre_bits:X}u", f"AHB /{c.hpre}: HCLK {mhz(c.hclk_hz)}"),
+        ("RCC_PPRE1_BITS", f"0x{c.ppre1_bits:X}u", f"APB1 /{c.ppre1}: PCLK1 {mhz(c.pclk1_hz)} (<= 42 MHz)"),
+        ("RCC_PPRE2_BITS", f"0x{c.ppre2_bits:X}u", f"APB2 /{c.ppre2}: PCLK2 {mhz(c.pclk2_hz)} (<= 84 MHz)"),
+        ("FLASH_LATENCY_WS", f"{c.flash_ws}u", f"flash wait states at {mhz(c.hclk_hz)}, 2.7-3.6 V"),
+        ("BOARD_SYSCLK_HZ", f"{int(c.sysclk_hz)}u", f"SYSCLK = HCLK {mhz(c.sysclk_hz)}"),
+        ("BOARD_PCLK1_HZ", f"{int(c.pclk1_hz)}u", f"APB1 clock {mhz(c.pclk1_hz)}"),
+        ("BOARD_PCLK2_HZ", f"{int(c.pclk2_hz)}u", f"APB2 clock {mhz(c.pclk2_hz)}"),
+        ("BOARD_TIM1_CLK_HZ", f"{int(c.tim1_hz)}u",
+         f"TIM1 clock {mhz(c.tim1_hz)}" + (" (APB2 prescaler != 1: 2 x PCLK2)" if c.ppre2 != 1 else "")),
+    ]
+    tim = [
+        ("TIM1_PSC", f"{t.psc}u", f"prescaler: tick {t.tick_ns:.3f} ns"),
+        ("PWM_ARR", f"{t.arr}u", f"centre-aligned period 2 x ARR ticks: {t.f_hz:.3f} Hz "
+                                 f"(requested {t.f_req_hz:g} Hz, error {t.error_rel * 1e6:.0f} ppm)"),
+        ("TIM1_RCR", f"{t.rcr}u", "repetition: one update (and TRGO) per PWM period"),
+        ("PWM_FREQ_HZ", repr(float(t.f_hz)), "achieved PWM = control frequency [Hz]"),
+        ("ISR_CYCLE_BUDGET", f"{bc.isr_cycle_budget}u", "CPU cycles per control period"),
+        ("TIM1_BDTR_DTG", f"0x{d.dtg:02X}u", f"dead time {d.ns:.1f} ns (requested {d.ns_req:g} ns, "
+                                             f"encoding {d.encoding}, t_DTS {d.t_dts_ns:.3f} ns)"),
+        ("TIM1_BDTR_BKP", f"{bc.bkp}u", "BKIN active " + ("high" if bc.bkp else "low")),
+        ("TIM1_MMS_BITS", f"{TIM_MMS_UPDATE}u", "TRGO = update event (the ADC trigger)"),
+    ]
+    rank_names = {"i": "converter current", "ig": "grid current", "v": "PCC voltage"}
+    adc = [
+        ("ADC_ADCPRE_BITS", f"{c.adcpre_bits}u", f"ADC clock PCLK2/{c.adcpre} = {mhz(c.adc_hz)}"),
+        ("ADC_JEXTSEL_BITS", f"{JEXTSEL_T1_TRGO}u", "injected trigger T1_TRGO (ADC1, rising edge)"),
+        ("ADC_SEQ_NS", f"{round(a.seq_ns)}u",
+         f"injected sequence: {len(a.ranks)} x ({a.sample_cycles} + 12) ADC cycles"),
+    ]
+    adc += [(f"ADC_RANK_{r.upper()}", f"{k + 1}u", f"{rank_names[r]}: rank {k + 1}, read from JDR{k + 1}")
+            for k, r in enumerate(a.ranks)]
+    for u in a.units:
+        what = ", ".join(f"IN{ch} {pin}" for ch, pin in zip(u.channels, u.pins))
+        phase = "abc"[u.index - 1]
+        adc += [
+            (f"ADC{u.index}_JSQR_VALUE", f"0x{u.jsqr:08X}u", f"phase {phase}, JL = 2, JSQ2..JSQ4 = {what}"),
+            (f"ADC{u.index}_SMPR1_VALUE", f"0x{u.smpr1:08X}u", _smp_comment(u.channels, True, a.sample_cycles)),
+            (f"ADC{u.index}_SMPR2_VALUE", f"0x{u.smpr2:08X}u", _smp_comment(u.channels, False, a.sample_cycles)),
+        ]
+    masks = bc.port_masks()
+    pins = [(f"BOARD_GPIO{p}_PWM_MASK", f"0x{m[0]:04X}u",
+             "TIM1 AF1 outputs: " + (" ".join(f"P{p}{n}" for n in range(16) if m[0] >> n & 1) or "none"))
+            for p, m in masks.items()]
+    pins += [(f"BOARD_GPIO{p}_ANALOG_MASK", f"0x{m[1]:04X}u",
+              "ADC inputs: " + (" ".join(f"P{p}{n}" for n in range(16) if m[1] >> n & 1) or "none"))
+             for p, m in masks.items()]
+    port, pin = _pin(bc.pins.bkin)
+    pins += [
+        ("BOARD_BKIN_PORT", f"{port}u", f"TIM1 BKIN on {bc.pins.bkin} (port index, A = 0)"),
+        ("BOARD_BKIN_PIN", f"{pin}u", f"TIM1 BKIN on {bc.pins.bkin}"),
+    ]
+    iwdg = [
+        ("IWDG_PR_VALUE", f"{w.pr}u", f"LSI / {4 * 2 ** w.pr}"),
+        ("IWDG_RLR_VALUE", f"{w.rlr}u", f"timeout {w.timeout_ms:.3f} ms at 32 kHz "
+                                        f"({w.timeout_min_ms:.3f}..{w.timeout_max_ms:.3f} ms for LSI 47..17 kHz)"),
+    ]
+    return [
+        ("version", [("BOARD_CONFIG_VERSION", f"{BOARD_CONFIG_VERSION}u",
+                      "checked by the firmware (#error on mismatch)")]),
+        ("clock tree", clock),
+        ("TIM1: centre-aligned PWM, dead time, break, ADC trigger", tim),
+        ("ADC1..3: triple injected simultaneous", adc),
+        ("pins (TIM1 " + ",".join(PWM_SIGNALS) + " = " + " ".join(bc.pins.pwm) + ")", pins),
+        ("independent watchdog", iwdg),
+    ]
+
+
+def _environment() -> jinja2.Environment:
+    try:
+        root = resources.files("pll_codegen.templates")
+    except ModuleNotFoundError:
+        # Running from a source tree that is not installed: pyproject.toml maps the
+        # package pll_codegen.templates to templates/.
+        root = Path(__file__).resolve().parent.parent / "templates"
+    loader = jinja2.FunctionLoader(lambda name: root.joinpath(name).read_text(encoding="utf-8"))
+    return jinja2.Environment(loader=loader, undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
+
+
+def render_board_config_h(cfg: Config, **kwargs) -> str:
+    """Render ``board_config.h`` for ``cfg`` (reproducible: no time stamps).
+
+    Keyword arguments go to :func:`board_constants`.
+    """
+    bc = board_constants(cfg, **kwargs)
+    sections = _sections(bc)
+    width = max(len(name) for _, defs in sections for name, _, _ in defs)
+    return _environment().get_template(TEMPLATE).render(
+        template=f"templates/{TEMPLATE}", source=bc.source, config_sha256=bc.config_sha256,
+        sections=sections, width=width, vwidth=max(len(v) for _, defs in sections for _, v, _ in defs))
