@@ -1,0 +1,640 @@
+"""Bit-exact Python mirror of the fixed-point runtime ``pllc_fixed.h``.
+
+Every function here computes, with plain Python ints, exactly what the C
+function of the same name (prefixed ``pllc_``) in
+``firmware_stm32f407/runtime/pllc_fixed.h`` computes, operation for
+operation. The integer model of the controller is written with these
+helpers, so that it agrees bit for bit with the host and ARM builds of the
+generated C. ``tests/test_fixed_runtime.py`` checks the agreement.
+
+Formats
+-------
+- ``qN`` : a signed int32 holding ``value * 2**N`` (CMSIS ``q31_t`` is Q31).
+- ``bam32`` : an unsigned 32-bit binary angle, ``2**32`` LSB = one turn
+  = 2 pi [rad]; it wraps modulo ``2**32`` like the C ``uint32_t``.
+- ``s32`` angle : the same angle as a signed int32, in ``[-pi, pi)``.
+
+Rounding is "round half up" (towards +inf) wherever a right shift drops
+bits; saturation clamps to the range of the result type. No function can
+overflow for any input of its declared C types; arguments outside those
+types (or outside a stated precondition) raise :class:`ValueError`, because
+the C function would then compute something else.
+
+Python's ``>>`` on a negative int is an arithmetic (flooring) shift, which
+is what the C header assumes of GCC (checked there at compile time).
+
+Examples
+--------
+>>> mul_q(1 << 30, 3 << 29, 30)        # 1.0 * 1.5 in Q30
+1610612736
+>>> sin_q30(1 << 30)                    # sin(pi/2) in Q30
+1073741824
+>>> atan2_bam32(1, 1) == 1 << 29        # 45 degrees
+True
+>>> isqrt64(2**64 - 1)
+4294967295
+"""
+from __future__ import annotations
+
+import math
+
+__all__ = [
+    "FIXED_VERSION",
+    "INT32_MIN",
+    "INT32_MAX",
+    "INT64_MIN",
+    "INT64_MAX",
+    "UINT32_MAX",
+    "UINT64_MAX",
+    "SIN_TABLE_BITS",
+    "SIN_TABLE_Q30",
+    "ATAN_TABLE_BITS",
+    "ATAN_TABLE_BAM32",
+    "PI_Q29",
+    "SIN_MAX_ERR_LSB",
+    "ATAN2_MAX_ERR_LSB",
+    "FRAC_Q31_MAX_ERR_LSB",
+    "sat32",
+    "sat_bits",
+    "add_sat32",
+    "sub_sat32",
+    "neg_sat32",
+    "add_sat64",
+    "shl_sat32",
+    "rshr64",
+    "rshr_sat32",
+    "mul_q",
+    "mac_sat64",
+    "clz32",
+    "clz64",
+    "bam_to_s32",
+    "bam_add",
+    "bam_diff",
+    "sin_q30",
+    "cos_q30",
+    "sincos_q30",
+    "frac_q31",
+    "atan2_bam32",
+    "isqrt64",
+    "hypot32",
+]
+
+#: Must equal ``PLLC_FIXED_VERSION`` in ``pllc_fixed.h``.
+FIXED_VERSION = 1
+
+INT32_MIN = -(1 << 31)
+INT32_MAX = (1 << 31) - 1
+INT64_MIN = -(1 << 63)
+INT64_MAX = (1 << 63) - 1
+UINT32_MAX = (1 << 32) - 1
+UINT64_MAX = (1 << 64) - 1
+
+#: log2 of the number of sine table entries per turn.
+SIN_TABLE_BITS = 8
+#: ``round(sin(2 pi k / 256) * 2**30)``, k = 0..255 (Q30, one full turn).
+SIN_TABLE_Q30 = tuple(round(math.sin(2.0 * math.pi * k / 256) * 2**30) for k in range(256))
+#: log2 of the number of arctangent table segments on the ratio [0, 1].
+ATAN_TABLE_BITS = 8
+#: ``round(atan(k / 256) * 2**31 / pi)``, k = 0..256 (bam32, first octant).
+ATAN_TABLE_BAM32 = tuple(round(math.atan(k / 256) * 2**31 / math.pi) for k in range(257))
+#: ``round(pi * 2**29)``: turns the table offset into radians (see :func:`sin_q30`).
+PI_Q29 = round(math.pi * 2**29)
+
+#: Bound on |sin_q30(a) - 2**30 sin(2 pi a / 2**32)| [Q30 LSB] (exhaustive max: 331.95), same for cos.
+SIN_MAX_ERR_LSB = 332
+#: Bound on |atan2_bam32 - exact| [bam32 LSB] (dense-sweep max: 848.0; 1 LSB = 1.46e-9 rad).
+ATAN2_MAX_ERR_LSB = 850
+#: ``frac_q31(n, d)`` lies in ``[floor(n * 2**31 / d) - 7, floor(n * 2**31 / d)]``.
+FRAC_Q31_MAX_ERR_LSB = 7
+
+
+# --- argument checks: the C types the mirror stands for ---------------------------
+
+def _i32(x: int, name: str) -> None:
+    if not INT32_MIN <= x <= INT32_MAX:
+        raise ValueError(f"{name} = {x!r}: not an int32")
+
+
+def _i64(x: int, name: str) -> None:
+    if not INT64_MIN <= x <= INT64_MAX:
+        raise ValueError(f"{name} = {x!r}: not an int64")
+
+
+def _u32(x: int, name: str) -> None:
+    if not 0 <= x <= UINT32_MAX:
+        raise ValueError(f"{name} = {x!r}: not a uint32")
+
+
+def _u64(x: int, name: str) -> None:
+    if not 0 <= x <= UINT64_MAX:
+        raise ValueError(f"{name} = {x!r}: not a uint64")
+
+
+def _shift(n: int, lo: int, hi: int) -> None:
+    if not lo <= n <= hi:
+        raise ValueError(f"n = {n!r}: shift must be in [{lo}, {hi}]")
+
+
+def _rshr(x: int, n: int) -> int:
+    # (x >> n) + bit n-1 of x: floor((x + 2**(n-1)) / 2**n) without the addition.
+    return x if n == 0 else (x >> n) + ((x >> (n - 1)) & 1)
+
+
+def _sat32(x: int) -> int:
+    return INT32_MAX if x > INT32_MAX else (INT32_MIN if x < INT32_MIN else x)
+
+
+# --- saturation ---------------------------------------------------------------------
+
+def sat32(x: int) -> int:
+    """Saturate an int64 to int32 (``pllc_sat32``).
+
+    Parameters
+    ----------
+    x : int
+        Any int64.
+
+    Returns
+    -------
+    int
+        ``x`` clamped to ``[INT32_MIN, INT32_MAX]``; the format is unchanged.
+
+    Examples
+    --------
+    >>> sat32(1 << 40), sat32(-(1 << 40)), sat32(-5)
+    (2147483647, -2147483648, -5)
+    """
+    _i64(x, "x")
+    return _sat32(x)
+
+
+def sat_bits(x: int, n: int) -> int:
+    """Saturate an int32 to the signed ``n``-bit range (``pllc_sat_bits``).
+
+    Parameters
+    ----------
+    x : int
+        Any int32.
+    n : int
+        Width in bits, ``1 <= n <= 32``.
+
+    Returns
+    -------
+    int
+        ``x`` clamped to ``[-2**(n-1), 2**(n-1) - 1]`` (``n = 32`` returns ``x``).
+
+    Examples
+    --------
+    >>> sat_bits(300, 8), sat_bits(-300, 8), sat_bits(5, 1)
+    (127, -128, 0)
+    """
+    _i32(x, "x")
+    _shift(n, 1, 32)
+    hi = (1 << (n - 1)) - 1
+    lo = -hi - 1
+    return hi if x > hi else (lo if x < lo else x)
+
+
+def add_sat32(a: int, b: int) -> int:
+    """Saturating int32 addition (``pllc_add_sat32``): ``sat32(a + b)``, exact sum in int64.
+
+    Examples
+    --------
+    >>> add_sat32(INT32_MAX, 1), add_sat32(INT32_MIN, -1)
+    (2147483647, -2147483648)
+    """
+    _i32(a, "a")
+    _i32(b, "b")
+    return _sat32(a + b)
+
+
+def sub_sat32(a: int, b: int) -> int:
+    """Saturating int32 subtraction (``pllc_sub_sat32``): ``sat32(a - b)``.
+
+    Examples
+    --------
+    >>> sub_sat32(0, INT32_MIN)
+    2147483647
+    """
+    _i32(a, "a")
+    _i32(b, "b")
+    return _sat32(a - b)
+
+
+def neg_sat32(a: int) -> int:
+    """Saturating negation (``pllc_neg_sat32``): ``-a``, with ``-INT32_MIN -> INT32_MAX``.
+
+    Examples
+    --------
+    >>> neg_sat32(INT32_MIN), neg_sat32(7)
+    (2147483647, -7)
+    """
+    _i32(a, "a")
+    return INT32_MAX if a == INT32_MIN else -a
+
+
+def add_sat64(a: int, b: int) -> int:
+    """Saturating int64 addition (``pllc_add_sat64``): ``a + b`` clamped to int64.
+
+    Examples
+    --------
+    >>> add_sat64(INT64_MAX, 1) == INT64_MAX
+    True
+    """
+    _i64(a, "a")
+    _i64(b, "b")
+    if b > 0 and a > INT64_MAX - b:
+        return INT64_MAX
+    if b < 0 and a < INT64_MIN - b:
+        return INT64_MIN
+    return a + b
+
+
+def shl_sat32(x: int, n: int) -> int:
+    """Saturating left shift (``pllc_shl_sat32``): ``sat32(x * 2**n)``, ``0 <= n <= 31``.
+
+    Converts Q(m) to Q(m + n); the product is formed in int64, which cannot
+    overflow (``|x| * 2**31 <= 2**62``).
+
+    Examples
+    --------
+    >>> shl_sat32(3, 4), shl_sat32(-1, 31), shl_sat32(1, 31)
+    (48, -2147483648, 2147483647)
+    """
+    _i32(x, "x")
+    _shift(n, 0, 31)
+    return _sat32(x * (1 << n))
+
+
+# --- rounding shifts and products ---------------------------------------------------
+
+def rshr64(x: int, n: int) -> int:
+    """Rounding arithmetic right shift of an int64 (``pllc_rshr64``).
+
+    Returns ``floor((x + 2**(n-1)) / 2**n)`` (round half up) for ``1 <= n <= 63``
+    and ``x`` for ``n = 0``. Computed as ``(x >> n) + ((x >> (n-1)) & 1)``, which
+    equals the rounded value for every int64 ``x`` and cannot overflow.
+
+    Parameters
+    ----------
+    x : int
+        Any int64.
+    n : int
+        Shift, ``0 <= n <= 63``.
+
+    Examples
+    --------
+    >>> rshr64(5, 1), rshr64(-5, 1), rshr64(-6, 2), rshr64(INT64_MAX, 63)
+    (3, -2, -1, 1)
+    """
+    _i64(x, "x")
+    _shift(n, 0, 63)
+    return _rshr(x, n)
+
+
+def rshr_sat32(x: int, n: int) -> int:
+    """``sat32(rshr64(x, n))`` (``pllc_rshr_sat32``): Q(m) int64 -> Q(m - n) int32.
+
+    Examples
+    --------
+    >>> rshr_sat32(1 << 40, 8), rshr_sat32(3, 1)
+    (2147483647, 2)
+    """
+    _i64(x, "x")
+    _shift(n, 0, 63)
+    return _sat32(_rshr(x, n))
+
+
+def mul_q(a: int, b: int, n: int) -> int:
+    """Rounded, saturated fixed-point product (``pllc_mul_q``).
+
+    ``sat32(rshr64(a * b, n))``: Q(p) times Q(q) gives Q(p + q - n). The int64
+    product is exact for all int32 inputs (``|a * b| <= 2**62``), so the result
+    is the correctly rounded (half up) and saturated value for every input.
+
+    Parameters
+    ----------
+    a, b : int
+        Any int32.
+    n : int
+        Right shift, ``0 <= n <= 63``.
+
+    Examples
+    --------
+    >>> mul_q(INT32_MIN, INT32_MIN, 31)       # (-1.0) * (-1.0) in Q31 saturates
+    2147483647
+    >>> mul_q(3, 1, 1), mul_q(-3, 1, 1)       # 1.5 -> 2, -1.5 -> -1 (half up)
+    (2, -1)
+    """
+    _i32(a, "a")
+    _i32(b, "b")
+    _shift(n, 0, 63)
+    return _sat32(_rshr(a * b, n))
+
+
+def mac_sat64(acc: int, a: int, b: int) -> int:
+    """Saturating multiply-accumulate (``pllc_mac_sat64``): ``add_sat64(acc, a * b)``.
+
+    The product keeps the full Q(p + q) scaling; round and narrow the final
+    sum with :func:`rshr_sat32`.
+
+    Examples
+    --------
+    >>> mac_sat64(INT64_MAX, INT32_MIN, INT32_MIN) == INT64_MAX
+    True
+    """
+    _i64(acc, "acc")
+    _i32(a, "a")
+    _i32(b, "b")
+    return add_sat64(acc, a * b)
+
+
+# --- bit helpers --------------------------------------------------------------------
+
+def clz32(x: int) -> int:
+    """Count leading zeros of a uint32 (``pllc_clz32``); ``clz32(0) = 32``.
+
+    Examples
+    --------
+    >>> clz32(1), clz32(0), clz32(UINT32_MAX)
+    (31, 32, 0)
+    """
+    _u32(x, "x")
+    return 32 - x.bit_length()
+
+
+def clz64(x: int) -> int:
+    """Count leading zeros of a uint64 (``pllc_clz64``); ``clz64(0) = 64``.
+
+    Examples
+    --------
+    >>> clz64(1)
+    63
+    """
+    _u64(x, "x")
+    return 64 - x.bit_length()
+
+
+# --- binary angles ------------------------------------------------------------------
+
+def bam_to_s32(a: int) -> int:
+    """A bam32 angle as a signed angle in ``[-pi, pi)`` (``pllc_bam_to_s32``).
+
+    Returns ``a`` if ``a < 2**31``, else ``a - 2**32`` (int32, same LSB).
+
+    Examples
+    --------
+    >>> bam_to_s32(0xFFFFFFFF), bam_to_s32(1 << 31)
+    (-1, -2147483648)
+    """
+    _u32(a, "a")
+    return a if a < 0x80000000 else a - (1 << 32)
+
+
+def bam_add(a: int, d: int) -> int:
+    """Angle plus a signed increment, wrapping modulo one turn (``pllc_bam_add``).
+
+    Parameters
+    ----------
+    a : int
+        bam32 angle.
+    d : int
+        int32 increment in bam32 LSB (e.g. ``omega * Ts * 2**32 / (2 pi)``).
+
+    Examples
+    --------
+    >>> bam_add(5, -10) == 2**32 - 5
+    True
+    """
+    _u32(a, "a")
+    _i32(d, "d")
+    return (a + d) & UINT32_MAX
+
+
+def bam_diff(a: int, b: int) -> int:
+    """Wrapped angle difference ``a - b`` as a signed angle in ``[-pi, pi)`` (``pllc_bam_diff``).
+
+    Examples
+    --------
+    >>> bam_diff(1, 0xFFFFFFFF)
+    2
+    """
+    _u32(a, "a")
+    _u32(b, "b")
+    return bam_to_s32((a - b) & UINT32_MAX)
+
+
+def _sincos(a: int) -> tuple[int, int]:
+    t = SIN_TABLE_Q30
+    u = (a + 0x800000) & UINT32_MAX       # nearest table point: round the index
+    i = u >> 24                           # 0..255
+    dd = ((u & 0xFFFFFF) - 0x800000) * 256  # (a - i * 2**24) * 2**8, int32
+    s = t[i]
+    c = t[(i + 64) & 255]
+    dr = _rshr(dd * PI_Q29, 32)           # offset [rad], Q36
+    h = _rshr(dr * dr, 32)                # dr**2 / 2, Q41
+    sin_ = s + _rshr(c * dr, 36) - _rshr(s * h, 41)
+    cos_ = c - _rshr(s * dr, 36) - _rshr(c * h, 41)
+    return sin_, cos_
+
+
+def sin_q30(a: int) -> int:
+    """Sine of a bam32 angle in Q30 (``pllc_sin_q30``).
+
+    Table of 256 entries per turn (``SIN_TABLE_Q30``), nearest entry, then the
+    second-order Taylor step ``sin(x + d) ~ s + c d - s d**2 / 2`` with ``c`` the
+    cosine read from the same table and ``|d| <= pi / 256``. Each term is rounded
+    (half up) to Q30 separately.
+
+    Parameters
+    ----------
+    a : int
+        bam32 angle (``2**32`` = 2 pi [rad]).
+
+    Returns
+    -------
+    int
+        ``sin(2 pi a / 2**32) * 2**30``, within ``[-2**30, 2**30]``; measured max
+        error ``SIN_MAX_ERR_LSB`` = 332 LSB (3.09e-7) against float64, checked
+        exhaustively over all 2**32 angles (as is the output range).
+
+    Examples
+    --------
+    >>> sin_q30(0), sin_q30(1 << 31), sin_q30(3 << 30)
+    (0, 0, -1073741824)
+    """
+    _u32(a, "a")
+    return _sincos(a)[0]
+
+
+def cos_q30(a: int) -> int:
+    """Cosine of a bam32 angle in Q30 (``pllc_cos_q30``); as :func:`sin_q30`.
+
+    Examples
+    --------
+    >>> cos_q30(0)
+    1073741824
+    """
+    _u32(a, "a")
+    return _sincos(a)[1]
+
+
+def sincos_q30(a: int) -> tuple[int, int]:
+    """``(sin_q30(a), cos_q30(a))`` computed together (``pllc_sincos_q30``).
+
+    Examples
+    --------
+    >>> sincos_q30(1 << 29) == (sin_q30(1 << 29), cos_q30(1 << 29))
+    True
+    """
+    _u32(a, "a")
+    return _sincos(a)
+
+
+# --- division-free ratio, atan2 -----------------------------------------------------
+
+def frac_q31(n: int, d: int) -> int:
+    """The ratio ``n / d`` in Q31, ``0 <= n <= d``, ``d > 0`` (``pllc_frac_q31``).
+
+    No division wider than 32 bits: ``d`` is normalised to ``[2**31, 2**32)``,
+    its reciprocal is seeded by one 32-bit division of a 16-bit divisor and
+    refined by one Newton step, and the product with ``n`` gives the ratio.
+
+    Returns
+    -------
+    int
+        In ``[floor(n * 2**31 / d) - 7, floor(n * 2**31 / d)]`` (measured: -4..0):
+        never above the exact value, even for exact ratios, hence at most
+        ``2**31 - 1`` (a valid Q31 in [0, 1)).
+
+    Examples
+    --------
+    >>> frac_q31(1, 2), frac_q31(5, 5), frac_q31(0, 7)     # 0.5 - 2**-31, 1 - 2**-30, 0
+    (1073741823, 2147483646, 0)
+    """
+    _u32(n, "n")
+    _u32(d, "d")
+    if d == 0 or n > d:
+        raise ValueError(f"frac_q31({n}, {d}): need 0 <= n <= d and d > 0")
+    return _frac_q31(n, d)
+
+
+def _frac_q31(n: int, m: int) -> int:
+    sh = 32 - m.bit_length()
+    m <<= sh                                      # [2**31, 2**32)
+    n <<= sh                                      # <= m
+    y0 = UINT32_MAX // ((m >> 16) + 1)            # Q16 reciprocal, underestimate
+    e = ((1 << 48) - m * y0) >> 3                 # (1 - M y0) in Q45, < 2**31
+    y1 = (y0 << 15) + ((y0 * e) >> 30)            # Q31 reciprocal after one Newton step
+    return (n * y1) >> 32
+
+
+def atan2_bam32(y: int, x: int) -> int:
+    """Four-quadrant arctangent as a bam32 angle (``pllc_atan2_bam32``).
+
+    ``|x|, |y|`` are taken in uint32 (so ``INT32_MIN`` is fine); the octant
+    ratio ``min / max`` comes from :func:`frac_q31`; ``atan`` of it from a
+    257-entry table on [0, 1] (``ATAN_TABLE_BAM32``) with linear interpolation;
+    the octant is then undone by exact unsigned reflections.
+
+    Parameters
+    ----------
+    y, x : int
+        int32, any common scaling.
+
+    Returns
+    -------
+    int
+        bam32 angle in ``[0, 2**32)``, ``atan2(y, x) mod 2 pi``;
+        ``atan2_bam32(0, 0) = 0``. Max error ``ATAN2_MAX_ERR_LSB`` = 850 LSB
+        = 1.24e-6 rad = 7.1e-5 deg (table interpolation error).
+
+    Examples
+    --------
+    >>> atan2_bam32(0, -1) == 1 << 31, atan2_bam32(-1, 0) == 3 << 30
+    (True, True)
+    """
+    _i32(y, "y")
+    _i32(x, "x")
+    ax = -x if x < 0 else x
+    ay = -y if y < 0 else y
+    swap = ay > ax
+    m, n = (ay, ax) if swap else (ax, ay)
+    if m == 0:
+        return 0
+    r = _frac_q31(n, m)                           # [0, 2**31 - 1]
+    i = r >> 23
+    f = r & 0x7FFFFF
+    t = ATAN_TABLE_BAM32
+    a = t[i] + (((t[i + 1] - t[i]) * f + (1 << 22)) >> 23)   # [0, 2**29]
+    if swap:
+        a = 0x40000000 - a
+    if x < 0:
+        a = 0x80000000 - a
+    if y < 0:
+        a = (-a) & UINT32_MAX
+    return a
+
+
+# --- square root --------------------------------------------------------------------
+
+def _isqrt64_steps(x: int) -> tuple[int, int, int, int]:
+    """isqrt64 with the number of correction steps taken (for the tests' WCET check)."""
+    if x == 0:
+        return 0, 0, 0, 0
+    sh = (64 - x.bit_length()) & ~1                # even: sqrt(x << sh) = sqrt(x) << sh/2
+    xn = x << sh                                   # [2**62, 2**64)
+    t = xn >> 32                                   # [2**30, 2**32)
+    s = 23171 + (((t >> 16) * 46341) >> 16)        # tangent of sqrt at 2**31: ~6 %
+    s = (s + t // s) >> 1                          # integer Newton: now >= floor(sqrt(t))
+    s = (s + t // s) >> 1
+    k1 = 0
+    while s * s > t:                               # at most once
+        s -= 1
+        k1 += 1
+    rem = xn - ((s * s) << 32)                     # [0, (2s + 1) 2**32)
+    q = (rem >> 17) // s                           # one Newton step on the low half
+    r = (s << 16) + q
+    if r > UINT32_MAX:
+        r = UINT32_MAX
+    k2 = 0
+    while r * r > xn:
+        r -= 1
+        k2 += 1
+    k3 = 0
+    while xn - r * r >= 2 * r + 1:
+        r += 1
+        k3 += 1
+    return r >> (sh >> 1), k1, k2, k3
+
+
+def isqrt64(x: int) -> int:
+    """Exact ``floor(sqrt(x))`` of a uint64 (``pllc_isqrt64``), no 64-bit division.
+
+    Normalise by an even shift, two integer Newton steps with 32-bit divisions
+    on the top word, one Newton step with a 32-bit division for the low half,
+    then exact corrections (each at most one step).
+
+    Examples
+    --------
+    >>> isqrt64(0), isqrt64(15), isqrt64(16), isqrt64(2**64 - 1)
+    (0, 3, 4, 4294967295)
+    """
+    _u64(x, "x")
+    return _isqrt64_steps(x)[0]
+
+
+def hypot32(x: int, y: int) -> int:
+    """``floor(sqrt(x**2 + y**2))`` of two int32 (``pllc_hypot32``), same scaling as x, y.
+
+    The sum of squares is at most ``2**63`` and is formed in uint64; the result is
+    at most 3037000499 (uint32).
+
+    Examples
+    --------
+    >>> hypot32(3, 4), hypot32(INT32_MIN, INT32_MIN)
+    (5, 3037000499)
+    """
+    _i32(x, "x")
+    _i32(y, "y")
+    return _isqrt64_steps(x * x + y * y)[0]
