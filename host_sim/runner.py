@@ -26,7 +26,7 @@ from .plant import Plant
 
 __all__ = ["RunResult", "CONTROLLERS", "make_controller", "run_scenario", "COLUMNS"]
 
-CONTROLLERS = ("float",)
+CONTROLLERS = ("float", "fixed")
 
 #: recorded signals: name -> unit
 COLUMNS = {
@@ -60,18 +60,29 @@ class RunResult:
 
 
 def make_controller(kind: str, cfg: Config, p_ref_w: float):
-    """The controller implementation named ``kind`` (``float``)."""
+    """The controller implementation named ``kind``: ``float`` (float64
+    reference), ``fixed`` (the Python integer model on ADC codes)."""
     if kind == "float":
         return FloatController(cfg, p_ref_w)
+    if kind == "fixed":
+        from .adapters import IntegerAdapter
+        return IntegerAdapter(cfg, p_ref_w)
     raise ConfigError("--controller", kind, "must be one of " + ", ".join(CONTROLLERS))
 
 
 def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
-                 progress: Callable[[float], None] | None = None) -> RunResult:
-    """Run ``scn`` in closed loop with the controller ``controller``."""
+                 progress: Callable[[float], None] | None = None,
+                 probe: Callable[[object], None] | None = None) -> RunResult:
+    """Run ``scn`` in closed loop with the controller ``controller``.
+
+    ``probe(ctrl)``, if given, is called after every step of a float controller
+    whose internal signals are then recorded in ``ctrl.sig`` (range analysis).
+    """
     ts = cfg.ts_s
     n = int(round(scn.duration / ts))
     ctrl = make_controller(controller, cfg, scn.p_ref)
+    if probe is not None:
+        ctrl.sig = {}
     plant = Plant(cfg.plant, ts, scn.grid_frequency, scn.grid_amplitude)
     ev_at: dict[int, list] = {}
     ev_samples = []
@@ -105,6 +116,8 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
                 plant.phase_jump(ev.value)
         i_abc, ig_abc, v_abc = plant.measure()
         out = ctrl.step(i_abc, ig_abc, v_abc, 0)
+        if probe is not None:
+            probe(ctrl)
         x = plant.x
         th = out.theta
         vgd, vgq = park(x[6], x[7], th)

@@ -24,7 +24,7 @@ The adaptive PLL (paper, Proposition 1), discretised at ``Ts``:
 * ``x_hat = [w | Phi] theta_hat``; ATAN detector ``e = wrap(phi_ref - atan2(x2, x1))``
   (the paper's typeset sign is positive feedback in this frame: DESIGN.md section 9);
   SRF detector ``(sin(phi_ref) x1 - cos(phi_ref) x2)/(Vg/Lg)`` (normalised so the
-  gains mean the same); ``u1 = w_ff + Kp e + Ki xc``, ``theta+ = theta + Ts u1``.
+  gains mean the same); ``u1 = w_ff + Kp e + Ki xc``, ``xc+ = xc + Ts e``, ``theta+ = theta + Ts u1``.
 
 The conventional PLLs use the measured PCC voltage ``v_dq`` instead of ``x_hat``
 with ``phi_ref = 0`` (PCC voltage on d).
@@ -161,6 +161,8 @@ class FloatController:
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
+        #: when a dict, every step stores its internal signals there (range analysis)
+        self.sig: dict | None = None
         self.reset()
 
     # -- references -------------------------------------------------------------------
@@ -179,7 +181,7 @@ class FloatController:
         self.count = 0              # samples spent in the current state (saturating)
         self.lock_count = 0
         self.theta = 0.0
-        self.xc = 0.0
+        self.xi_pll = 0.0          # PLL integrator Ki * integral(e) [rad/s]
         self.u1 = self.w0 if cfg.pll.feedforward else 0.0
         self.zs = [0.0, 0.0]
         self.f_prev = None
@@ -234,18 +236,28 @@ class FloatController:
 
         # --- PLL ---
         ff = self.w0 if cfg.pll.feedforward else 0.0
-        xc_new = self.xc + ts * e
-        u1 = ff + cfg.pll.kp * e + cfg.pll.ki * xc_new
+        # integrator state in [rad/s]; conditional integration keeps 0 <= u1 <= 2 w0
+        up = cfg.pll.kp * e
+        xi_new = self.xi_pll + cfg.pll.ki * ts * e
+        u1 = ff + up + xi_new
         u1_max = 2.0 * self.w0
         if 0.0 <= u1 <= u1_max:
-            self.xc = xc_new
+            self.xi_pll = xi_new
         else:
-            u1 = min(max(ff + cfg.pll.kp * e + cfg.pll.ki * self.xc, 0.0), u1_max)
+            u1 = min(max(ff + up + self.xi_pll, 0.0), u1_max)
         self.u1 = u1
         self.theta = (theta + ts * u1) % TWO_PI
 
         # --- state machine ---
         self._state_machine(fault, flags, e, f_hat, vg_hat, v_amp)
+
+        if self.sig is not None:
+            sg = self.sig
+            sg["i"] = (y5, y6, ia, ib) + tuple(i_abc)
+            sg["ig"] = (y1, y2, iga, igb) + tuple(ig_abc)
+            sg["v"] = (y3, y4, va, vb) + tuple(v_abc)
+            sg["e"] = (e,)
+            sg["u1"] = (u1, up, self.xi_pll)
 
         # --- current loop and modulation ---
         half = self.arr // 2
@@ -281,6 +293,7 @@ class FloatController:
             # -J [a, b] = [b, -a]
             self.zs[0] += ib_
             self.zs[1] -= ia_
+        fsum = (2.0 * fa, 2.0 * fb) if self.f_prev is None else (fa + self.f_prev[0], fb + self.f_prev[1])
         self.f_prev = (fa, fb)
         z1, z2 = park(self.zs[0], self.zs[1], theta)
         # w = -z + J y12,  J y12 = [-y2, y1]
@@ -324,6 +337,20 @@ class FloatController:
         x1 = w1 * th[0] + c * th[1] - s * th[2]
         x2 = w2 * th[0] + s * th[1] + c * th[2]
         self.x_hat = (x1, x2)
+        if self.sig is not None:
+            sg = self.sig
+            sg["fz"] = (fa, fb) + fsum
+            sg["z"] = (self.zs[0], self.zs[1], z1, z2)
+            sg["w"] = (w1, w2, fw1, fw2)
+            sg["g"] = (g1, g2, fg1, fg2)
+            sg["y"] = (Y[0], Y[1], y1 - fy1, y2 - fy2)
+            sg["om"] = O[0] + O[1]
+            sg["r"] = (R[0][0], R[0][1], R[0][2], R[1][1])
+            sg["err"] = (err0, err1)
+            sg["rhs"] = tuple(rhs)
+            sg["dth"] = tuple(dth)
+            sg["th"] = tuple(th)
+            sg["x"] = (x1, x2)
         if self.atan:
             e = wrap_pi(self.phi_ref - math.atan2(x2, x1))
         else:
@@ -382,6 +409,9 @@ class FloatController:
         ud = kp * e1 + xi1 + ff1
         uq = kp * e2 + xi2 + ff2
         mag = math.hypot(ud, uq)
+        if self.sig is not None:
+            self.sig["u"] = (ud, uq, xi1, xi2, ff1, ff2, kp * e1, kp * e2)
+            self.sig["ierr"] = (e1, e2)
         if mag > self.reach:
             k = self.reach / mag
             ud *= k

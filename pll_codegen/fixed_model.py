@@ -1,0 +1,628 @@
+"""The integer controller: the bit-exact golden model of the generated C.
+
+:class:`FixedParams` quantises every constant of the controller for the Q
+formats of :mod:`pll_codegen.ranges`; :class:`FixedController` is the step,
+operation for operation what ``templates/pllc_controller.c.jinja`` does: int32
+storage, int64 products, rounding (half up) right shifts, saturation wherever
+the range analysis proves nothing. It takes raw ADC codes and returns TIM1
+compare values.
+
+Conventions: ``F_X`` is the number of fraction bits of signal group ``X``;
+``mulc(x, K)`` multiplies by a quantised constant ``K = (k, n)`` as
+``sat32(rshr64(x * k, n))``. The fast local helpers below are the same
+functions as in :mod:`pll_codegen.fixedpoint` without its argument checks
+(tested equal in ``tests/test_fixed_model.py``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from . import fixedpoint as fxp
+from .config import Config
+from .model import (FAULT_BREAK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE, FAULT_UNDERVOLTAGE, FLAG_BREAK,
+                    FLAG_RESET, State, modulator_reach)
+from .powerflow import operating_point
+from .ranges import SignalRange
+
+__all__ = ["Const", "FixedParams", "FixedOutput", "FixedController", "TELEMETRY"]
+
+I32_MAX = (1 << 31) - 1
+I32_MIN = -(1 << 31)
+I64_MAX = (1 << 63) - 1
+I64_MIN = -(1 << 63)
+U32 = (1 << 32) - 1
+
+#: telemetry words of the output (index, name, format)
+TELEMETRY = (
+    (0, "f_hat", "Hz, Q16"),
+    (1, "vg_hat", "V, Q16"),
+    (2, "e_phi", "rad, signed binary angle (2^32 = 2 pi)"),
+    (3, "theta", "rad, binary angle of this sample's frame"),
+    (4, "id_ref", "A, Q16"),
+    (5, "iq_ref", "A, Q16"),
+    (6, "saturated", "1 when the voltage command was limited"),
+    (7, "cycles", "ISR cycles (written by the firmware, 0 here)"),
+)
+
+
+# --- fast helpers: the semantics of pllc_fixed.h ----------------------------------------
+
+def sat32(x):
+    return I32_MAX if x > I32_MAX else (I32_MIN if x < I32_MIN else x)
+
+
+def sat64(x):
+    return I64_MAX if x > I64_MAX else (I64_MIN if x < I64_MIN else x)
+
+
+def rshr(x, n):
+    return x if n == 0 else (x >> n) + ((x >> (n - 1)) & 1)
+
+
+def rsat(x, n):
+    return sat32(rshr(x, n))
+
+
+def mulq(a, b, n):
+    return sat32(rshr(a * b, n))
+
+
+def conv(x, fa, fb):
+    """Q(fa) -> Q(fb), saturating."""
+    return sat32(x << (fb - fa)) if fb >= fa else sat32(rshr(x, fa - fb))
+
+
+_sincos = fxp._sincos
+_frac = fxp._frac_q31
+
+
+def atan2_bam(y, x):
+    return fxp.atan2_bam32(y, x)
+
+
+def hypot32(x, y):
+    return fxp._isqrt64_steps(x * x + y * y)[0]
+
+
+def recip(d):
+    """Reciprocal of a positive int64: ``(r, e)`` with ``1/d ~= r * 2**-e``,
+    ``r`` in ``(2**30, 2**31]`` (31 significant bits)."""
+    lz = 64 - d.bit_length()                    # clz64
+    m = (d << lz) >> 32                          # [2**31, 2**32)
+    r = _frac(1 << 31, m)                        # ~ 2**62 / m
+    return r, 62 + 32 - lz
+
+
+def mul_recip(num, r, e, sh):
+    """``num * r * 2**-e * 2**sh`` rounded and saturated to int32 (``num`` int64)."""
+    mag = num if num >= 0 else -num
+    kn = mag.bit_length() - 31
+    if kn > 0:
+        num = rshr(num, kn)
+    else:
+        kn = 0
+    tot = kn + sh - e                            # net left shift
+    p = num * r
+    return sat32(p << tot) if tot >= 0 else sat32(rshr(p, -tot))
+
+
+# --- constants ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Const:
+    """A quantised constant ``value ~= k * 2**-frac``; multiplying a Q(fx) value by
+    it and shifting right by ``n`` gives Q(fo)."""
+    name: str
+    value: float
+    k: int
+    n: int
+    frac: int
+    doc: str
+
+    @property
+    def quantised(self) -> float:
+        return self.k * 2.0 ** -self.frac
+
+    @property
+    def rel_error(self) -> float:
+        return (self.quantised - self.value) / self.value if self.value else 0.0
+
+
+@dataclass(frozen=True)
+class Int:
+    """An integer constant (threshold, count, offset) with the real value it encodes."""
+    name: str
+    value: float
+    k: int
+    doc: str
+
+
+class FixedParams:
+    """Every constant of the integer controller, quantised for the formats."""
+
+    def __init__(self, cfg: Config, formats: dict[str, SignalRange]):
+        from .sensors import current_chain, software_trip, voltage_chain
+        self.cfg = cfg
+        self.formats = formats
+        F = {k: v.frac for k, v in formats.items()}
+        self.F = F
+        self.consts: dict[str, Const] = {}
+        self.ints: dict[str, Int] = {}
+        ts = cfg.ts_s
+        w0 = cfg.omega_nom
+        pl = cfg.plant
+        bam = 2.0 ** 32 / (2.0 * math.pi)         # binary-angle LSB per rad
+        ic, vc = current_chain(cfg), voltage_chain(cfg)
+        self.arr = round(cfg.board.sysclk_hz / (2.0 * cfg.converter.f_pwm_hz))
+        # sensor scaling: x = ((code << 4) - OFF16) * GAIN >> n
+        self.c("I_GAIN", ic.phys_per_lsb, 4, F["i"], "A per LSB (input: code in Q4)")
+        self.c("V_GAIN", vc.phys_per_lsb, 4, F["v"], "V per LSB (input: code in Q4)")
+        self.i("I_OFF16", ic.code_zero * 16, round(ic.code_zero * 16), "current zero code x 16")
+        self.i("V_OFF16", vc.code_zero * 16, round(vc.code_zero * 16), "voltage zero code x 16")
+        trip = software_trip(cfg)
+        self.i("I_TRIP_LO", trip.i_lo_a, trip.code_lo, "overcurrent below this code [LSB]")
+        self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")
+        # transforms (Q31)
+        self.q31("C_2_3", 2.0 / 3.0, "Clarke 2/3")
+        self.q31("C_1_3", 1.0 / 3.0, "Clarke 1/3")
+        self.q31("C_INV_SQRT3", 1.0 / math.sqrt(3.0), "Clarke 1/sqrt(3)")
+        self.q31("C_SQRT3_2", math.sqrt(3.0) / 2.0, "inverse Clarke sqrt(3)/2")
+        # observer
+        self.c("INV_LG", 1.0 / pl.lg_h, F["v"], F["fz"], "1/Lg [1/H]")
+        self.c("RG_LG_FZ", pl.rg_ohm / pl.lg_h, F["i"], F["fz"], "rg/Lg [1/s] (into fz)")
+        half = 0.5 * w0 * ts
+        self.c("K_INT", 0.5 * ts * math.tan(half) / half, F["fz"], F["z"], "Ts/2, prewarped at f_nom [s]")
+        self.i("SH_U1_Y", 0.0, F["u1"] + F["i"] - F["g"], "right shift of u1 * y into g")
+        self.c("RG_LG_G", pl.rg_ohm / pl.lg_h, F["i"], F["g"], "rg/Lg [1/s] (into g)")
+        self.c("INV_LG_G", 1.0 / pl.lg_h, F["v"], F["g"], "1/Lg [1/H] (into g)")
+        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * ts
+        self.q31("FA", (1.0 - lam_ts2) / (1.0 + lam_ts2), "Tustin pole of F(p)")
+        self.q31("FB", lam_ts2 / (1.0 + lam_ts2), "Tustin input weight of F(p)")
+        self.c("LAM", cfg.ls.lambda_rad_s, F["i"], F["y"], "lambda of F(p) [rad/s]")
+        ls = cfg.ls
+        lam = math.exp(-ls.beta * ts) if ls.beta > 0 else 1.0
+        gam = ls.alpha * (1.0 - lam) / ls.beta if ls.beta > 0 else ls.alpha * ts
+        self.q31("FORGET", lam, "forgetting factor exp(-beta Ts)")
+        # the products Omega^T Omega and Omega^T err get formats of their own,
+        # from the bounds of their factors, before the gain brings them down
+        b_om, b_err = formats["om"].bound, formats["err"].bound
+        f_oo = 31 - max(0, math.ceil(math.log2(2.0 * b_om * b_om)))
+        f_oe = 31 - max(0, math.ceil(math.log2(2.0 * b_om * b_err)))
+        self.i("F_OO", 2.0 * b_om * b_om, f_oo, "fraction bits of Omega^T Omega")
+        self.i("F_OE", 2.0 * b_om * b_err, f_oe, "fraction bits of Omega^T err")
+        self.c("GAM_R", gam, f_oo, F["r"], "gain alpha (1 - lam)/beta [s] into R")
+        self.c("GAM_RHS", gam, f_oe, F["rhs"], "gain alpha (1 - lam)/beta [s] into rhs")
+        self.i("LEAK_R", (1.0 - lam) / ls.m, round((1.0 - lam) / ls.m * 2 ** F["r"]),
+               "(1 - lam)/M in the R format (keeps R >= I/M)")
+        self.i("R0", ls.f0, round(ls.f0 * 2 ** F["r"]), "initial R = f0 I")
+        self.i("TH0_W", w0, round(w0 * 2 ** F["th"]), "initial theta_hat[0] = w_nom")
+        # PLL
+        op = operating_point(cfg, cfg.reference.p_ref_w)
+        adaptive = cfg.pll.kind.startswith("adaptive")
+        phi_ref = op.phi_ref_rad if adaptive else 0.0
+        self.i("PHIREF", phi_ref, round(phi_ref * bam) & U32, "phi_ref [binary angle]")
+        self.i("SPHI", math.sin(phi_ref), round(math.sin(phi_ref) * 2 ** 30), "sin(phi_ref) Q30")
+        self.i("CPHI", math.cos(phi_ref), round(math.cos(phi_ref) * 2 ** 30), "cos(phi_ref) Q30")
+        self.c("SRF_X", bam * pl.lg_h / cfg.grid.vg_v, F["x"], 0, "SRF: 1/(Vg/Lg) to binary angle")
+        self.c("SRF_V", bam / cfg.v_ref_peak_v, F["v"], 0, "SRF: 1/V_ref to binary angle")
+        self.c("KP", cfg.pll.kp / bam, 0, F["u1"], "PLL Kp [rad/s per rad]")
+        self.c("KI_TS", cfg.pll.ki * ts / bam, 0, F["u1"], "PLL Ki Ts [rad/s per rad]")
+        self.i("U1_FF", w0 if cfg.pll.feedforward else 0.0,
+               round((w0 if cfg.pll.feedforward else 0.0) * 2 ** F["u1"]), "u1 feed-forward [rad/s]")
+        self.i("U1_MAX", 2 * w0, round(2 * w0 * 2 ** F["u1"]), "u1 upper clamp [rad/s]")
+        self.c("DTH", ts * bam, F["u1"], 0, "Ts in binary angle per rad/s")
+        self.c("FHAT_TH", 1.0 / (2 * math.pi), F["th"], 16, "theta_hat[0] to Hz Q16")
+        self.c("FHAT_U1", 1.0 / (2 * math.pi), F["u1"], 16, "u1 to Hz Q16")
+        self.c("VG_X", pl.lg_h, F["x"], 16, "Lg |x_hat| to V Q16")
+        # state machine and protection
+        st = cfg.startup
+        self.i("N_INIT", st.init_s, round(st.init_s / ts), "samples in INIT")
+        self.i("N_LOCK", st.lock_hold_s, round(st.lock_hold_s / ts), "samples of lock before RUN")
+        self.i("LOCK_TOL", st.lock_tol_deg, round(math.radians(st.lock_tol_deg) * bam),
+               "lock tolerance [binary angle]")
+        self.i("F_NOM_Q16", cfg.grid.f_hz, round(cfg.grid.f_hz * 65536), "nominal frequency [Hz Q16]")
+        self.i("F_TOL_Q16", 0.1 * cfg.grid.f_hz, round(0.1 * cfg.grid.f_hz * 65536), "lock: |f_hat - f| [Hz Q16]")
+        self.i("VG_LO_Q16", 0.5 * cfg.grid.vg_v, round(0.5 * cfg.grid.vg_v * 65536), "lock: Vg_hat above [V Q16]")
+        self.i("VG_HI_Q16", 1.5 * cfg.grid.vg_v, round(1.5 * cfg.grid.vg_v * 65536), "lock: Vg_hat below [V Q16]")
+        self.i("V_MAX", cfg.protection.v_max_v, round(cfg.protection.v_max_v * 2 ** F["v"]), "PCC over-voltage [V]")
+        self.i("V_MIN", cfg.protection.v_min_v, round(cfg.protection.v_min_v * 2 ** F["v"]), "PCC under-voltage [V]")
+        # current loop
+        n_ramp = max(1, round(st.ramp_s / ts))
+        self.i("RAMP_STEP", 1.0 / n_ramp, round(2 ** 31 / n_ramp), "reference ramp per sample Q31")
+        self.set_targets(op)
+        self.c("KP_I", cfg.current.kp_v_per_a, F["i"], F["u"], "current Kp [V/A]")
+        self.c("KI_TS_I", cfg.current.ki_v_per_as * ts, F["i"], F["u"], "current Ki Ts [V/A]")
+        self.c("WL", w0 * pl.l_h, F["i"], F["u"], "decoupling w_nom L [ohm]")
+        reach = modulator_reach(cfg)
+        self.i("REACH", reach, round(reach * 2 ** F["u"]), "modulator reach [V]")
+        adv = 1.5 * ts * w0 if cfg.converter.delay_comp else 0.0
+        self.i("ADV", adv, round(adv * bam), "output-angle advance [binary angle]")
+        self.c("CCR_V", self.arr / cfg.converter.vdc_v, F["u"], 0, "timer counts per volt")
+        self.i("ARR", self.arr, self.arr, "TIM1 auto-reload (counts)")
+        self.i("MINMAX", 1.0 if cfg.converter.modulation == "minmax" else 0.0,
+               1 if cfg.converter.modulation == "minmax" else 0, "min-max zero-sequence injection")
+        self.i("ADAPTIVE", float(adaptive), int(adaptive), "1: adaptive PLL, 0: conventional")
+        self.i("ATAN", float(cfg.pll.kind.endswith("atan")), int(cfg.pll.kind.endswith("atan")),
+               "1: ATAN detector, 0: SRF")
+        self.i("F_V_TO_U", 0.0, F["u"] - F["v"], "v format to u format (left shift)")
+
+    def set_targets(self, op) -> tuple[int, int, int]:
+        """Integer references for an operating point: (id, iq [F_i], phi_ref [bam])."""
+        F = self.F
+        bam = 2.0 ** 32 / (2.0 * math.pi)
+        adaptive = self.cfg.pll.kind.startswith("adaptive")
+        phi = op.phi_ref_rad if adaptive else 0.0
+        t = (round(op.i_ref[0] * 2 ** F["i"]), round(op.i_ref[1] * 2 ** F["i"]), round(phi * bam) & U32)
+        self.i("ID_REF", op.i_ref[0], t[0], f"d current reference at {op.p_w:g} W [A]")
+        self.i("IQ_REF", op.i_ref[1], t[1], f"q current reference at {op.p_w:g} W [A]")
+        return t
+
+    def c(self, name, value, fx, fo, doc):
+        """A constant multiplied into a Q(fx) value to give Q(fo)."""
+        if value == 0:
+            k, frac = 0, 0
+        else:
+            frac = 30 - math.ceil(math.log2(abs(value)))   # |k| < 2**30
+        n = fx + frac - fo
+        if n > 62:
+            frac -= n - 62
+            n = 62
+        if n < 0:
+            raise ValueError(f"constant {name} = {value}: formats Q{fx} -> Q{fo} need a left shift")
+        k = round(value * 2.0 ** frac)
+        self.consts[name] = Const(name, value, k, n, frac, doc)
+
+    def q31(self, name, value, doc):
+        k = min(round(value * 2 ** 31), I32_MAX)
+        self.consts[name] = Const(name, value, k, 31, 31, doc)
+
+    def i(self, name, value, k, doc):
+        self.ints[name] = Int(name, value, int(k), doc)
+
+    def k(self, name) -> int:
+        return self.ints[name].k
+
+
+@dataclass
+class FixedOutput:
+    """What the step writes (ctrl_output_t)."""
+    ccr: tuple[int, int, int]
+    enable: int
+    state: int
+    fault: int
+    telemetry: tuple
+
+
+class FixedController:
+    """The integer control step on raw ADC codes (the C's golden model)."""
+
+    def __init__(self, params: FixedParams):
+        self.p = params
+        self.reset()
+
+    # the state mirrors ctrl_state_t field by field
+    def reset(self) -> None:
+        p = self.p
+        self.theta = 0
+        self.u1 = p.k("U1_FF")
+        self.xi_pll = 0
+        self.zs = [0, 0]
+        self.fz_prev = [0, 0]
+        self.started = 0
+        self.f_y = [0, 0, 0, 0]      # y0, y1, u0, u1
+        self.f_g = [0, 0, 0, 0]
+        self.f_w = [0, 0, 0, 0]
+        self.f_phi = [0, 0, 0, 0]
+        r0 = p.k("R0")
+        self.r = [r0, 0, 0, r0]      # a, b, c, d
+        self.th = [p.k("TH0_W"), 0, 0]
+        self.xi = [0, 0]
+        self.ramp = 0
+        self.state = State.INIT
+        self.fault = 0
+        self.count = 0
+        self.lock_count = 0
+        self.ref = [p.k("ID_REF"), p.k("IQ_REF"), p.k("PHIREF")]
+
+    def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
+        self.ref = [id_q, iq_q, phi_bam]
+
+    def state_tuple(self) -> tuple:
+        """Every state field, flattened, in the order of ctrl_state_t."""
+        return (self.theta, self.u1, self.xi_pll, *self.zs, *self.fz_prev, self.started, *self.f_y,
+                *self.f_g, *self.f_w, *self.f_phi, *self.r, *self.th, *self.xi, self.ramp, self.state,
+                self.fault, self.count, self.lock_count, *self.ref)
+
+    def set_state_tuple(self, t) -> None:
+        t = list(t)
+        (self.theta, self.u1, self.xi_pll) = t[0:3]
+        self.zs = t[3:5]
+        self.fz_prev = t[5:7]
+        self.started = t[7]
+        self.f_y, self.f_g, self.f_w, self.f_phi = t[8:12], t[12:16], t[16:20], t[20:24]
+        self.r = t[24:28]
+        self.th = t[28:31]
+        self.xi = t[31:33]
+        (self.ramp, self.state, self.fault, self.count, self.lock_count) = t[33:38]
+        self.ref = t[38:41]
+
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
+        p = self.p
+        F = p.F
+        K = p.consts
+        fi, fv = F["i"], F["v"]
+
+        def mc(x, name):
+            c = K[name]
+            return sat32(rshr(x * c.k, c.n))
+
+        # --- scaling: ((code << 4) - OFF16) * GAIN >> n ---
+        ioff, voff = p.k("I_OFF16"), p.k("V_OFF16")
+        ia = [mc((c << 4) - ioff, "I_GAIN") for c in i_abc]
+        iga = [mc((c << 4) - ioff, "I_GAIN") for c in ig_abc]
+        va = [mc((c << 4) - voff, "V_GAIN") for c in v_abc]
+        k23, k13, ks3 = K["C_2_3"].k, K["C_1_3"].k, K["C_INV_SQRT3"].k
+
+        def clarke(x):
+            al = rsat(x[0] * k23 - (x[1] + x[2]) * k13, 31)
+            be = rsat((x[1] - x[2]) * ks3, 31)
+            return al, be
+        i_al, i_be = clarke(ia)
+        g_al, g_be = clarke(iga)
+        v_al, v_be = clarke(va)
+        theta = self.theta
+        self.theta_k = theta
+        s, c = _sincos(theta)
+
+        def park(al, be):
+            return rsat(s * al - c * be, 30), rsat(-c * al - s * be, 30)
+        y1, y2 = park(g_al, g_be)
+        y3, y4 = park(v_al, v_be)
+        y5, y6 = park(i_al, i_be)
+
+        # --- protection ---
+        fault = 0
+        lo, hi = p.k("I_TRIP_LO"), p.k("I_TRIP_HI")
+        for code in i_abc:
+            if code < lo or code > hi:
+                fault |= FAULT_OVERCURRENT
+        if flags & FLAG_BREAK:
+            fault |= FAULT_BREAK
+        v_amp = hypot32(y3, y4)
+        if v_amp > p.k("V_MAX"):
+            fault |= FAULT_OVERVOLTAGE
+
+        # --- observer or conventional detector ---
+        if p.k("ADAPTIVE"):
+            e, f_hat, vg_hat = self._observer(s, c, y1, y2, y3, y4, v_al, v_be, g_al, g_be)
+        else:
+            if p.k("ATAN"):
+                e = fxp.bam_to_s32((-atan2_bam(y4, y3)) & U32)
+            else:
+                e = mc(-y4, "SRF_V")
+            f_hat = mc(self.u1, "FHAT_U1")
+            vg_hat = conv(sat32(v_amp), fv, 16)
+
+        # --- PLL ---
+        up = mc(e, "KP")
+        xi_new = sat32(self.xi_pll + mc(e, "KI_TS"))
+        ff = p.k("U1_FF")
+        u1 = ff + up + xi_new
+        u1_max = p.k("U1_MAX")
+        if 0 <= u1 <= u1_max:
+            self.xi_pll = xi_new
+        else:
+            u1 = ff + up + self.xi_pll
+            u1 = 0 if u1 < 0 else (u1_max if u1 > u1_max else u1)
+        self.u1 = u1
+        self.theta = (theta + mc(u1, "DTH")) & U32
+
+        # --- state machine ---
+        self._state_machine(fault, flags, e, f_hat, vg_hat, v_amp)
+
+        # --- current loop and modulation ---
+        half = p.k("ARR") >> 1
+        sat = 0
+        if self.state == State.RUN:
+            self.ramp = min(self.ramp + p.k("RAMP_STEP"), I32_MAX)
+            ir1 = mulq(self.ref[0], self.ramp, 31)
+            ir2 = mulq(self.ref[1], self.ramp, 31)
+            ud, uq, sat = self._current_pi(ir1, ir2, y5, y6, y3, y4)
+            ccr = self._modulate(ud, uq)
+            enable = 1
+        else:
+            ir1 = ir2 = 0
+            self.ramp = 0
+            self.xi = [0, 0]
+            ccr = (half, half, half)
+            enable = 0
+        tel = (f_hat, vg_hat, e, fxp.bam_to_s32(theta), conv(ir1, fi, 16), conv(ir2, fi, 16), sat, 0)
+        return FixedOutput(ccr=ccr, enable=enable, state=self.state, fault=self.fault, telemetry=tel)
+
+    def _observer(self, s, c, y1, y2, y3, y4, v_al, v_be, g_al, g_be):
+        p = self.p
+        F = p.F
+        K = p.consts
+
+        def mc(x, name):
+            k = K[name]
+            return sat32(rshr(x * k.k, k.n))
+        # (v - rg ig)/Lg in the stationary frame
+        fa = sat32(mc(v_al, "INV_LG") - mc(g_al, "RG_LG_FZ"))
+        fb = sat32(mc(v_be, "INV_LG") - mc(g_be, "RG_LG_FZ"))
+        if self.started:
+            da = mc(sat32(fa + self.fz_prev[0]), "K_INT")
+            db = mc(sat32(fb + self.fz_prev[1]), "K_INT")
+            self.zs[0] = sat32(self.zs[0] + db)      # dz/dt = -J f: [f_b, -f_a]
+            self.zs[1] = sat32(self.zs[1] - da)
+        self.fz_prev = [fa, fb]
+        z1 = rsat(s * self.zs[0] - c * self.zs[1], 30)
+        z2 = rsat(-c * self.zs[0] - s * self.zs[1], 30)
+        fz, fw, fi, fg = F["z"], F["w"], F["i"], F["g"]
+        # w = -z + J y12, J y12 = [-y2, y1]
+        w1 = sat32(-conv(z1, fz, fw) - conv(y2, fi, fw))
+        w2 = sat32(-conv(z2, fz, fw) + conv(y1, fi, fw))
+        u1 = self.u1
+        shu = p.k("SH_U1_Y")
+        g1 = sat32(-mulq(u1, y2, shu) - mc(y1, "RG_LG_G") + mc(y3, "INV_LG_G"))
+        g2 = sat32(mulq(u1, y1, shu) - mc(y2, "RG_LG_G") + mc(y4, "INV_LG_G"))
+        if not self.started:
+            self.f_y = [y1, y2, y1, y2]
+            self.f_g = [g1, g2, g1, g2]
+            self.f_w = [w1, w2, w1, w2]
+            self.f_phi = [c, s, c, s]
+            self.started = 1
+        fa_k, fb_k = K["FA"].k, K["FB"].k
+
+        def tustin(st, u0, u1_):
+            o0 = rsat(st[0] * fa_k + u0 * fb_k + st[2] * fb_k, 31)
+            o1 = rsat(st[1] * fa_k + u1_ * fb_k + st[3] * fb_k, 31)
+            st[0], st[1], st[2], st[3] = o0, o1, u0, u1_
+            return o0, o1
+        fy1, fy2 = tustin(self.f_y, y1, y2)
+        fg1, fg2 = tustin(self.f_g, g1, g2)
+        fw1, fw2 = tustin(self.f_w, w1, w2)
+        fc, fs = tustin(self.f_phi, c, s)
+        fyf, fom = F["y"], F["om"]
+        Y1 = sat32(mc(sat32(y1 - fy1), "LAM") - conv(fg1, fg, fyf))
+        Y2 = sat32(mc(sat32(y2 - fy2), "LAM") - conv(fg2, fg, fyf))
+        # Omega = -[Fw | F Phi], F Phi = [[fc, -fs], [fs, fc]]
+        pc = conv(fc, 30, fom)
+        ps = conv(fs, 30, fom)
+        o00 = -conv(fw1, fw, fom) if fw1 != I32_MIN else I32_MAX
+        o10 = -conv(fw2, fw, fom) if fw2 != I32_MIN else I32_MAX
+        o00, o10 = sat32(o00), sat32(o10)
+        o01, o02 = -pc, ps
+        o11, o12 = -ps, -pc
+        fr = F["r"]
+        sh = 2 * fom - p.k("F_OO")
+        lam, leak = K["FORGET"].k, p.k("LEAK_R")
+        a, b, cc, d = self.r
+
+        def upd(rv, prod, lk):
+            return sat32(sat32(mulq(rv, lam, 31) + lk) + mc(rsat(prod, sh), "GAM_R"))
+        a = upd(a, sat64(o00 * o00 + o10 * o10), leak)
+        b = upd(b, sat64(o00 * o01 + o10 * o11), 0)
+        cc = upd(cc, sat64(o00 * o02 + o10 * o12), 0)
+        d = upd(d, sat64(o01 * o01 + o11 * o11), leak)
+        self.r = [a, b, cc, d]
+        th = self.th
+        fth, ferr, frhs = F["th"], F["err"], F["rhs"]
+        dot1 = sat64(sat64(o00 * th[0] + o01 * th[1]) + o02 * th[2])
+        dot2 = sat64(sat64(o10 * th[0] + o11 * th[1]) + o12 * th[2])
+        e1 = sat32(conv(Y1, fyf, ferr) - rsat(dot1, fom + fth - ferr))
+        e2 = sat32(conv(Y2, fyf, ferr) - rsat(dot2, fom + fth - ferr))
+        shr = fom + ferr - p.k("F_OE")
+        r0 = mc(rsat(sat64(o00 * e1 + o10 * e2), shr), "GAM_RHS")
+        r1 = mc(rsat(sat64(o01 * e1 + o11 * e2), shr), "GAM_RHS")
+        r2 = mc(rsat(sat64(o02 * e1 + o12 * e2), shr), "GAM_RHS")
+        # structured solve: R = [[a, b, c], [b, d, 0], [c, 0, d]]
+        sden = sat64(sat64(a * d - b * b) - cc * cc)
+        if sden > 0 and d > 0:
+            num0 = sat64(sat64(d * r0 - b * r1) - cc * r2)
+            rs, es = recip(sden)
+            # num0 Q(fr + frhs) / sden Q(2 fr) -> Q(frhs - fr); to Q(fth)
+            x0 = mul_recip(num0, rs, es, fth - frhs + fr)
+            rd, ed = recip(d)
+            # (r1 - b x0) in Q(fr + fth), / d Q(fr) -> Q(fth)
+            n1 = sat64((r1 << (fr + fth - frhs)) - b * x0)
+            n2 = sat64((r2 << (fr + fth - frhs)) - cc * x0)
+            x1 = mul_recip(n1, rd, ed, 0)
+            x2 = mul_recip(n2, rd, ed, 0)
+            th[0] = sat32(th[0] + x0)
+            th[1] = sat32(th[1] + x1)
+            th[2] = sat32(th[2] + x2)
+        # x_hat = [w | Phi] theta, Phi = [[c, -s], [s, c]]
+        fx = F["x"]
+        x1h = sat32(rshr(w1 * th[0], fw + fth - fx) + rshr(c * th[1] - s * th[2], 30 + fth - fx))
+        x2h = sat32(rshr(w2 * th[0], fw + fth - fx) + rshr(s * th[1] + c * th[2], 30 + fth - fx))
+        if p.k("ATAN"):
+            e = fxp.bam_diff(self.ref[2], atan2_bam(x2h, x1h))
+        else:
+            e = mc(rsat(p.k("SPHI") * x1h - p.k("CPHI") * x2h, 30), "SRF_X")
+        f_hat = mc(th[0], "FHAT_TH")
+        vg_hat = mc(sat32(hypot32(x1h, x2h)), "VG_X")
+        self._x_hat = (x1h, x2h)
+        return e, f_hat, vg_hat
+
+    def _state_machine(self, fault, flags, e, f_hat, vg_hat, v_amp):
+        p = self.p
+        if self.state == State.FAULT:
+            if (flags & FLAG_RESET) and not fault:
+                self._enter(State.INIT)
+                self.fault = 0
+            return
+        if fault:
+            self.fault |= fault
+            self._enter(State.FAULT)
+            return
+        if self.count < I32_MAX:
+            self.count += 1
+        if self.state == State.INIT:
+            if self.count >= p.k("N_INIT"):
+                self._enter(State.SYNC)
+        elif self.state == State.SYNC:
+            f_ok = abs(f_hat - p.k("F_NOM_Q16")) < p.k("F_TOL_Q16")
+            v_ok = p.k("VG_LO_Q16") < vg_hat < p.k("VG_HI_Q16")
+            if abs(e) < p.k("LOCK_TOL") and f_ok and v_ok:
+                self.lock_count += 1
+            else:
+                self.lock_count = 0
+            if self.lock_count >= p.k("N_LOCK"):
+                self._enter(State.RUN)
+        elif self.state == State.RUN:
+            if v_amp < p.k("V_MIN"):
+                self.fault |= FAULT_UNDERVOLTAGE
+                self._enter(State.FAULT)
+
+    def _enter(self, state):
+        self.state = state
+        self.count = 0
+        self.lock_count = 0
+
+    def _current_pi(self, ir1, ir2, i1, i2, v1, v2):
+        p = self.p
+        K = p.consts
+
+        def mc(x, name):
+            k = K[name]
+            return sat32(rshr(x * k.k, k.n))
+        e1 = sat32(ir1 - i1)
+        e2 = sat32(ir2 - i2)
+        xi1 = sat32(self.xi[0] + mc(e1, "KI_TS_I"))
+        xi2 = sat32(self.xi[1] + mc(e2, "KI_TS_I"))
+        sh = p.k("F_V_TO_U")
+        vv1 = conv(v1, 0, sh)
+        vv2 = conv(v2, 0, sh)
+        ud = sat32(mc(e1, "KP_I") + xi1 + vv1 + mc(i2, "WL"))
+        uq = sat32(mc(e2, "KP_I") + xi2 + vv2 - mc(i1, "WL"))
+        mag = hypot32(ud, uq)
+        reach = p.k("REACH")
+        if mag > reach:
+            k = _frac(reach, mag)
+            return mulq(ud, k, 31), mulq(uq, k, 31), 1
+        self.xi = [xi1, xi2]
+        return ud, uq, 0
+
+    def _modulate(self, ud, uq):
+        p = self.p
+        s, c = _sincos((self.theta_k + p.k("ADV")) & U32)
+        al = rsat(s * ud - c * uq, 30)
+        be = rsat(-c * ud - s * uq, 30)
+        h = mulq(be, p.consts["C_SQRT3_2"].k, 31)
+        ha = rshr(al, 1)
+        pa, pb, pc = al, sat32(-ha + h), sat32(-ha - h)
+        if p.k("MINMAX"):
+            mx = max(pa, pb, pc)
+            mn = min(pa, pb, pc)
+            u0 = -rshr(mx + mn, 1)
+            pa, pb, pc = sat32(pa + u0), sat32(pb + u0), sat32(pc + u0)
+        arr = p.k("ARR")
+        half = arr >> 1
+        k = p.consts["CCR_V"]
+        out = []
+        for x in (pa, pb, pc):
+            v = half + sat32(rshr(x * k.k, k.n))
+            out.append(0 if v < 0 else (arr if v > arr else v))
+        return tuple(out)
