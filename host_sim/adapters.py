@@ -12,12 +12,12 @@ import math
 import numpy as np
 
 from pll_codegen.config import Config
-from pll_codegen.fixed_model import FixedController, FixedParams
+from pll_codegen.fixed_model import FixedController, params_for
 from pll_codegen.model import StepOutput
 from pll_codegen.powerflow import operating_point
 from pll_codegen.sensors import current_chain, voltage_chain
 
-__all__ = ["SensorFrontEnd", "IntegerAdapter", "fixed_params"]
+__all__ = ["SensorFrontEnd", "IntegerAdapter"]
 
 _BAM = 2.0 * math.pi / 2.0 ** 32
 
@@ -35,25 +35,12 @@ class SensorFrontEnd:
         return tuple(int(x) for x in ci[:3]), tuple(int(x) for x in ci[3:]), tuple(int(x) for x in cv)
 
 
-_PARAMS: dict = {}
-
-
-def fixed_params(cfg: Config) -> FixedParams:
-    """Quantised parameters for ``cfg`` (range analysis cached)."""
-    from pll_codegen.config import config_to_toml
-    from pll_codegen.ranges import analyse
-    key = config_to_toml(cfg).split("\n", 1)[1]
-    if key not in _PARAMS:
-        _PARAMS[key] = FixedParams(cfg, analyse(cfg))
-    return _PARAMS[key]
-
-
 class IntegerAdapter:
     """Runs an integer step (the Python golden model, or the C through cffi)."""
 
     def __init__(self, cfg: Config, p_ref_w: float, step_impl=None):
         self.cfg = cfg
-        self.params = fixed_params(cfg)
+        self.params = params_for(cfg)
         self.arr = self.params.arr
         self.front = SensorFrontEnd(cfg)
         self.impl = step_impl if step_impl is not None else FixedController(self.params)

@@ -26,7 +26,7 @@ from .plant import Plant
 
 __all__ = ["RunResult", "CONTROLLERS", "make_controller", "run_scenario", "COLUMNS"]
 
-CONTROLLERS = ("float", "fixed")
+CONTROLLERS = ("float", "fixed", "sil")
 
 #: recorded signals: name -> unit
 COLUMNS = {
@@ -61,12 +61,17 @@ class RunResult:
 
 def make_controller(kind: str, cfg: Config, p_ref_w: float):
     """The controller implementation named ``kind``: ``float`` (float64
-    reference), ``fixed`` (the Python integer model on ADC codes)."""
+    reference), ``fixed`` (the Python integer model on ADC codes), ``sil`` (the
+    generated C compiled for the host)."""
     if kind == "float":
         return FloatController(cfg, p_ref_w)
     if kind == "fixed":
         from .adapters import IntegerAdapter
         return IntegerAdapter(cfg, p_ref_w)
+    if kind == "sil":
+        from .adapters import IntegerAdapter
+        from .sil import CStep
+        return IntegerAdapter(cfg, p_ref_w, CStep(cfg))
     raise ConfigError("--controller", kind, "must be one of " + ", ".join(CONTROLLERS))
 
 

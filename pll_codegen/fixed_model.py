@@ -25,7 +25,7 @@ from .model import (FAULT_BREAK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE, FAULT_UND
 from .powerflow import operating_point
 from .ranges import SignalRange
 
-__all__ = ["Const", "FixedParams", "FixedOutput", "FixedController", "TELEMETRY"]
+__all__ = ["Const", "FixedParams", "FixedOutput", "FixedController", "TELEMETRY", "params_for"]
 
 I32_MAX = (1 << 31) - 1
 I32_MIN = -(1 << 31)
@@ -68,6 +68,10 @@ def mulq(a, b, n):
     return sat32(rshr(a * b, n))
 
 
+def neg(x):
+    return I32_MAX if x == I32_MIN else -x
+
+
 def conv(x, fa, fb):
     """Q(fa) -> Q(fb), saturating."""
     return sat32(x << (fb - fa)) if fb >= fa else sat32(rshr(x, fa - fb))
@@ -103,8 +107,10 @@ def mul_recip(num, r, e, sh):
     else:
         kn = 0
     tot = kn + sh - e                            # net left shift
-    p = num * r
-    return sat32(p << tot) if tot >= 0 else sat32(rshr(p, -tot))
+    p = num * r                                  # |p| <= 2**62
+    if tot >= 0:
+        return sat32(p << tot)
+    return 0 if -tot > 62 else sat32(rshr(p, -tot))
 
 
 # --- constants ----------------------------------------------------------------------------
@@ -245,7 +251,6 @@ class FixedParams:
         self.i("ADAPTIVE", float(adaptive), int(adaptive), "1: adaptive PLL, 0: conventional")
         self.i("ATAN", float(cfg.pll.kind.endswith("atan")), int(cfg.pll.kind.endswith("atan")),
                "1: ATAN detector, 0: SRF")
-        self.i("F_V_TO_U", 0.0, F["u"] - F["v"], "v format to u format (left shift)")
 
     def set_targets(self, op) -> tuple[int, int, int]:
         """Integer references for an operating point: (id, iq [F_i], phi_ref [bam])."""
@@ -282,6 +287,19 @@ class FixedParams:
 
     def k(self, name) -> int:
         return self.ints[name].k
+
+
+_PARAMS: dict = {}
+
+
+def params_for(cfg: Config) -> FixedParams:
+    """Quantised parameters for ``cfg`` (range analysis cached, see :func:`ranges.analyse`)."""
+    from .config import config_to_toml
+    from .ranges import analyse
+    key = config_to_toml(cfg).split("\n", 1)[1]
+    if key not in _PARAMS:
+        _PARAMS[key] = FixedParams(cfg, analyse(cfg))
+    return _PARAMS[key]
 
 
 @dataclass
@@ -400,7 +418,7 @@ class FixedController:
             if p.k("ATAN"):
                 e = fxp.bam_to_s32((-atan2_bam(y4, y3)) & U32)
             else:
-                e = mc(-y4, "SRF_V")
+                e = mc(neg(y4), "SRF_V")
             f_hat = mc(self.u1, "FHAT_U1")
             vg_hat = conv(sat32(v_amp), fv, 16)
 
@@ -490,11 +508,10 @@ class FixedController:
         # Omega = -[Fw | F Phi], F Phi = [[fc, -fs], [fs, fc]]
         pc = conv(fc, 30, fom)
         ps = conv(fs, 30, fom)
-        o00 = -conv(fw1, fw, fom) if fw1 != I32_MIN else I32_MAX
-        o10 = -conv(fw2, fw, fom) if fw2 != I32_MIN else I32_MAX
-        o00, o10 = sat32(o00), sat32(o10)
-        o01, o02 = -pc, ps
-        o11, o12 = -ps, -pc
+        o00 = neg(conv(fw1, fw, fom))
+        o10 = neg(conv(fw2, fw, fom))
+        o01, o02 = neg(pc), ps
+        o11, o12 = neg(ps), neg(pc)
         fr = F["r"]
         sh = 2 * fom - p.k("F_OO")
         lam, leak = K["FORGET"].k, p.k("LEAK_R")
@@ -565,8 +582,10 @@ class FixedController:
         elif self.state == State.SYNC:
             f_ok = abs(f_hat - p.k("F_NOM_Q16")) < p.k("F_TOL_Q16")
             v_ok = p.k("VG_LO_Q16") < vg_hat < p.k("VG_HI_Q16")
-            if abs(e) < p.k("LOCK_TOL") and f_ok and v_ok:
-                self.lock_count += 1
+            tol = p.k("LOCK_TOL")
+            if -tol < e < tol and f_ok and v_ok:
+                if self.lock_count < I32_MAX:
+                    self.lock_count += 1
             else:
                 self.lock_count = 0
             if self.lock_count >= p.k("N_LOCK"):
@@ -592,9 +611,8 @@ class FixedController:
         e2 = sat32(ir2 - i2)
         xi1 = sat32(self.xi[0] + mc(e1, "KI_TS_I"))
         xi2 = sat32(self.xi[1] + mc(e2, "KI_TS_I"))
-        sh = p.k("F_V_TO_U")
-        vv1 = conv(v1, 0, sh)
-        vv2 = conv(v2, 0, sh)
+        vv1 = conv(v1, p.F["v"], p.F["u"])
+        vv2 = conv(v2, p.F["v"], p.F["u"])
         ud = sat32(mc(e1, "KP_I") + xi1 + vv1 + mc(i2, "WL"))
         uq = sat32(mc(e2, "KP_I") + xi2 + vv2 - mc(i1, "WL"))
         mag = hypot32(ud, uq)
