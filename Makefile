@@ -34,3 +34,18 @@ test-fast: $(STAMP)
 
 clean:
 	rm -rf $(OUT) build dist *.egg-info host_sim/_build firmware_stm32f407/build
+
+# --- firmware -------------------------------------------------------------------------
+.PHONY: generate firmware flash flash-openocd
+
+generate: $(STAMP)
+	$(BIN)/pll-codegen generate --out firmware_stm32f407/generated
+
+firmware: generate toolchain
+	$(MAKE) -C firmware_stm32f407 GENERATED_DIR=generated BUILD=build
+
+flash: firmware
+	$(MAKE) -C firmware_stm32f407 GENERATED_DIR=generated BUILD=build flash
+
+flash-openocd: firmware
+	$(MAKE) -C firmware_stm32f407 GENERATED_DIR=generated BUILD=build flash-openocd

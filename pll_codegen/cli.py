@@ -108,6 +108,35 @@ def _print_metrics(m: dict) -> None:
           f"Vg_hat {f['vg_hat_v']:.3f} V (true {f['vg_true_v']:g}), current err {f['i_err_pct']:.3f} %")
 
 
+def cmd_generate(args) -> int:
+    from .emit import generate
+    from .sensors import format_sensor_report, hardware_trip, sensor_report, software_trip
+    cfg = _cfg(args)
+    out = Path(args.out) if args.out else Path("firmware_stm32f407") / "generated"
+    paths = generate(cfg, out)
+    for p in paths:
+        print(f"wrote {p}")
+    print(format_sensor_report(sensor_report(cfg), hardware_trip(cfg), software_trip(cfg)))
+    return 0
+
+
+def cmd_ranges(args) -> int:
+    from .ranges import analyse, format_table
+    cfg = _cfg(args)
+    print(format_table(analyse(cfg, use_cache=not args.no_cache)))
+    return 0
+
+
+def cmd_firmware(args) -> int:
+    from .firmware_build import build_firmware
+    cfg = _cfg(args)
+    b = build_firmware(cfg, Path(args.out) if args.out else None)
+    size = [ln for ln in b.log.splitlines() if "firmware.elf" in ln and ln.strip()[:1].isdigit()]
+    print("\n".join(size))
+    print(f"wrote {b.elf}, {b.bin}, {b.hex}, {b.map}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .summary import DEMO_RUNS, write_summary
     base = _cfg(args)
@@ -151,13 +180,29 @@ def build_parser() -> argparse.ArgumentParser:
     sm = sub.add_parser("sim", help="run a scenario in closed loop")
     sm.add_argument("--scenario", required=True, metavar="S", help="built-in name or path of a scenario TOML")
     add_config(sm)
-    sm.add_argument("--controller", default="float", choices=("float",), help="controller implementation")
+    sm.add_argument("--controller", default="float", choices=("float", "fixed", "sil"),
+                    help="float: float64 reference; fixed: Python integer model; sil: the generated C on the host")
     sm.add_argument("--pll", choices=PLL_FAMILIES, help="PLL family (the detector, ATAN or SRF, from the config)")
     sm.add_argument("--pll-gain-scale", type=float, metavar="X", help="scale the PLL gains by X")
     sm.add_argument("--out", metavar="DIR", help="output folder (default out/sim/<scenario>_<pll>_<controller>)")
     sm.add_argument("--decimate", type=int, default=1, metavar="N", help="write every N-th row of waveforms.csv")
     sm.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     sm.set_defaults(func=cmd_sim)
+
+    g = sub.add_parser("generate", help="write the generated C sources (controller, parameters, board)")
+    add_config(g)
+    g.add_argument("--out", metavar="DIR", help="output folder (default firmware_stm32f407/generated)")
+    g.set_defaults(func=cmd_generate)
+
+    r = sub.add_parser("ranges", help="range analysis and Q formats of the controller's signals")
+    add_config(r)
+    r.add_argument("--no-cache", action="store_true", help="simulate again instead of using the cache")
+    r.set_defaults(func=cmd_ranges)
+
+    fw = sub.add_parser("firmware", help="generate and build the firmware image (arm-none-eabi-gcc)")
+    add_config(fw)
+    fw.add_argument("--out", metavar="DIR", help="build folder (default: a cache folder per configuration)")
+    fw.set_defaults(func=cmd_firmware)
 
     d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
     add_config(d)
@@ -173,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"pll-codegen: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:              # output piped into head and the like
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("pll-codegen: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,82 @@
+"""Build the STM32F407 firmware image for a configuration.
+
+``build_firmware(cfg)`` generates the sources into ``<build>/generated``, then
+runs the firmware's own Makefile (``firmware_stm32f407/Makefile``, shipped as
+``pll_codegen.firmware``) with ``arm-none-eabi-gcc``, out of tree: the source
+folder is never written. The build folder is keyed by a hash of the generated
+sources, so the same configuration reuses its build.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from .config import Config, ConfigError
+from .emit import firmware_dir, generate, render_sources
+from .fixed_model import params_for
+
+__all__ = ["FirmwareBuild", "build_firmware", "toolchain_missing"]
+
+
+@dataclass(frozen=True)
+class FirmwareBuild:
+    """Where a firmware build put its files."""
+    root: Path
+    generated: Path
+    elf: Path
+    bin: Path
+    hex: Path
+    map: Path
+    log: str
+
+
+def toolchain_missing() -> str | None:
+    """None when arm-none-eabi-gcc is on PATH, else what to install."""
+    if shutil.which("arm-none-eabi-gcc"):
+        return None
+    return ("arm-none-eabi-gcc not found: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi "
+            "binutils-arm-none-eabi")
+
+
+def _default_root() -> Path:
+    base = os.environ.get("PLLC_BUILD_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "pll-codegen")
+    return Path(base) / "firmware"
+
+
+def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2) -> FirmwareBuild:
+    """Generate and build; returns the paths of the ELF, BIN, HEX and map.
+
+    Raises
+    ------
+    ConfigError
+        If the toolchain is missing or the build fails (the message has the tail of the log).
+    """
+    missing = toolchain_missing()
+    if missing:
+        raise ConfigError("toolchain", "arm-none-eabi-gcc", missing)
+    params = params_for(cfg)
+    files = render_sources(cfg, params)
+    fw = firmware_dir()
+    h = hashlib.sha256()
+    for k in sorted(files):
+        h.update(files[k].encode())
+    for p in sorted(fw.rglob("*")):
+        if p.is_file() and p.suffix in (".c", ".h", ".ld") or p.name == "Makefile":
+            h.update(p.read_bytes())
+    root = Path(root) if root is not None else _default_root() / h.hexdigest()[:16]
+    gen = root / "generated"
+    generate(cfg, gen, params)
+    build = root / "build"
+    cmd = ["make", "-C", str(fw), f"GENERATED_DIR={gen}", f"BUILD={build}", f"-j{jobs}", "all"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    log = r.stdout + r.stderr
+    if r.returncode != 0:
+        tail = " | ".join(log.strip().splitlines()[-6:])
+        raise ConfigError("firmware build", str(build), f"make failed: {tail}")
+    return FirmwareBuild(root=root, generated=gen, elf=build / "firmware.elf", bin=build / "firmware.bin",
+                         hex=build / "firmware.hex", map=build / "firmware.map", log=log)
