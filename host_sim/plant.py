@@ -53,7 +53,7 @@ class Plant:
         self.x = np.zeros(10)
         self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
-        self.grid_angle = 0.0        # tracked separately for metrics [rad]
+        self.grid_angle = 0.0        # grid angle at the last event [rad]
         self.vg_amp = vg_v
         self._set_vg()
         self.settle_open()
@@ -83,13 +83,18 @@ class Plant:
 
     def set_amplitude(self, vg_v: float) -> None:
         """Grid amplitude step [V, phase peak]."""
+        self.grid_angle = self.angle()
         self.vg_amp = vg_v
         self._set_vg()
 
     def phase_jump(self, deg: float) -> None:
         """Grid phase jump [deg]."""
-        self.grid_angle += math.radians(deg)
+        self.grid_angle = self.angle() + math.radians(deg)
         self._set_vg()
+
+    def angle(self) -> float:
+        """Present grid angle th of ``Vg [sin th, sin(th - 2pi/3), sin(th + 2pi/3)]`` [rad]."""
+        return math.atan2(self.x[6], -self.x[7])
 
     # -- dynamics -----------------------------------------------------------------
     def _phi(self, enabled: bool) -> np.ndarray:
@@ -125,10 +130,7 @@ class Plant:
         else:
             self.x[0] = self.x[1] = 0.0
             self.x[8] = self.x[9] = 0.0
-        self.x = self._phi(enabled) @ self.x
-        self.grid_angle = (self.grid_angle + self.w * self.ts) % (2.0 * math.pi)
-        # keep the amplitude of the rotating phasor exact against round-off
-        self._set_vg()
+        self.x = self._phi(enabled) @ self.x     # the grid phasor rotates exactly in here
 
     # -- measurements -------------------------------------------------------------
     def measure(self) -> tuple[tuple, tuple, tuple]:

@@ -17,7 +17,6 @@ from typing import Callable
 import numpy as np
 
 from pll_codegen.config import Config, ConfigError
-from pll_codegen.frames import park, wrap_pi
 from pll_codegen.model import FloatController
 from pll_codegen.powerflow import operating_point
 from pll_codegen.scenario import Scenario
@@ -95,7 +94,6 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
         k = int(round(ev.t / ts))
         ev_at.setdefault(k, []).append(ev)
         ev_samples.append(k)
-    cols = {name: np.zeros(n) for name in COLUMNS}
     # the grid-voltage angle of the power flow is the reference of phi for any
     # PLL (the conventional one locks the PCC voltage to d instead)
     op = operating_point(cfg, scn.p_ref)
@@ -104,63 +102,83 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
     vdc = cfg.converter.vdc_v
     arr = ctrl.arr
     pending = None              # pole voltages for the next period (None: outputs off)
+    # the loop only appends; the derived signals are computed afterwards, vectorised
+    outs = []                   # StepOutput per period
+    truth = []                  # (i_a, i_b, vg_a, vg_b, f_grid, vg_amp, phi_ref, id*, iq*)
     t0 = time.perf_counter()
     step_report = max(1, n // 100)
-    tripped = False
+    step = ctrl.step
+    measure = plant.measure
+    advance = plant.advance
     for k in range(n):
-        for ev in ev_at.get(k, ()):
-            if ev.kind == "p_ref":
-                ctrl.set_power(ev.value)
-                op = operating_point(cfg, ev.value)
-                phi_ref, target = op.phi_ref_rad, op.i_ref
-            elif ev.kind == "grid_frequency":
-                plant.set_frequency(ev.value)
-            elif ev.kind == "grid_amplitude":
-                plant.set_amplitude(ev.value)
-            elif ev.kind == "grid_phase_jump":
-                plant.phase_jump(ev.value)
-        i_abc, ig_abc, v_abc = plant.measure()
-        out = ctrl.step(i_abc, ig_abc, v_abc, 0)
+        evs = ev_at.get(k)
+        if evs:
+            for ev in evs:
+                if ev.kind == "p_ref":
+                    ctrl.set_power(ev.value)
+                    op = operating_point(cfg, ev.value)
+                    phi_ref, target = op.phi_ref_rad, op.i_ref
+                elif ev.kind == "grid_frequency":
+                    plant.set_frequency(ev.value)
+                elif ev.kind == "grid_amplitude":
+                    plant.set_amplitude(ev.value)
+                elif ev.kind == "grid_phase_jump":
+                    plant.phase_jump(ev.value)
+        i_abc, ig_abc, v_abc = measure()
+        out = step(i_abc, ig_abc, v_abc, 0)
         if probe is not None:
             probe(ctrl)
         x = plant.x
-        th = out.theta
-        vgd, vgq = park(x[6], x[7], th)
-        idt, iqt = park(x[0], x[1], th)
-        cols["t_s"][k] = k * ts
-        phi = math.atan2(vgq, vgd)
-        cols["phi_deg"][k] = math.degrees(phi)
-        cols["phi_ref_deg"][k] = math.degrees(phi_ref)
-        cols["phi_err_deg"][k] = math.degrees(wrap_pi(phi - phi_ref))
-        cols["id_a"][k] = idt
-        cols["iq_a"][k] = iqt
-        cols["id_ref_a"][k] = out.i_ref[0]
-        cols["iq_ref_a"][k] = out.i_ref[1]
-        cols["id_target_a"][k] = target[0]
-        cols["iq_target_a"][k] = target[1]
-        cols["f_hat_hz"][k] = out.f_hat_hz
-        cols["vg_hat_v"][k] = out.vg_hat_v
-        cols["f_true_hz"][k] = plant.f_hz
-        cols["vg_true_v"][k] = plant.vg_amp
-        cols["e_phi_deg"][k] = math.degrees(out.e_phi)
-        cols["ccr1"][k], cols["ccr2"][k], cols["ccr3"][k] = out.ccr
-        cols["state"][k] = out.state
-        cols["enable"][k] = out.enable
-        cols["fault"][k] = out.fault
-        cols["saturated"][k] = out.saturated
-        tripped = tripped or bool(out.fault)
-        plant.advance(pending)
+        outs.append(out)
+        truth.append((x[0], x[1], x[6], x[7], plant.f_hz, plant.vg_amp, phi_ref, target[0], target[1]))
+        advance(pending)
         if out.enable:
-            pending = tuple(vdc * (c / arr - 0.5) for c in out.ccr)
+            c1, c2, c3 = out.ccr
+            pending = (vdc * (c1 / arr - 0.5), vdc * (c2 / arr - 0.5), vdc * (c3 / arr - 0.5))
         else:
             pending = None
         if progress is not None and k % step_report == 0:
             progress(k / n)
-    wall = time.perf_counter() - t0
     if progress is not None:
         progress(1.0)
+    cols = _columns(ctrl, outs, truth, ts)
+    wall = time.perf_counter() - t0
+    tripped = bool(np.any(cols["fault"] != 0))
     return RunResult(cfg=cfg, scenario=scn, controller=controller, pll=cfg.pll.kind, data=cols,
                      event_samples=ev_samples, i_rated_a=i_rated, wall_s=wall, tripped=tripped)
+
+
+def _columns(ctrl, outs, truth, ts) -> dict[str, np.ndarray]:
+    """The recorded columns from the per-period outputs and plant truth."""
+    n = len(outs)
+    tr = np.array(truth, dtype=float).reshape(n, 9)
+    o = ctrl.decode(outs)
+    th = o["theta"]
+    s, c = np.sin(th), np.cos(th)
+    # the paper's dq transform: d = sin(th) a - cos(th) b, q = -cos(th) a - sin(th) b
+    idt = s * tr[:, 0] - c * tr[:, 1]
+    iqt = -c * tr[:, 0] - s * tr[:, 1]
+    vgd = s * tr[:, 2] - c * tr[:, 3]
+    vgq = -c * tr[:, 2] - s * tr[:, 3]
+    phi = np.arctan2(vgq, vgd)
+    phi_ref = tr[:, 6]
+    err = (phi - phi_ref + np.pi) % (2 * np.pi) - np.pi
+    cols = {
+        "t_s": np.arange(n) * ts,
+        "phi_err_deg": np.degrees(err),
+        "phi_deg": np.degrees(phi),
+        "phi_ref_deg": np.degrees(phi_ref),
+        "id_a": idt, "iq_a": iqt,
+        "id_ref_a": o["id_ref"], "iq_ref_a": o["iq_ref"],
+        "id_target_a": tr[:, 7], "iq_target_a": tr[:, 8],
+        "f_hat_hz": o["f_hat"], "vg_hat_v": o["vg_hat"],
+        "f_true_hz": tr[:, 4], "vg_true_v": tr[:, 5],
+        "e_phi_deg": np.degrees(o["e_phi"]),
+        "ccr1": o["ccr"][:, 0], "ccr2": o["ccr"][:, 1], "ccr3": o["ccr"][:, 2],
+        "state": o["state"], "enable": o["enable"], "fault": o["fault"], "saturated": o["saturated"],
+    }
+    assert set(cols) == set(COLUMNS)
+    return cols
 
 
 def terminal_progress(label: str) -> Callable[[float], None] | None:

@@ -68,6 +68,12 @@ def mulq(a, b, n):
     return sat32(rshr(a * b, n))
 
 
+def s32(x):
+    """uint32 bits as int32."""
+    x &= U32
+    return x - (1 << 32) if x & 0x80000000 else x
+
+
 def neg(x):
     return I32_MAX if x == I32_MIN else -x
 
@@ -91,7 +97,7 @@ def hypot32(x, y):
 
 def recip(d):
     """Reciprocal of a positive int64: ``(r, e)`` with ``1/d ~= r * 2**-e``,
-    ``r`` in ``(2**30, 2**31]`` (31 significant bits)."""
+    ``r`` in ``[2**30 - 8, 2**31)`` (about 30 significant bits)."""
     lz = 64 - d.bit_length()                    # clz64
     m = (d << lz) >> 32                          # [2**31, 2**32)
     r = _frac(1 << 31, m)                        # ~ 2**62 / m
@@ -302,7 +308,7 @@ def params_for(cfg: Config) -> FixedParams:
     return _PARAMS[key]
 
 
-@dataclass
+@dataclass(slots=True)
 class FixedOutput:
     """What the step writes (ctrl_output_t)."""
     ccr: tuple[int, int, int]
@@ -456,7 +462,7 @@ class FixedController:
             ccr = (half, half, half)
             enable = 0
         tel = (f_hat, vg_hat, e, fxp.bam_to_s32(theta), conv(ir1, fi, 16), conv(ir2, fi, 16), sat, 0)
-        return FixedOutput(ccr=ccr, enable=enable, state=self.state, fault=self.fault, telemetry=tel)
+        return FixedOutput(ccr=ccr, enable=enable, state=self.state & 0xFF, fault=self.fault & U32, telemetry=tel)
 
     def _observer(self, s, c, y1, y2, y3, y4, v_al, v_be, g_al, g_be):
         p = self.p
@@ -571,7 +577,7 @@ class FixedController:
                 self.fault = 0
             return
         if fault:
-            self.fault |= fault
+            self.fault = s32(self.fault | fault)
             self._enter(State.FAULT)
             return
         if self.count < I32_MAX:
@@ -592,7 +598,7 @@ class FixedController:
                 self._enter(State.RUN)
         elif self.state == State.RUN:
             if v_amp < p.k("V_MIN"):
-                self.fault |= FAULT_UNDERVOLTAGE
+                self.fault = s32(self.fault | FAULT_UNDERVOLTAGE)
                 self._enter(State.FAULT)
 
     def _enter(self, state):

@@ -78,7 +78,7 @@ def modulator_reach(cfg: Config) -> float:
     return cfg.converter.vdc_v / (SQRT3 if cfg.converter.modulation == "minmax" else 2.0)
 
 
-@dataclass
+@dataclass(slots=True)
 class StepOutput:
     """What one control step writes: TIM1 compares, enable, state, telemetry."""
     ccr: tuple[int, int, int]
@@ -197,6 +197,17 @@ class FloatController:
         self.ramp = 0.0
         self.e_phi = 0.0
         self.x_hat = (0.0, 0.0)
+
+    @staticmethod
+    def decode(outs: list) -> dict:
+        """Arrays of the fields of a list of :class:`StepOutput` (for the runner)."""
+        import numpy as np
+        f = lambda name: np.array([getattr(o, name) for o in outs], dtype=float)
+        ir = np.array([o.i_ref for o in outs], dtype=float).reshape(len(outs), 2)
+        return {"theta": f("theta"), "e_phi": f("e_phi"), "f_hat": f("f_hat_hz"), "vg_hat": f("vg_hat_v"),
+                "id_ref": ir[:, 0], "iq_ref": ir[:, 1],
+                "ccr": np.array([o.ccr for o in outs], dtype=float).reshape(len(outs), 3),
+                "state": f("state"), "enable": f("enable"), "fault": f("fault"), "saturated": f("saturated")}
 
     # -- the step ---------------------------------------------------------------------
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> StepOutput:
