@@ -23,7 +23,7 @@ venv: $(STAMP)
 toolchain:
 	@tools/ensure_toolchain.sh
 
-demo: $(STAMP)
+demo: $(STAMP) toolchain
 	$(BIN)/pll-codegen demo --out $(OUT)
 
 test: $(STAMP) toolchain

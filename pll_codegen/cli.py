@@ -139,17 +139,25 @@ def cmd_firmware(args) -> int:
 
 def cmd_demo(args) -> int:
     from .summary import DEMO_RUNS, write_summary
+    from .firmware_build import build_firmware, toolchain_missing
     base = _cfg(args)
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    firmware = None
+    if toolchain_missing():
+        print(f"firmware not built: {toolchain_missing()}")
+    else:
+        firmware = build_firmware(base, out / "firmware")
+        print(f"wrote {firmware.generated}/ and {firmware.elf}")
     results = []
     for run in DEMO_RUNS:
         cfg = with_overrides(base, pll={"kind": run["kind"], "kp": base.pll.kp * run["gain_scale"],
                                         "ki": base.pll.ki * run["gain_scale"]})
         d = out / run["dir"]
-        m = run_one(cfg, run["scenario"], "float", d, plots=True)
+        m = run_one(cfg, run["scenario"], run["controller"], d, plots=True)
         _print_metrics(m)
         results.append((run, m))
-    path = write_summary(base, results, out)
+    path = write_summary(base, results, out, firmware)
     print(f"wrote {path}")
     return 0
 
