@@ -34,7 +34,7 @@ FINAL_WINDOW_S = 0.05
 #: the columns of waveforms.csv, in order (the interface), then extras
 WAVEFORM_COLUMNS = ["t_s", "phi_err_deg", "id_a", "iq_a", "id_ref_a", "iq_ref_a", "f_hat_hz",
                     "vg_hat_v", "ccr1", "ccr2", "ccr3", "phi_deg", "phi_ref_deg", "id_target_a", "iq_target_a", "f_true_hz",
-                    "vg_true_v", "e_phi_deg", "state", "enable", "fault", "saturated"]
+                    "vg_true_v", "e_phi_deg", "state", "enable", "fault", "saturated", "i_phase_peak_a"]
 
 _FAULTS = {FAULT_OVERCURRENT: "overcurrent", FAULT_BREAK: "break", FAULT_OVERVOLTAGE: "overvoltage",
            FAULT_UNDERVOLTAGE: "undervoltage", FAULT_LOST_LOCK: "lost_lock"}
@@ -103,7 +103,7 @@ def compute_metrics(res: RunResult) -> dict:
         "run_t_s": _round(float(run_idx[0] * ts)) if len(run_idx) else None,
         "saturated_s": _round(float(np.sum(d["saturated"]) * ts)),
         "i_rated_a": _round(res.i_rated_a),
-        "i_peak_a": _round(float(np.max(np.hypot(d["id_a"], d["iq_a"])))),
+        "i_peak_a": _round(res.i_peak_a),
         "events": events,
         "final": final,
     }

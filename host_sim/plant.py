@@ -4,18 +4,30 @@ State, stationary frame: ``s = [i_a, i_b, v_a, v_b, ig_a, ig_b]`` (alpha, beta
 components of the converter current, PCC voltage, grid current), with
 
     L di/dt   = -r i + u - v
-    C dv/dt   = i - i_g
+    C dv/dt   = i - i_g - v / R_sc        (R_sc: a short circuit at the PCC, when applied)
     Lg dig/dt = -rg i_g + v - v_g
 
-The grid voltage ``v_g`` is a rotating phasor ``dv_g/dt = w J v_g`` and the
-converter voltage ``u`` is held over the period, so the augmented system
-``[s, v_g, u]`` is linear and time-invariant between samples: one matrix
-exponential per (frequency, enable) pair gives the exact transition. While the
-outputs are off the converter current is held at zero (the bridge's diodes
-block: the line-to-line PCC peak, about 615 V, stays below Vdc); a current that
-flows when the outputs switch off is taken to zero at once (the diodes return
-its energy, ``L i^2/2`` = 19 mJ at 2 A, to the DC link within a few
-microseconds).
+The grid voltage ``v_g`` is a sum of rotating phasors, each ``dx/dt = s w J x``:
+the positive-sequence fundamental (``s = 1``, always states 6 and 7), a
+negative-sequence fundamental (unbalance, ``s = -1``) and harmonics (order h:
+positive sequence for h = 7, 13, ..., negative for h = 5, 11, ...; the
+zero-sequence orders 3, 9, ... do not drive a three-wire system and are
+refused). The converter voltage ``u`` is held over the period, so the augmented
+system ``[s, v_g..., u]`` is linear and time-invariant between samples: one
+matrix exponential per (frequency, enable, short, grid components) gives the
+exact transition.
+
+While the outputs are off the converter current is held at zero (the bridge's
+diodes block: the line-to-line PCC peak, about 615 V, stays below Vdc); a
+current that flows when the outputs switch off is taken to zero at once (the
+diodes return its energy, ``L i^2/2`` = 19 mJ at 2 A, to the DC link within a
+few microseconds).
+
+The hardware overcurrent trip (TLC372 -> TIM1 BKIN) is asynchronous: when
+:meth:`advance` is given a limit and the current may approach it, the period is
+integrated in ``SUBSTEPS`` exact sub-steps and the outputs go off at the end of
+the first sub-step whose phase current exceeds the limit (2.1 us at 30 kHz,
+longer than the comparator's 0.2 us and the gate driver's 0.5 us).
 
 Grid voltage in abc: ``Vg [sin(th), sin(th - 2pi/3), sin(th + 2pi/3)]`` with the
 grid angle ``th``; in (alpha, beta): ``Vg [sin th, -cos th]``.
@@ -30,7 +42,9 @@ from scipy.linalg import expm
 from pll_codegen.config import PlantConfig
 from pll_codegen.frames import clarke, inv_clarke
 
-__all__ = ["Plant"]
+__all__ = ["Plant", "SUBSTEPS"]
+
+SUBSTEPS = 16
 
 
 class Plant:
@@ -49,14 +63,28 @@ class Plant:
     def __init__(self, plant: PlantConfig, ts: float, f_hz: float, vg_v: float):
         self.p = plant
         self.ts = ts
-        self._cache: dict[tuple[float, bool], np.ndarray] = {}
-        self.x = np.zeros(10)
+        self._cache: dict = {}
         self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
         self.grid_angle = 0.0        # grid angle at the last event [rad]
         self.vg_amp = vg_v
+        self.r_short = None          # short-circuit resistance at the PCC [ohm], or None
+        # extra grid components: (sequence * order, amplitude [V], angle at start [rad])
+        self.extra: list[tuple[int, float]] = []
+        self.i_peak = 0.0            # largest phase current inside sub-stepped periods [A]
+        self.x = np.zeros(10)
         self._set_vg()
         self.settle_open()
+
+    # -- layout ---------------------------------------------------------------------
+    @property
+    def n_grid(self) -> int:
+        return 1 + len(self.extra)
+
+    @property
+    def iu(self) -> int:
+        """Index of the converter voltage states."""
+        return 6 + 2 * self.n_grid
 
     def settle_open(self) -> None:
         """Put the filter and grid in their sinusoidal steady state with the
@@ -64,31 +92,35 @@ class Plant:
         starts): ``V = Vg / (1 - w^2 Lg C + j w C rg)``, ``I_g = -j w C V``.
         The PCC voltage is then about 1.146 Vg for the paper's values."""
         p = self.p
-        vg = complex(self.x[6], self.x[7])
-        w = self.w
-        v = vg / complex(1.0 - w * w * p.lg_h * p.c_f, w * p.c_f * p.rg_ohm)
-        ig = -1j * w * p.c_f * v
+        v = ig = 0j
+        rates = [1] + [k for k, _ in self.extra]
+        for j, rate in enumerate(rates):
+            vg = complex(self.x[6 + 2 * j], self.x[7 + 2 * j])
+            w = rate * self.w
+            vk = vg / complex(1.0 - w * w * p.lg_h * p.c_f, w * p.c_f * p.rg_ohm)
+            v += vk
+            ig += -1j * w * p.c_f * vk
         self.x[0:6] = [0.0, 0.0, v.real, v.imag, ig.real, ig.imag]
 
-    # -- grid ---------------------------------------------------------------------
+    # -- grid -----------------------------------------------------------------------
     def _set_vg(self) -> None:
         th = self.grid_angle
         self.x[6] = self.vg_amp * math.sin(th)
         self.x[7] = -self.vg_amp * math.cos(th)
 
     def set_frequency(self, f_hz: float) -> None:
-        """Grid frequency step [Hz], phase-continuous."""
+        """Grid frequency [Hz], phase-continuous."""
         self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
 
     def set_amplitude(self, vg_v: float) -> None:
-        """Grid amplitude step [V, phase peak]."""
+        """Grid amplitude of the fundamental [V, phase peak]."""
         self.grid_angle = self.angle()
         self.vg_amp = vg_v
         self._set_vg()
 
     def phase_jump(self, deg: float) -> None:
-        """Grid phase jump [deg]."""
+        """Grid phase jump of the fundamental [deg]."""
         self.grid_angle = self.angle() + math.radians(deg)
         self._set_vg()
 
@@ -96,41 +128,114 @@ class Plant:
         """Present grid angle th of ``Vg [sin th, sin(th - 2pi/3), sin(th + 2pi/3)]`` [rad]."""
         return math.atan2(self.x[6], -self.x[7])
 
-    # -- dynamics -----------------------------------------------------------------
-    def _phi(self, enabled: bool) -> np.ndarray:
-        key = (self.w, enabled)
+    def set_distortion(self, unbalance_pct: float | None = None,
+                       harmonics: list[tuple[int, float]] | None = None) -> None:
+        """Negative-sequence fundamental and harmonics, in % of the fundamental's
+        amplitude, phase-aligned with it at this instant. ``None`` keeps the
+        present value of that part."""
+        old = {k: (self.x[6 + 2 * (j + 1)], self.x[7 + 2 * (j + 1)]) for j, (k, _) in enumerate(self.extra)}
+        spec = {k: a for k, a in self.extra}
+        th = self.angle()
+        if unbalance_pct is not None:
+            spec.pop(-1, None)
+            if unbalance_pct:
+                spec[-1] = self.vg_amp * unbalance_pct / 100.0
+        if harmonics is not None:
+            for k in [k for k in spec if abs(k) > 1]:
+                spec.pop(k)
+            for h, pct in harmonics:
+                seq = 1 if h % 3 == 1 else -1
+                if pct:
+                    spec[seq * h] = self.vg_amp * pct / 100.0
+        u = self.x[self.iu:self.iu + 2].copy()
+        self.extra = sorted(spec.items())
+        x = np.zeros(6 + 2 * self.n_grid + 2)
+        x[0:8] = self.x[0:8]
+        for j, (k, amp) in enumerate(self.extra):
+            if k in old and (unbalance_pct is None if k == -1 else harmonics is None):
+                x[8 + 2 * j], x[9 + 2 * j] = old[k]
+            else:
+                a = k * th             # aligned with the fundamental now (angle k th)
+                x[8 + 2 * j] = amp * math.sin(a)
+                x[9 + 2 * j] = -amp * math.cos(a)
+        x[-2:] = u
+        self.x = x
+
+    def set_short(self, r_ohm: float | None) -> None:
+        """A resistor from each PCC phase to the neutral [ohm], or ``None`` to clear it."""
+        self.r_short = r_ohm
+
+    # -- dynamics -------------------------------------------------------------------
+    def _phi(self, enabled: bool, sub: bool = False) -> np.ndarray:
+        key = (self.w, enabled, self.r_short, tuple(k for k, _ in self.extra), sub)
         m = self._cache.get(key)
         if m is None:
             p = self.p
-            a = np.zeros((10, 10))
+            n = 6 + 2 * self.n_grid + 2
+            a = np.zeros((n, n))
+            iu = n - 2
             for k in range(2):
-                i, v, ig, vg, u = k, 2 + k, 4 + k, 6 + k, 8 + k
+                i, v, ig = k, 2 + k, 4 + k
                 if enabled:
                     a[i, i] = -p.r_ohm / p.l_h
                     a[i, v] = -1.0 / p.l_h
-                    a[i, u] = 1.0 / p.l_h
+                    a[i, iu + k] = 1.0 / p.l_h
                     a[v, i] = 1.0 / p.c_f
                 a[v, ig] = -1.0 / p.c_f
+                if self.r_short is not None:
+                    a[v, v] = -1.0 / (self.r_short * p.c_f)
                 a[ig, ig] = -p.rg_ohm / p.lg_h
                 a[ig, v] = 1.0 / p.lg_h
-                a[ig, vg] = -1.0 / p.lg_h
-            a[6, 7] = -self.w        # dvg/dt = w J vg
-            a[7, 6] = self.w
-            m = expm(a * self.ts)
+                for j in range(self.n_grid):
+                    a[ig, 6 + 2 * j + k] = -1.0 / p.lg_h
+            rates = [1] + [k for k, _ in self.extra]
+            for j, rate in enumerate(rates):
+                g = 6 + 2 * j
+                a[g, g + 1] = -rate * self.w        # dx/dt = rate w J x
+                a[g + 1, g] = rate * self.w
+            m = expm(a * (self.ts / SUBSTEPS if sub else self.ts))
             self._cache[key] = m
         return m
 
-    def advance(self, u_abc: tuple[float, float, float] | None) -> None:
+    def advance(self, u_abc: tuple[float, float, float] | None, hw_limit: float | None = None) -> bool:
         """Integrate one period with the converter pole voltages ``u_abc`` [V]
         held (relative to the DC midpoint; the common mode drops out), or with
-        the outputs off (``None``)."""
+        the outputs off (``None``). With ``hw_limit`` [A], model the hardware
+        overcurrent trip; returns True when it tripped in this period."""
         enabled = u_abc is not None
+        iu = self.iu
+        x = self.x
         if enabled:
-            self.x[8], self.x[9] = clarke(*u_abc)
+            x[iu], x[iu + 1] = clarke(*u_abc)
         else:
-            self.x[0] = self.x[1] = 0.0
-            self.x[8] = self.x[9] = 0.0
-        self.x = self._phi(enabled) @ self.x     # the grid phasor rotates exactly in here
+            x[0] = x[1] = 0.0
+            x[iu] = x[iu + 1] = 0.0
+        # |i_alpha,beta| bounds every phase current: sub-steps only near the limit
+        if enabled and hw_limit is not None and (self.r_short is not None or
+                                                 math.hypot(x[0], x[1]) > 0.5 * hw_limit):
+            m = self._phi(True, sub=True)
+            for j in range(SUBSTEPS):
+                x = m @ x
+                pk = self._phase_peak(x)
+                self.i_peak = max(self.i_peak, pk)
+                if pk > hw_limit:
+                    # BKIN: outputs off for the rest of the period
+                    x[0] = x[1] = 0.0
+                    x[iu] = x[iu + 1] = 0.0
+                    moff = self._phi(False, sub=True)
+                    for _ in range(SUBSTEPS - 1 - j):
+                        x = moff @ x
+                    self.x = x
+                    return True
+            self.x = x
+            return False
+        self.x = self._phi(enabled) @ x
+        return False
+
+    def _phase_peak(self, x=None) -> float:
+        x = self.x if x is None else x
+        a, b, c = inv_clarke(x[0], x[1])
+        return max(abs(a), abs(b), abs(c))
 
     # -- measurements -------------------------------------------------------------
     def measure(self) -> tuple[tuple, tuple, tuple]:
@@ -140,7 +245,7 @@ class Plant:
 
     @property
     def vg_ab(self) -> tuple[float, float]:
-        """Grid voltage (alpha, beta) [V]."""
+        """Grid voltage, positive-sequence fundamental (alpha, beta) [V]."""
         return float(self.x[6]), float(self.x[7])
 
     @property

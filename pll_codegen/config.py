@@ -178,11 +178,16 @@ class CurrentConfig:
 
 @dataclass(frozen=True)
 class StartupConfig:
-    """Start-up state machine: INIT -> SYNC (outputs off) -> RUN (ramp)."""
-    init_s: float = _f(0.001, "s", "time in INIT before SYNC", ge=0.0)
+    """Start-up state machine: INIT (offset calibration) -> SYNC (outputs off) -> RUN (ramp)."""
+    init_s: float = _f(0.02, "s", "time in INIT; with calibration, rounded to whole nominal grid periods",
+                       ge=0.0, le=1.0)
+    calibrate: bool = _f(True, "", "in INIT, measure every channel's DC offset as its mean over whole "
+                         "nominal grid periods (outputs off) and subtract it afterwards")
     lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0)
     lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0)
     ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0)
+    lost_lock_deg: float = _f(45.0, "deg", "RUN: a phase-error estimate beyond this ...", gt=0.0, le=180.0)
+    lost_lock_s: float = _f(0.04, "s", "... for this long is a loss of lock (FAULT)", gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -345,6 +350,9 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError("protection.i_hw_trip_a", cfg.protection.i_hw_trip_a,
                           f"must be >= protection.i_trip_a = {cfg.protection.i_trip_a} [A] "
                           "(the hardware trip backs up the software one)")
+    if cfg.startup.calibrate and round(cfg.startup.init_s * cfg.grid.f_hz) < 1:
+        raise ConfigError("startup.init_s", cfg.startup.init_s,
+                          f"calibration needs at least one grid period ({1.0 / cfg.grid.f_hz:g} s)")
     if cfg.protection.v_min_v >= cfg.protection.v_max_v:
         raise ConfigError("protection.v_min_v", cfg.protection.v_min_v,
                           f"must be < protection.v_max_v = {cfg.protection.v_max_v} [V]")

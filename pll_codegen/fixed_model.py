@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 from . import fixedpoint as fxp
 from .config import Config
-from .model import (FAULT_BREAK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE, FAULT_UNDERVOLTAGE, FLAG_BREAK,
+from .model import (FAULT_BREAK, FAULT_LOST_LOCK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE, FAULT_UNDERVOLTAGE, FLAG_BREAK,
                     FLAG_RESET, State, modulator_reach)
 from .powerflow import operating_point
 from .ranges import SignalRange
@@ -229,7 +229,13 @@ class FixedParams:
         self.c("VG_X", pl.lg_h, F["x"], 16, "Lg |x_hat| to V Q16")
         # state machine and protection
         st = cfg.startup
-        self.i("N_INIT", st.init_s, round(st.init_s / ts), "samples in INIT")
+        n_period = round(1.0 / (cfg.grid.f_hz * ts))
+        n_init = (n_period * max(1, round(st.init_s * cfg.grid.f_hz)) if st.calibrate else round(st.init_s / ts))
+        self.i("N_INIT", n_init * ts, n_init, "samples in INIT (whole nominal periods when calibrating)")
+        self.i("CALIBRATE", float(st.calibrate), int(st.calibrate), "1: measure the channel offsets in INIT")
+        self.i("N_LOST", st.lost_lock_s, max(1, round(st.lost_lock_s / ts)), "samples out of lock before FAULT")
+        self.i("LOST_TOL", st.lost_lock_deg, round(math.radians(st.lost_lock_deg) * bam),
+               "loss of lock beyond [binary angle]")
         self.i("N_LOCK", st.lock_hold_s, round(st.lock_hold_s / ts), "samples of lock before RUN")
         self.i("LOCK_TOL", st.lock_tol_deg, round(math.radians(st.lock_tol_deg) * bam),
                "lock tolerance [binary angle]")
@@ -329,6 +335,20 @@ class FixedController:
     def reset(self) -> None:
         p = self.p
         self.theta = 0
+        self.xi = [0, 0]
+        self.ramp = 0
+        self.state = State.INIT
+        self.fault = 0
+        self.count = 0
+        self.lock_count = 0
+        self.ref = [p.k("ID_REF"), p.k("IQ_REF"), p.k("PHIREF")]
+        self.off16 = [p.k("I_OFF16")] * 6 + [p.k("V_OFF16")] * 3
+        self.reset_observer()
+
+    def reset_observer(self) -> None:
+        """Observer, least squares and PLL integrator to their initial values;
+        the calibration sums to zero (ctrl_reset_observer)."""
+        p = self.p
         self.u1 = p.k("U1_FF")
         self.xi_pll = 0
         self.zs = [0, 0]
@@ -341,13 +361,7 @@ class FixedController:
         r0 = p.k("R0")
         self.r = [r0, 0, 0, r0]      # a, b, c, d
         self.th = [p.k("TH0_W"), 0, 0]
-        self.xi = [0, 0]
-        self.ramp = 0
-        self.state = State.INIT
-        self.fault = 0
-        self.count = 0
-        self.lock_count = 0
-        self.ref = [p.k("ID_REF"), p.k("IQ_REF"), p.k("PHIREF")]
+        self.cal_sum = [0] * 9
 
     def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
         self.ref = [id_q, iq_q, phi_bam]
@@ -356,7 +370,7 @@ class FixedController:
         """Every state field, flattened, in the order of ctrl_state_t."""
         return (self.theta, self.u1, self.xi_pll, *self.zs, *self.fz_prev, self.started, *self.f_y,
                 *self.f_g, *self.f_w, *self.f_phi, *self.r, *self.th, *self.xi, self.ramp, self.state,
-                self.fault, self.count, self.lock_count, *self.ref)
+                self.fault, self.count, self.lock_count, *self.ref, *self.cal_sum, *self.off16)
 
     def set_state_tuple(self, t) -> None:
         t = list(t)
@@ -370,6 +384,8 @@ class FixedController:
         self.xi = t[31:33]
         (self.ramp, self.state, self.fault, self.count, self.lock_count) = t[33:38]
         self.ref = t[38:41]
+        self.cal_sum = t[41:50]
+        self.off16 = t[50:59]
 
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
         p = self.p
@@ -381,11 +397,15 @@ class FixedController:
             c = K[name]
             return sat32(rshr(x * c.k, c.n))
 
-        # --- scaling: ((code << 4) - OFF16) * GAIN >> n ---
-        ioff, voff = p.k("I_OFF16"), p.k("V_OFF16")
-        ia = [mc((c << 4) - ioff, "I_GAIN") for c in i_abc]
-        iga = [mc((c << 4) - ioff, "I_GAIN") for c in ig_abc]
-        va = [mc((c << 4) - voff, "V_GAIN") for c in v_abc]
+        # --- offset calibration in INIT: sum the raw codes ---
+        codes = (*i_abc, *ig_abc, *v_abc)
+        if self.state == State.INIT and p.k("CALIBRATE"):
+            self.cal_sum = [(a + b) & U32 for a, b in zip(self.cal_sum, codes)]
+        # --- scaling: ((code << 4) - off16) * GAIN >> n ---
+        o = self.off16
+        ia = [mc(sat32((c << 4) - o[j]), "I_GAIN") for j, c in enumerate(i_abc)]
+        iga = [mc(sat32((c << 4) - o[3 + j]), "I_GAIN") for j, c in enumerate(ig_abc)]
+        va = [mc(sat32((c << 4) - o[6 + j]), "V_GAIN") for j, c in enumerate(v_abc)]
         k23, k13, ks3 = K["C_2_3"].k, K["C_1_3"].k, K["C_INV_SQRT3"].k
 
         def clarke(x):
@@ -417,8 +437,10 @@ class FixedController:
         if v_amp > p.k("V_MAX"):
             fault |= FAULT_OVERVOLTAGE
 
-        # --- observer or conventional detector ---
-        if p.k("ADAPTIVE"):
+        # --- observer or conventional detector (not in INIT: the offsets are being measured) ---
+        if self.state == State.INIT:
+            e, f_hat, vg_hat = 0, p.k("F_NOM_Q16"), 0
+        elif p.k("ADAPTIVE"):
             e, f_hat, vg_hat = self._observer(s, c, y1, y2, y3, y4, v_al, v_be, g_al, g_be)
         else:
             if p.k("ATAN"):
@@ -575,6 +597,7 @@ class FixedController:
             if (flags & FLAG_RESET) and not fault:
                 self._enter(State.INIT)
                 self.fault = 0
+                self.reset_observer()
             return
         if fault:
             self.fault = s32(self.fault | fault)
@@ -584,6 +607,11 @@ class FixedController:
             self.count += 1
         if self.state == State.INIT:
             if self.count >= p.k("N_INIT"):
+                if p.k("CALIBRATE"):
+                    n = p.k("N_INIT")
+                    # (16 sum + n/2) / n with 32-bit divisions only
+                    self.off16 = [min(((cs // n) << 4) + (((cs % n) << 4) + (n >> 1)) // n, I32_MAX)
+                                  for cs in self.cal_sum]
                 self._enter(State.SYNC)
         elif self.state == State.SYNC:
             f_ok = abs(f_hat - p.k("F_NOM_Q16")) < p.k("F_TOL_Q16")
@@ -597,8 +625,17 @@ class FixedController:
             if self.lock_count >= p.k("N_LOCK"):
                 self._enter(State.RUN)
         elif self.state == State.RUN:
+            tol = p.k("LOST_TOL")
+            if e > tol or e < -tol:
+                if self.lock_count < I32_MAX:
+                    self.lock_count += 1          # in RUN: samples out of lock
+            else:
+                self.lock_count = 0
             if v_amp < p.k("V_MIN"):
                 self.fault = s32(self.fault | FAULT_UNDERVOLTAGE)
+                self._enter(State.FAULT)
+            elif self.lock_count >= p.k("N_LOST"):
+                self.fault = s32(self.fault | FAULT_LOST_LOCK)
                 self._enter(State.FAULT)
 
     def _enter(self, state):

@@ -158,6 +158,12 @@ class FloatController:
         # gains), at a cost of 0.16 V of decoupling error for a 2 Hz deviation
         self.wl = w0 * cfg.plant.l_h
         self.adv = 1.5 * self.ts * w0 if cfg.converter.delay_comp else 0.0
+        st = cfg.startup
+        n_period = round(1.0 / (cfg.grid.f_hz * self.ts))
+        #: samples in INIT: whole nominal grid periods when calibrating the offsets
+        self.n_init = (n_period * max(1, round(st.init_s * cfg.grid.f_hz)) if st.calibrate
+                       else round(st.init_s / self.ts))
+        self.n_lost = max(1, round(st.lost_lock_s / self.ts))
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -181,6 +187,16 @@ class FloatController:
         self.count = 0              # samples spent in the current state (saturating)
         self.lock_count = 0
         self.theta = 0.0
+        self.offset = [0.0] * 9     # calibrated DC offsets of i, ig, v (abc) [A, V]
+        self.xi = [0.0, 0.0]
+        self.ramp = 0.0
+        self.e_phi = 0.0
+        self._reset_observer()
+
+    def _reset_observer(self) -> None:
+        """Observer, least squares and PLL integrator at their initial values;
+        the offset calibration starts again."""
+        cfg = self.cfg
         self.xi_pll = 0.0          # PLL integrator Ki * integral(e) [rad/s]
         self.u1 = self.w0 if cfg.pll.feedforward else 0.0
         self.zs = [0.0, 0.0]
@@ -193,10 +209,8 @@ class FloatController:
         f0 = cfg.ls.f0
         self.R = [[f0, 0.0, 0.0], [0.0, f0, 0.0], [0.0, 0.0, f0]]
         self.th = [self.w0, 0.0, 0.0]
-        self.xi = [0.0, 0.0]
-        self.ramp = 0.0
-        self.e_phi = 0.0
         self.x_hat = (0.0, 0.0)
+        self.cal_sum = [0.0] * 9
 
     @staticmethod
     def decode(outs: list) -> dict:
@@ -215,6 +229,14 @@ class FloatController:
         cfg = self.cfg
         ts = self.ts
         theta = self.theta
+        raw_i = i_abc
+        if self.state == State.INIT and cfg.startup.calibrate:
+            for j, x in enumerate((*i_abc, *ig_abc, *v_abc)):
+                self.cal_sum[j] += x
+        o = self.offset
+        i_abc = (i_abc[0] - o[0], i_abc[1] - o[1], i_abc[2] - o[2])
+        ig_abc = (ig_abc[0] - o[3], ig_abc[1] - o[4], ig_abc[2] - o[5])
+        v_abc = (v_abc[0] - o[6], v_abc[1] - o[7], v_abc[2] - o[8])
         ia, ib = clarke(*i_abc)
         iga, igb = clarke(*ig_abc)
         va, vb = clarke(*v_abc)
@@ -225,7 +247,7 @@ class FloatController:
         # --- protection (same sample) ---
         fault = 0
         ilim = cfg.protection.i_trip_a
-        if max(abs(i_abc[0]), abs(i_abc[1]), abs(i_abc[2])) > ilim:
+        if max(abs(raw_i[0]), abs(raw_i[1]), abs(raw_i[2])) > ilim:
             fault |= FAULT_OVERCURRENT
         if flags & FLAG_BREAK:
             fault |= FAULT_BREAK
@@ -233,8 +255,10 @@ class FloatController:
         if v_amp > cfg.protection.v_max_v:
             fault |= FAULT_OVERVOLTAGE
 
-        # --- observer ---
-        if self.adaptive:
+        # --- observer (not in INIT: the offsets are being measured) ---
+        if self.state == State.INIT:
+            e, f_hat, vg_hat = 0.0, cfg.grid.f_hz, 0.0
+        elif self.adaptive:
             e, f_hat, vg_hat = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta)
         else:
             if self.atan:
@@ -376,6 +400,7 @@ class FloatController:
             if flags & FLAG_RESET and not fault:
                 self._enter(State.INIT)
                 self.fault = 0
+                self._reset_observer()
             return
         if fault:
             self.fault |= fault
@@ -383,7 +408,9 @@ class FloatController:
             return
         self.count += 1
         if self.state == State.INIT:
-            if self.count >= round(st.init_s / ts):
+            if self.count >= self.n_init:
+                if cfg.startup.calibrate:
+                    self.offset = [x / self.n_init for x in self.cal_sum]
                 self._enter(State.SYNC)
         elif self.state == State.SYNC:
             f_ok = abs(f_hat - cfg.grid.f_hz) < 0.1 * cfg.grid.f_hz
@@ -395,8 +422,15 @@ class FloatController:
             if self.lock_count >= round(st.lock_hold_s / ts):
                 self._enter(State.RUN)
         elif self.state == State.RUN:
+            if abs(e) > math.radians(st.lost_lock_deg):
+                self.lock_count += 1              # in RUN: samples out of lock
+            else:
+                self.lock_count = 0
             if v_amp < cfg.protection.v_min_v:
                 self.fault |= FAULT_UNDERVOLTAGE
+                self._enter(State.FAULT)
+            elif self.lock_count >= self.n_lost:
+                self.fault |= FAULT_LOST_LOCK
                 self._enter(State.FAULT)
 
     def _enter(self, state: int) -> None:

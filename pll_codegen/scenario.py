@@ -13,8 +13,16 @@
 
     [[event]]
     t = 1.0                 # [s]
-    grid_frequency = 52.0   # exactly one of: p_ref [W], grid_frequency [Hz],
-                            # grid_amplitude [V], grid_phase_jump [deg]
+    grid_frequency = 52.0   # exactly one event kind, see EVENT_KINDS and STRUCT_KINDS
+
+    [[event]]
+    t = 1.5
+    grid_sag_pct = 50.0     # kinds that last take a duration [s]
+    duration = 0.1
+
+    [plant]                 # optional: the plant's Lg and rg against the controller's
+    lg_scale = 1.3
+    rg_scale = 1.3
 
 Built-in scenarios ship inside the package (``pll-codegen scenarios`` lists
 them); ``--scenario`` takes a built-in name or a path.
@@ -30,23 +38,45 @@ from typing import Any
 
 from .config import ConfigError
 
-__all__ = ["Event", "Scenario", "EVENT_KINDS", "builtin_names", "load_scenario", "parse_scenario"]
+__all__ = ["Event", "Scenario", "EVENT_KINDS", "STRUCT_KINDS", "CHANNELS", "builtin_names", "load_scenario",
+           "parse_scenario"]
 
-#: event kind -> (unit, lower bound, upper bound)
-EVENT_KINDS: dict[str, tuple[str, float, float]] = {
-    "p_ref": ("W", 0.0, 1e6),
-    "grid_frequency": ("Hz", 1.0, 1000.0),
-    "grid_amplitude": ("V", 0.0, 1e5),
-    "grid_phase_jump": ("deg", -360.0, 360.0),
+#: channels a sensor fault can name (converter current, grid current, PCC voltage)
+CHANNELS = ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc")
+
+#: numeric event kinds -> (unit, lower bound, upper bound, duration: "no" | "optional" | "required")
+EVENT_KINDS: dict[str, tuple[str, float, float, str]] = {
+    "p_ref": ("W", 0.0, 1e6, "no"),
+    "grid_frequency": ("Hz", 1.0, 1000.0, "no"),
+    "grid_amplitude": ("V", 0.0, 1e5, "no"),
+    "grid_phase_jump": ("deg", -360.0, 360.0, "no"),
+    "grid_sag_pct": ("%", 0.0, 100.0, "required"),
+    "grid_swell_pct": ("%", 0.0, 100.0, "required"),
+    "grid_frequency_ramp": ("Hz/s", -100.0, 100.0, "required"),
+    "unbalance_pct": ("%", 0.0, 50.0, "no"),
+    "pcc_short_ohm": ("ohm", 0.0, 1e6, "optional"),
+    "adc_noise_lsb": ("LSB rms", 0.0, 100.0, "no"),
 }
+#: event kinds with structured values
+STRUCT_KINDS = {
+    "harmonics": "array of [order, % of the fundamental] pairs, e.g. [[5, 5.0], [7, 5.0]]",
+    "sensor_offset": "table {channel, value}: DC offset added to the channel [V or A]",
+    "sensor_gain_pct": "table {channel, value}: gain error of the channel [%]",
+    "sensor_stuck": "channel name: the code freezes at its present value",
+    "sensor_saturate": "channel name: the reading sits at the upper rail",
+    "reset": "true: operator reset request (clears a latched trip)",
+}
+_STRUCT_DURATION = {"sensor_offset": "optional", "sensor_gain_pct": "optional", "sensor_stuck": "optional",
+                    "sensor_saturate": "optional", "harmonics": "no", "reset": "no"}
 
 
 @dataclass(frozen=True)
 class Event:
-    """One scenario event at time ``t`` [s]."""
+    """One scenario event at time ``t`` [s] (``duration`` [s] for the kinds that last)."""
     t: float
     kind: str
-    value: float
+    value: Any
+    duration: float | None = None
 
 
 @dataclass(frozen=True)
@@ -60,6 +90,9 @@ class Scenario:
     events: tuple[Event, ...]
     description: str = ""
     source: str = "<builtin>"
+    #: plant parameters against the controller's: multipliers of the configured Lg and rg
+    lg_scale: float = 1.0
+    rg_scale: float = 1.0
 
 
 def _num(field: str, value: Any, lo: float, hi: float, unit: str, *, lo_open=False) -> float:
@@ -84,7 +117,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     """
     if not isinstance(data, dict):
         raise ConfigError("scenario", data, "must be a table")
-    known = {"name", "description", "duration", "p_ref", "grid", "event"}
+    known = {"name", "description", "duration", "p_ref", "grid", "event", "plant"}
     for key in data:
         if key not in known:
             raise ConfigError(key, data[key], "unknown field (expected one of " + ", ".join(sorted(known)) + ")")
@@ -98,7 +131,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     if not isinstance(desc, str):
         raise ConfigError("description", desc, "must be a string")
     duration = _num("duration", data["duration"], 0.0, 100.0, "s", lo_open=True)
-    p_ref = _num("p_ref", data["p_ref"], *EVENT_KINDS["p_ref"][1:], "W")
+    p_ref = _num("p_ref", data["p_ref"], *EVENT_KINDS["p_ref"][1:3], "W")
     grid = data["grid"]
     if not isinstance(grid, dict):
         raise ConfigError("grid", grid, "must be a table with frequency and amplitude")
@@ -110,6 +143,16 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
             raise ConfigError(f"grid.{key}", None, "missing")
     f = _num("grid.frequency", grid["frequency"], 1.0, 1000.0, "Hz")
     amp = _num("grid.amplitude", grid["amplitude"], 0.0, 1e5, "V", lo_open=True)
+    lg_scale = rg_scale = 1.0
+    if "plant" in data:
+        pl = data["plant"]
+        if not isinstance(pl, dict):
+            raise ConfigError("plant", pl, "must be a table with lg_scale, rg_scale")
+        for key in pl:
+            if key not in ("lg_scale", "rg_scale"):
+                raise ConfigError(f"plant.{key}", pl[key], "unknown field (expected lg_scale, rg_scale)")
+        lg_scale = _num("plant.lg_scale", pl.get("lg_scale", 1.0), 0.1, 10.0, "x Lg of the config")
+        rg_scale = _num("plant.rg_scale", pl.get("rg_scale", 1.0), 0.1, 10.0, "x rg of the config")
     raw_events = data.get("event", [])
     if not isinstance(raw_events, list):
         raise ConfigError("event", raw_events, "must be an array of tables ([[event]])")
@@ -125,19 +168,71 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         if t < last_t:
             raise ConfigError(f"{where}.t", t, f"events must be in time order (previous at {last_t:g} s)")
         last_t = t
-        kinds = [k for k in ev if k != "t"]
+        kinds = [k for k in ev if k not in ("t", "duration")]
         for k in kinds:
-            if k not in EVENT_KINDS:
+            if k not in EVENT_KINDS and k not in STRUCT_KINDS:
                 raise ConfigError(f"{where}.{k}", ev[k], "unknown event kind (expected one of "
-                                  + ", ".join(EVENT_KINDS) + ")")
+                                  + ", ".join([*EVENT_KINDS, *STRUCT_KINDS]) + ")")
         if len(kinds) != 1:
-            raise ConfigError(where, ev, "must have t and exactly one of " + ", ".join(EVENT_KINDS))
+            raise ConfigError(where, ev, "must have t and exactly one of "
+                              + ", ".join([*EVENT_KINDS, *STRUCT_KINDS]))
         kind = kinds[0]
-        unit, lo, hi = EVENT_KINDS[kind]
-        value = _num(f"{where}.{kind}", ev[kind], lo, hi, unit, lo_open=(kind == "grid_amplitude"))
-        events.append(Event(t=t, kind=kind, value=value))
+        if kind in EVENT_KINDS:
+            unit, lo, hi, dur_rule = EVENT_KINDS[kind]
+            value = _num(f"{where}.{kind}", ev[kind], lo, hi, unit,
+                         lo_open=kind in ("grid_amplitude", "grid_sag_pct", "grid_swell_pct", "pcc_short_ohm"))
+        else:
+            dur_rule = _STRUCT_DURATION[kind]
+            value = _struct_value(f"{where}.{kind}", kind, ev[kind])
+        dur = None
+        if "duration" in ev:
+            if dur_rule == "no":
+                raise ConfigError(f"{where}.duration", ev["duration"], f"{kind} takes no duration")
+            dur = _num(f"{where}.duration", ev["duration"], 0.0, duration, "s", lo_open=True)
+        elif dur_rule == "required":
+            raise ConfigError(f"{where}.duration", None, f"missing: {kind} needs a duration [s]")
+        events.append(Event(t=t, kind=kind, value=value, duration=dur))
     return Scenario(name=name, duration=duration, p_ref=p_ref, grid_frequency=f,
-                    grid_amplitude=amp, events=tuple(events), description=desc, source=source)
+                    grid_amplitude=amp, events=tuple(events), description=desc, source=source,
+                    lg_scale=lg_scale, rg_scale=rg_scale)
+
+
+def _channel(field: str, value: Any) -> str:
+    if value not in CHANNELS:
+        raise ConfigError(field, value, "must be one of " + ", ".join(CHANNELS))
+    return value
+
+
+def _struct_value(field: str, kind: str, value: Any):
+    if kind == "reset":
+        if value is not True:
+            raise ConfigError(field, value, "must be true")
+        return True
+    if kind in ("sensor_stuck", "sensor_saturate"):
+        return _channel(field, value)
+    if kind in ("sensor_offset", "sensor_gain_pct"):
+        if not isinstance(value, dict) or set(value) != {"channel", "value"}:
+            raise ConfigError(field, value, "must be a table { channel = \"va\", value = 1.0 }")
+        ch = _channel(f"{field}.channel", value["channel"])
+        unit = "%" if kind == "sensor_gain_pct" else ("V" if ch.startswith("v") else "A")
+        lim = 50.0 if kind == "sensor_gain_pct" else 1e4
+        return (ch, _num(f"{field}.value", value["value"], -lim, lim, unit))
+    # harmonics
+    if not isinstance(value, list) or not value:
+        raise ConfigError(field, value, "must be a non-empty array of [order, pct] pairs")
+    out = []
+    for j, pair in enumerate(value):
+        f = f"{field}[{j}]"
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ConfigError(f, pair, "must be [order, pct]")
+        order, pct = pair
+        if isinstance(order, bool) or not isinstance(order, int) or not 2 <= order <= 50:
+            raise ConfigError(f"{f}.order", order, "must be an integer from 2 to 50")
+        if order % 3 == 0:
+            raise ConfigError(f"{f}.order", order, "a zero-sequence harmonic drives no current in a "
+                              "three-wire system: not modelled")
+        out.append((order, _num(f"{f}.pct", pct, 0.0, 50.0, "% of the fundamental")))
+    return tuple(out)
 
 
 def _builtin_dir():

@@ -72,7 +72,7 @@ def _random_state(rng: random.Random) -> tuple:
     vals = []
     for name, ctype, n, _ in STATE_FIELDS:
         for _ in range(n):
-            if ctype == "pllc_bam32_t":
+            if ctype in ("pllc_bam32_t", "uint32_t"):
                 vals.append(rng.randrange(1 << 32))
             elif name == "state":
                 vals.append(rng.randrange(4))
