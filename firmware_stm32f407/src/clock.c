@@ -20,6 +20,9 @@ static void pll_start(void)
 {
     uint32_t cfg = RCC_PLLCFGR & ~(RCC_PLLCFGR_PLLM_MASK | RCC_PLLCFGR_PLLN_MASK |
                                    RCC_PLLCFGR_PLLP_MASK | RCC_PLLCFGR_PLLQ_MASK);
+    /* A field of the configuration may be 0 (PLLP /2 is 0b00): cppcheck's "operand equal to
+     * zero" is about this configuration only. */
+    /* cppcheck-suppress badBitmaskCheck */
     cfg |= (RCC_PLL_M << RCC_PLLCFGR_PLLM_SHIFT) | (RCC_PLL_N << RCC_PLLCFGR_PLLN_SHIFT) |
            (RCC_PLL_P_BITS << RCC_PLLCFGR_PLLP_SHIFT) | (RCC_PLL_Q << RCC_PLLCFGR_PLLQ_SHIFT) |
            RCC_PLLCFGR_PLLSRC;
@@ -47,6 +50,7 @@ void clock_setup(void)
     flash_setup();
     /* Bus prescalers before the switch, so APB1 never exceeds 42 MHz. TIM1 on APB2 runs at
      * twice PCLK2 when the APB2 prescaler is not 1: 2 x 84 = 168 MHz. */
+    /* cppcheck-suppress badBitmaskCheck ; HPRE /1 is 0b0000: a zero field of this configuration */
     RCC_CFGR = (RCC_HPRE_BITS << RCC_CFGR_HPRE_SHIFT) | (RCC_PPRE1_BITS << RCC_CFGR_PPRE1_SHIFT) |
                (RCC_PPRE2_BITS << RCC_CFGR_PPRE2_SHIFT);
     RCC_CFGR |= RCC_CFGR_SW_PLL;  /* SYSCLK from the PLL */

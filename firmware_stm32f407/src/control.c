@@ -12,10 +12,16 @@
 #include "board_config.h"
 #include "firmware.h"
 #include "pllc_controller.h"
+#include "pllc_params.h"
 #include "stm32f407_regs.h"
 
 #if BOARD_CONFIG_VERSION != 1
 #error "board_config.h was generated for another firmware version: regenerate it"
+#endif
+/* ctrl_step scales its compare values to PLLC_ARR; TIM1 counts to PWM_ARR. They must be
+ * the same number, or every duty cycle is wrong (the clamp below would hide it). */
+#if PLLC_ARR != PWM_ARR
+#error "pllc_params.h (PLLC_ARR) and board_config.h (PWM_ARR) disagree on the PWM period"
 #endif
 
 #ifndef CTRL_IN_BREAK
@@ -127,6 +133,9 @@ void ADC_IRQHandler(void)
     }
     const uint32_t dt = DWT_CYCCNT - t0;
     fw_telemetry.isr_cycles = dt;
+    /* cppcheck 2.10 sometimes takes the two reads of the volatile DWT_CYCCNT for one value
+     * (dt = 0) and then calls this test "unsigned less than zero": a false positive. */
+    /* cppcheck-suppress unsignedLessThanZero */
     if (dt > fw_telemetry.isr_cycles_max) {
         fw_telemetry.isr_cycles_max = dt;
     }

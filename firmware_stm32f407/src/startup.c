@@ -11,7 +11,10 @@
 
 typedef void (*vector_t)(void);
 
-extern uint32_t _estack, _sidata, _sdata, _edata, _sbss, _ebss, _sccmbss, _eccmbss;
+/* Linker-script symbols (stm32f407vg.ld): addresses only, no objects behind them. Declared
+ * as arrays of unknown size, and the loops below count words: comparing or subtracting
+ * pointers to different objects (&_sdata < &_edata) is undefined in C. */
+extern uint32_t _estack[], _sidata[], _sdata[], _edata[], _sbss[], _ebss[], _sccmbss[], _eccmbss[];
 int main(void);
 void Reset_Handler(void);
 void Default_Handler(void);
@@ -111,7 +114,7 @@ void FPU_IRQHandler(void) WEAK_DEFAULT;
 
 __attribute__((section(".isr_vector"), used))
 const vector_t vector_table[16 + 82] = {
-    (vector_t)(uintptr_t)&_estack,  /* initial stack pointer */
+    (vector_t)(uintptr_t)_estack,  /* initial stack pointer */
     Reset_Handler,
     NMI_Handler,
     HardFault_Handler,
@@ -211,10 +214,16 @@ const vector_t vector_table[16 + 82] = {
     FPU_IRQHandler,  /* IRQ 81 */
 };
 
-static void fill(uint32_t *dst, const uint32_t *end, uint32_t value)
+/* Words from start to end (two linker symbols of the same region). */
+static uint32_t words(const uint32_t *start, const uint32_t *end)
 {
-    while (dst < end) {
-        *dst++ = value;
+    return (uint32_t)(((uintptr_t)end - (uintptr_t)start) / sizeof(uint32_t));
+}
+
+static void fill(uint32_t *dst, uint32_t n, uint32_t value)
+{
+    for (uint32_t k = 0u; k < n; k++) {
+        dst[k] = value;
     }
 }
 
@@ -224,12 +233,12 @@ void Reset_Handler(void)
     SCB_CPACR |= SCB_CPACR_CP10_FULL | SCB_CPACR_CP11_FULL;  /* enable the FPU */
     __asm__ volatile ("dsb\n\tisb" ::: "memory");
 
-    const uint32_t *src = &_sidata;
-    for (uint32_t *dst = &_sdata; dst < &_edata;) {
-        *dst++ = *src++;                                     /* .data from flash */
+    const uint32_t n_data = words(_sdata, _edata);
+    for (uint32_t k = 0u; k < n_data; k++) {
+        _sdata[k] = _sidata[k];                              /* .data from flash */
     }
-    fill(&_sbss, &_ebss, 0u);                                /* .bss */
-    fill(&_sccmbss, &_eccmbss, 0u);                          /* .ccmbss (controller state) */
+    fill(_sbss, words(_sbss, _ebss), 0u);                    /* .bss */
+    fill(_sccmbss, words(_sccmbss, _eccmbss), 0u);           /* .ccmbss (controller state) */
 
     (void)main();
     for (;;) {

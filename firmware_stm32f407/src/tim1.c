@@ -41,6 +41,7 @@ static void tim1_break(void)
      * writable). OSSI = 1: with MOE = 0 the timer keeps driving the idle levels (both
      * switches off) instead of releasing the pins; OSSR = 1 likewise with MOE = 1. */
     TIM_BDTR(T) = (TIM1_BDTR_DTG << TIM_BDTR_DTG_SHIFT) | TIM_BDTR_LOCK_LEVEL1 |
+                  /* cppcheck-suppress badBitmaskCheck ; BKP is 0 for BKIN active low (the default) */
                   TIM_BDTR_OSSI | TIM_BDTR_OSSR | TIM_BDTR_BKE |
                   (TIM1_BDTR_BKP << TIM_BDTR_BKP_SHIFT);
     TIM_SR(T) = ~TIM_SR_BIF;                             /* rc_w0: drop a BIF from before BKE; stays set if BKIN is active */

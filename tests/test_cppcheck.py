@@ -1,0 +1,96 @@
+"""cppcheck over the generated C and the hand-written firmware: zero findings.
+
+Two runs:
+
+1. the translation units: the generated ``pllc_controller.c`` and every
+   ``firmware_stm32f407/src/*.c``, with the include paths of the real build, so
+   the headers they include (``board_config.h``, ``pllc_params.h``,
+   ``pllc_controller.h``, ``pllc_fixed.h``, ``firmware.h``,
+   ``stm32f407_regs.h``) are checked in context, with the configuration's
+   values;
+2. every header on its own (generated, ``include/``, ``runtime/``), which also
+   reaches code no translation unit pulls in.
+
+Suppressions, each needed and nothing more:
+
+* ``missingIncludeSystem``: cppcheck does not see newlib's ``<stdint.h>``;
+  that is expected, and its own knowledge of the standard types is used;
+* ``unusedStructMember`` in run 2 only: a header analysed alone has no users of
+  its types (``ctrl_state_t``' members are used in ``pllc_controller.c``, which
+  run 1 checks without this suppression);
+* inline ``cppcheck-suppress`` comments in the firmware sources, each with its
+  reason next to it (configuration fields that are 0 in a register word; one
+  false positive of cppcheck 2.10 on two reads of a volatile register).
+
+``--platform=unix32``: the target's data model (ILP32: int, long and pointers
+32 bits), so the portability checks judge the code for the Cortex-M4, not the host.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from pll_codegen.config import load_config
+from pll_codegen.emit import generate
+
+CPPCHECK = shutil.which("cppcheck")
+pytestmark = pytest.mark.skipif(CPPCHECK is None, reason="cppcheck not installed (apt-get install cppcheck)")
+
+FW = Path(__file__).resolve().parent.parent / "firmware_stm32f407"
+TEMPLATE = "{file}:{line}:{column}: {severity}: {id}: {message}"
+BASE = [
+    "--enable=warning,style,performance,portability",
+    "--error-exitcode=1",
+    "--inline-suppr",
+    "--std=c99",
+    "--language=c",
+    "--platform=unix32",          # ILP32, as arm-none-eabi
+    "--suppress=missingIncludeSystem",
+    "--quiet",
+    f"--template={TEMPLATE}",
+]
+
+
+def cppcheck(args: list[str], files: list[Path]) -> tuple[int, list[str]]:
+    """Run cppcheck; (exit code, one line per finding)."""
+    r = subprocess.run([CPPCHECK, *BASE, *args, *map(str, files)], capture_output=True, text=True)
+    findings = [ln for ln in (r.stdout + r.stderr).splitlines() if ": " in ln and ln.strip()]
+    return r.returncode, findings
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("generated")
+    generate(load_config(), out)
+    return out
+
+
+def includes(generated: Path) -> list[str]:
+    return [f"-I{generated}", f"-I{FW / 'include'}", f"-I{FW / 'runtime'}"]
+
+
+def test_translation_units_have_no_findings(generated):
+    files = sorted(generated.glob("*.c")) + sorted((FW / "src").glob("*.c"))
+    assert len(files) >= 9
+    rc, findings = cppcheck(includes(generated), files)
+    assert findings == [] and rc == 0, "\n".join(findings)
+
+
+def test_headers_alone_have_no_findings(generated):
+    files = (sorted(generated.glob("*.h")) + sorted((FW / "include").glob("*.h"))
+             + sorted((FW / "runtime").glob("*.h")))
+    assert {p.name for p in files} >= {"board_config.h", "pllc_params.h", "pllc_controller.h",
+                                       "firmware.h", "stm32f407_regs.h", "pllc_fixed.h"}
+    rc, findings = cppcheck(includes(generated) + ["--suppress=unusedStructMember"], files)
+    assert findings == [] and rc == 0, "\n".join(findings)
+
+
+def test_the_harness_reports_a_finding(tmp_path):
+    """A known defect fails the same command: the zero above is not a silent pass."""
+    bad = tmp_path / "bad.c"
+    bad.write_text("#include <stdint.h>\nint32_t f(void)\n{\n    int32_t a[4] = {0};\n    return a[4];\n}\n")
+    rc, findings = cppcheck([], [bad])
+    assert rc == 1 and any("arrayIndexOutOfBounds" in f for f in findings), findings
