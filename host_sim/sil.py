@@ -20,7 +20,8 @@ from .cbuild import build_cffi, build_dir
 
 __all__ = ["CDEF", "build_controller", "CStep", "SANITIZE"]
 
-CFLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-std=c99"]
+#: -fno-wrapv undoes the -fwrapv of Python's own flags: signed overflow stays undefined, as on the target
+CFLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-std=c99", "-fno-wrapv"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
 
 

@@ -137,6 +137,29 @@ def cmd_firmware(args) -> int:
     return 0
 
 
+def cmd_battery(args) -> int:
+    from .battery import CASES, battery_markdown, run_battery, write_battery
+    cfg = _cfg(args)
+    cases = CASES if not args.case else tuple(c for c in CASES if c.name in args.case)
+    unknown = set(args.case or ()) - {c.name for c in CASES}
+    if unknown:
+        raise ConfigError("--case", sorted(unknown)[0], "unknown case (expected one of "
+                          + ", ".join(c.name for c in CASES) + ")")
+    tty = sys.stderr.isatty()
+
+    def progress(row):
+        if tty:
+            sys.stderr.write(f"\r{row['case']:32s} {row['pll']:18s}")
+            sys.stderr.flush()
+    rows = run_battery(cfg, args.controller, cases=cases, progress=progress)
+    if tty:
+        sys.stderr.write("\n")
+    md, js = write_battery(rows, Path(args.out))
+    sys.stdout.write(battery_markdown(rows))
+    print(f"wrote {md}, {js}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .summary import DEMO_RUNS, write_summary
     from .firmware_build import build_firmware, toolchain_missing
@@ -211,6 +234,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_config(fw)
     fw.add_argument("--out", metavar="DIR", help="build folder (default: a cache folder per configuration)")
     fw.set_defaults(func=cmd_firmware)
+
+    b = sub.add_parser("battery", help="robustness battery: disturbances, faults, sensor errors")
+    add_config(b)
+    b.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"))
+    b.add_argument("--case", action="append", metavar="NAME", help="run only this case (repeatable)")
+    b.add_argument("--out", default="out/battery", metavar="DIR")
+    b.set_defaults(func=cmd_battery)
 
     d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
     add_config(d)

@@ -196,7 +196,9 @@ class ProtectionConfig:
     i_trip_a: float = _f(4.0, "A", "software overcurrent limit, any phase current (instantaneous)", gt=0.0)
     i_hw_trip_a: float = _f(5.0, "A", "hardware (TLC372 -> BKIN) overcurrent threshold", gt=0.0)
     v_max_v: float = _f(480.0, "V", "PCC over-voltage limit (amplitude)", gt=0.0)
-    v_min_v: float = _f(100.0, "V", "PCC under-voltage limit (amplitude) in RUN", ge=0.0)
+    v_min_v: float = _f(100.0, "V", "PCC under-voltage limit (amplitude) in RUN ...", ge=0.0)
+    v_min_s: float = _f(0.01, "s", "... when it lasts this long (rides through the LC ringing of a sag)", ge=0.0)
+    v_short_v: float = _f(40.0, "V", "PCC collapse (short circuit) in RUN: trips in the same sample", ge=0.0)
 
 
 @dataclass(frozen=True)
@@ -353,6 +355,9 @@ def _check_cross(cfg: Config) -> None:
     if cfg.startup.calibrate and round(cfg.startup.init_s * cfg.grid.f_hz) < 1:
         raise ConfigError("startup.init_s", cfg.startup.init_s,
                           f"calibration needs at least one grid period ({1.0 / cfg.grid.f_hz:g} s)")
+    if cfg.protection.v_short_v > cfg.protection.v_min_v:
+        raise ConfigError("protection.v_short_v", cfg.protection.v_short_v,
+                          f"must be <= protection.v_min_v = {cfg.protection.v_min_v} [V]")
     if cfg.protection.v_min_v >= cfg.protection.v_max_v:
         raise ConfigError("protection.v_min_v", cfg.protection.v_min_v,
                           f"must be < protection.v_max_v = {cfg.protection.v_max_v} [V]")

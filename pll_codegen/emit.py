@@ -64,6 +64,7 @@ STATE_FIELDS = (
     ("ref_phi", "pllc_bam32_t", 1, "grid-voltage angle reference [binary angle]"),
     ("cal_sum", "uint32_t", 9, "INIT: sums of the raw codes i, ig, v (a, b, c) [LSB]"),
     ("off16", "int32_t", 9, "zero code of each channel x 16 (configured, or calibrated in INIT)"),
+    ("uv_count", "int32_t", 1, "samples under-voltage in RUN"),
 )
 
 _FAULT_NAMES = ((0, "OVERCURRENT"), (1, "BREAK"), (2, "OVERVOLTAGE"), (3, "UNDERVOLTAGE"), (4, "LOST_LOCK"))

@@ -48,7 +48,7 @@ def _default_root() -> Path:
     return Path(base) / "firmware"
 
 
-def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2) -> FirmwareBuild:
+def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=None) -> FirmwareBuild:
     """Generate and build; returns the paths of the ELF, BIN, HEX and map.
 
     Raises
@@ -56,18 +56,24 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2) -> Firm
     ConfigError
         If the toolchain is missing or the build fails (the message has the tail of the log).
     """
+    from .board import board_constants
+    board_constants(cfg)                 # refuse an impossible board before the range analysis
     missing = toolchain_missing()
     if missing:
         raise ConfigError("toolchain", "arm-none-eabi-gcc", missing)
-    params = params_for(cfg)
+    params = params_for(cfg) if params is None else params
     files = render_sources(cfg, params)
     fw = firmware_dir()
     h = hashlib.sha256()
     for k in sorted(files):
         h.update(files[k].encode())
     for p in sorted(fw.rglob("*")):
-        if p.is_file() and p.suffix in (".c", ".h", ".ld") or p.name == "Makefile":
+        if "generated" in p.relative_to(fw).parts or "build" in p.relative_to(fw).parts:
+            continue
+        if p.is_file() and (p.suffix in (".c", ".h", ".ld") or p.name == "Makefile"):
             h.update(p.read_bytes())
+    from host_sim.cbuild import compiler_id
+    h.update(compiler_id("arm-none-eabi-gcc").encode())
     root = Path(root) if root is not None else _default_root() / h.hexdigest()[:16]
     gen = root / "generated"
     generate(cfg, gen, params)

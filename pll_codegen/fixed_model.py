@@ -166,7 +166,7 @@ class FixedParams:
         pl = cfg.plant
         bam = 2.0 ** 32 / (2.0 * math.pi)         # binary-angle LSB per rad
         ic, vc = current_chain(cfg), voltage_chain(cfg)
-        self.arr = round(cfg.board.sysclk_hz / (2.0 * cfg.converter.f_pwm_hz))
+        self.arr = _board_arr(cfg)
         # sensor scaling: x = ((code << 4) - OFF16) * GAIN >> n
         self.c("I_GAIN", ic.phys_per_lsb, 4, F["i"], "A per LSB (input: code in Q4)")
         self.c("V_GAIN", vc.phys_per_lsb, 4, F["v"], "V per LSB (input: code in Q4)")
@@ -245,6 +245,10 @@ class FixedParams:
         self.i("VG_HI_Q16", 1.5 * cfg.grid.vg_v, round(1.5 * cfg.grid.vg_v * 65536), "lock: Vg_hat below [V Q16]")
         self.i("V_MAX", cfg.protection.v_max_v, round(cfg.protection.v_max_v * 2 ** F["v"]), "PCC over-voltage [V]")
         self.i("V_MIN", cfg.protection.v_min_v, round(cfg.protection.v_min_v * 2 ** F["v"]), "PCC under-voltage [V]")
+        self.i("V_SHORT", cfg.protection.v_short_v, round(cfg.protection.v_short_v * 2 ** F["v"]),
+               "PCC collapse: instant trip below [V]")
+        self.i("N_UV", cfg.protection.v_min_s, max(1, round(cfg.protection.v_min_s / ts)),
+               "samples under-voltage before FAULT")
         # current loop
         n_ramp = max(1, round(st.ramp_s / ts))
         self.i("RAMP_STEP", 1.0 / n_ramp, round(2 ** 31 / n_ramp), "reference ramp per sample Q31")
@@ -295,10 +299,20 @@ class FixedParams:
         self.consts[name] = Const(name, value, k, 31, 31, doc)
 
     def i(self, name, value, k, doc):
-        self.ints[name] = Int(name, value, int(k), doc)
+        k = int(k)
+        if not -(1 << 31) <= k <= U32:
+            raise ValueError(f"integer constant {name} = {k} (real value {value}) does not fit 32 bits: "
+                             "the range analysis gave a format too narrow for it")
+        self.ints[name] = Int(name, value, k, doc)
 
     def k(self, name) -> int:
         return self.ints[name].k
+
+
+def _board_arr(cfg: Config) -> int:
+    """TIM1 auto-reload of the board (the prescaler may be above 1 at low PWM rates)."""
+    from .board import board_constants
+    return board_constants(cfg).tim.arr
 
 
 _PARAMS: dict = {}
@@ -341,6 +355,7 @@ class FixedController:
         self.fault = 0
         self.count = 0
         self.lock_count = 0
+        self.uv_count = 0
         self.ref = [p.k("ID_REF"), p.k("IQ_REF"), p.k("PHIREF")]
         self.off16 = [p.k("I_OFF16")] * 6 + [p.k("V_OFF16")] * 3
         self.reset_observer()
@@ -370,7 +385,7 @@ class FixedController:
         """Every state field, flattened, in the order of ctrl_state_t."""
         return (self.theta, self.u1, self.xi_pll, *self.zs, *self.fz_prev, self.started, *self.f_y,
                 *self.f_g, *self.f_w, *self.f_phi, *self.r, *self.th, *self.xi, self.ramp, self.state,
-                self.fault, self.count, self.lock_count, *self.ref, *self.cal_sum, *self.off16)
+                self.fault, self.count, self.lock_count, *self.ref, *self.cal_sum, *self.off16, self.uv_count)
 
     def set_state_tuple(self, t) -> None:
         t = list(t)
@@ -386,6 +401,7 @@ class FixedController:
         self.ref = t[38:41]
         self.cal_sum = t[41:50]
         self.off16 = t[50:59]
+        self.uv_count = t[59]
 
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
         p = self.p
@@ -632,6 +648,11 @@ class FixedController:
             else:
                 self.lock_count = 0
             if v_amp < p.k("V_MIN"):
+                if self.uv_count < I32_MAX:
+                    self.uv_count += 1
+            else:
+                self.uv_count = 0
+            if self.uv_count >= p.k("N_UV") or v_amp < p.k("V_SHORT"):
                 self.fault = s32(self.fault | FAULT_UNDERVOLTAGE)
                 self._enter(State.FAULT)
             elif self.lock_count >= p.k("N_LOST"):
@@ -642,6 +663,7 @@ class FixedController:
         self.state = state
         self.count = 0
         self.lock_count = 0
+        self.uv_count = 0
 
     def _current_pi(self, ir1, ir2, i1, i2, v1, v2):
         p = self.p

@@ -129,7 +129,8 @@ class FloatController:
     def __init__(self, cfg: Config, p_ref_w: float | None = None):
         self.cfg = cfg
         self.ts = cfg.ts_s
-        self.arr = round(cfg.board.sysclk_hz / (2.0 * cfg.converter.f_pwm_hz))
+        from .board import board_constants
+        self.arr = board_constants(cfg).tim.arr      # TIM1 auto-reload [counts]
         self.kind = cfg.pll.kind
         self.adaptive = self.kind.startswith("adaptive")
         self.atan = self.kind.endswith("atan")
@@ -164,6 +165,7 @@ class FloatController:
         self.n_init = (n_period * max(1, round(st.init_s * cfg.grid.f_hz)) if st.calibrate
                        else round(st.init_s / self.ts))
         self.n_lost = max(1, round(st.lost_lock_s / self.ts))
+        self.n_uv = max(1, round(cfg.protection.v_min_s / self.ts))
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -186,6 +188,7 @@ class FloatController:
         self.fault = 0
         self.count = 0              # samples spent in the current state (saturating)
         self.lock_count = 0
+        self.uv_count = 0           # samples under-voltage in RUN
         self.theta = 0.0
         self.offset = [0.0] * 9     # calibrated DC offsets of i, ig, v (abc) [A, V]
         self.xi = [0.0, 0.0]
@@ -426,7 +429,8 @@ class FloatController:
                 self.lock_count += 1              # in RUN: samples out of lock
             else:
                 self.lock_count = 0
-            if v_amp < cfg.protection.v_min_v:
+            self.uv_count = self.uv_count + 1 if v_amp < cfg.protection.v_min_v else 0
+            if self.uv_count >= self.n_uv or v_amp < cfg.protection.v_short_v:
                 self.fault |= FAULT_UNDERVOLTAGE
                 self._enter(State.FAULT)
             elif self.lock_count >= self.n_lost:
@@ -437,6 +441,7 @@ class FloatController:
         self.state = state
         self.count = 0
         self.lock_count = 0
+        self.uv_count = 0
 
     def _current_pi(self, ir, i1, i2, v1, v2):
         cfg = self.cfg

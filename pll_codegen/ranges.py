@@ -101,6 +101,10 @@ def simulate_ranges(cfg: Config) -> dict[str, float]:
     """Largest |x| of every signal group over :func:`range_scenarios`, with the
     float64 reference (adaptive PLL of the configured detector)."""
     from host_sim.runner import run_scenario
+    from .config import with_overrides
+    # the observer's formats are needed whatever PLL runs: analyse the adaptive one
+    detector = cfg.pll.kind.split("_", 1)[1]
+    cfg = with_overrides(cfg, pll={"kind": f"adaptive_{detector}"})
     seen: dict[str, float] = {}
 
     def probe(ctrl):
@@ -138,6 +142,8 @@ def choose_formats(cfg: Config, seen: dict[str, float]) -> dict[str, SignalRange
 
 
 def _cache_key(cfg: Config) -> str:
+    from .config import with_overrides
+    cfg = with_overrides(cfg, pll={"kind": "adaptive_" + cfg.pll.kind.split("_", 1)[1]})
     h = hashlib.sha256()
     h.update(config_to_toml(cfg).split("\n", 1)[1].encode())
     here = Path(__file__).resolve().parent

@@ -1,0 +1,159 @@
+"""The robustness battery: grid disturbances, faults and sensor errors.
+
+``pll-codegen battery`` runs every case of :data:`CASES` with the adaptive and
+the conventional ATAN-PLL (same gains) and writes a table (Markdown and JSON):
+relock time after the event (phase error back within ``RELOCK_TOL_DEG`` for the
+rest of the run), peak converter phase current, trip, final errors (means over
+the last 50 ms) and the steady ripple of the phase error (peak to peak over the
+last 200 ms).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config, with_overrides
+from .scenario import parse_scenario
+
+__all__ = ["Case", "CASES", "RELOCK_TOL_DEG", "run_battery", "battery_markdown"]
+
+RELOCK_TOL_DEG = 2.0
+T_EVENT = 0.5
+
+
+@dataclass(frozen=True)
+class Case:
+    """One battery case: events after a settled start, and config overrides."""
+    name: str
+    what: str
+    events: tuple = ()
+    duration: float = 1.2
+    plant: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
+
+
+def _ev(kind, value, t=T_EVENT, **kw):
+    return {"t": t, kind: value, **kw}
+
+
+#: t = 1e-4 s puts an event before the INIT calibration ends (present from the start)
+CASES: tuple[Case, ...] = (
+    Case("phase_jump_p40", "grid phase jump +40 deg", (_ev("grid_phase_jump", 40.0),)),
+    Case("phase_jump_m40", "grid phase jump -40 deg", (_ev("grid_phase_jump", -40.0),)),
+    Case("sag_50pct_100ms", "50 % voltage sag for 100 ms", (_ev("grid_sag_pct", 50.0, duration=0.1),)),
+    Case("swell_15pct_100ms", "15 % voltage swell for 100 ms", (_ev("grid_swell_pct", 15.0, duration=0.1),)),
+    Case("harmonics_5_7", "5 % 5th + 5 % 7th harmonic", (_ev("harmonics", [[5, 5.0], [7, 5.0]]),)),
+    Case("unbalance_10pct", "10 % negative sequence", (_ev("unbalance_pct", 10.0),)),
+    Case("ramp_p2Hz_s", "frequency ramp +2 Hz/s for 0.5 s", (_ev("grid_frequency_ramp", 2.0, duration=0.5),),
+         duration=1.4),
+    Case("ramp_m2Hz_s", "frequency ramp -2 Hz/s for 0.5 s", (_ev("grid_frequency_ramp", -2.0, duration=0.5),),
+         duration=1.4),
+    Case("mismatch_p30pct", "plant Lg and rg 30 % above the controller's, 600 W", (),
+         plant={"lg_scale": 1.3, "rg_scale": 1.3}),
+    Case("mismatch_m30pct", "plant Lg and rg 30 % below the controller's, 600 W", (),
+         plant={"lg_scale": 0.7, "rg_scale": 0.7}),
+    Case("offset_1V_va_calibrated", "1 V offset on v_a from the start, removed by the INIT calibration",
+         (_ev("sensor_offset", {"channel": "va", "value": 1.0}, t=1e-4),)),
+    Case("offset_1V_va_uncalibrated", "1 V offset on v_a from the start, calibration off",
+         (_ev("sensor_offset", {"channel": "va", "value": 1.0}, t=1e-4),), config={"startup": {"calibrate": False}}),
+    Case("offset_1V_va_after_start", "1 V offset on v_a appearing at 0.5 s (after the calibration)",
+         (_ev("sensor_offset", {"channel": "va", "value": 1.0}),)),
+    Case("adc_noise_2lsb", "2 LSB rms noise on every ADC channel", (_ev("adc_noise_lsb", 2.0, t=1e-4),)),
+    Case("pcc_short_1ohm", "1 ohm short circuit at the PCC for 50 ms", (_ev("pcc_short_ohm", 1.0, duration=0.05),),
+         duration=0.8),
+    Case("stuck_ia", "converter current sensor a stuck", (_ev("sensor_stuck", "ia"),), duration=0.8),
+)
+
+
+def _scenario(case: Case, cfg: Config) -> dict:
+    d = {"name": case.name, "description": case.what, "duration": case.duration,
+         "p_ref": cfg.reference.p_ref_w,
+         "grid": {"frequency": cfg.grid.f_hz, "amplitude": cfg.grid.vg_v},
+         "event": [dict(e) for e in case.events]}
+    if case.plant:
+        d["plant"] = dict(case.plant)
+    return d
+
+
+def _settle(err_deg: np.ndarray, tol: float, ts: float) -> float | None:
+    ok = np.abs(err_deg) < tol
+    if not ok[-1]:
+        return None
+    bad = np.nonzero(~ok)[0]
+    return 0.0 if len(bad) == 0 else float((bad[-1] + 1) * ts)
+
+
+def run_case(cfg: Config, case: Case, kind: str, controller: str) -> dict:
+    """Run one case with the PLL ``kind``; returns its row of figures."""
+    from host_sim.metrics import compute_metrics
+    from host_sim.runner import run_scenario
+    c = with_overrides(cfg, pll={"kind": kind}, **case.config)
+    scn = parse_scenario(_scenario(case, c), f"<battery {case.name}>")
+    res = run_scenario(c, scn, controller)
+    m = compute_metrics(res)
+    ts = c.ts_s
+    d = res.data
+    # relock after the event; for a case present from the start, the start-up lock
+    t_ev = case.events[0]["t"] if case.events and case.events[0]["t"] >= 0.1 else 0.0
+    k_ev = int(round(t_ev / ts))
+    relock = _settle(d["phi_err_deg"][k_ev:], RELOCK_TOL_DEG, ts)
+    tail = d["phi_err_deg"][-int(round(0.2 / ts)):]
+    f = m["final"]
+    return {
+        "case": case.name, "what": case.what, "pll": kind, "controller": controller, "t_event_s": t_ev,
+        "relock_s": None if relock is None else round(relock, 5),
+        "i_peak_a": m["i_peak_a"], "tripped": m["tripped"], "faults": m["faults"], "trip_t_s": m["trip_t_s"],
+        "phi_err_deg": f["phi_err_deg"], "f_err_hz": f["f_err_hz"], "vg_err_pct": f["vg_err_pct"],
+        "i_err_pct": f["i_err_pct"], "ripple_pp_deg": round(float(np.ptp(tail)), 5),
+        "limit_a": c.protection.i_trip_a, "hw_limit_a": c.protection.i_hw_trip_a,
+    }
+
+
+def run_battery(cfg: Config, controller: str = "sil", kinds=("adaptive_atan", "conventional_atan"),
+                cases=CASES, progress=None) -> list[dict]:
+    """Every case with every PLL kind."""
+    rows = []
+    for case in cases:
+        for kind in kinds:
+            rows.append(run_case(cfg, case, kind, controller))
+            if progress:
+                progress(rows[-1])
+    return rows
+
+
+def _f(x, nd=3):
+    if x is None:
+        return "never"
+    return f"{x:.{nd}g}" if isinstance(x, float) else str(x)
+
+
+def battery_markdown(rows: list[dict]) -> str:
+    """The battery table."""
+    lines = [f"Relock: time after the event (0.5 s, or the start for cases present from the start) until "
+             f"|phi - phi_ref| < {RELOCK_TOL_DEG:g} deg for the rest of the run. Ripple: peak to peak of the "
+             "phase error over the last 200 ms. Final values: means over the last 50 ms. Peak current: the "
+             "largest converter phase current, sub-steps included.", "",
+             "| case | PLL | relock [s] | ripple p-p [deg] | final phi err [deg] | f err [Hz] | Vg err [%] "
+             "| i err [%] | peak i [A] | trip |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        trip = f"{r['trip_t_s']:g} s: {', '.join(r['faults'])}" if r["tripped"] else "no"
+        lines.append(f"| {r['case']} | {r['pll'].split('_')[0]} | {_f(r['relock_s'])} | {_f(r['ripple_pp_deg'])} "
+                     f"| {_f(r['phi_err_deg'])} | {_f(r['f_err_hz'])} | {_f(r['vg_err_pct'])} "
+                     f"| {_f(r['i_err_pct'])} | {_f(r['i_peak_a'])} | {trip} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_battery(rows: list[dict], out: Path) -> tuple[Path, Path]:
+    """``battery.md`` and ``battery.json`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / "battery.md"
+    md.write_text("# Robustness battery\n\n" + battery_markdown(rows), encoding="utf-8")
+    js = out / "battery.json"
+    js.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    return md, js

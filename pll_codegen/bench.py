@@ -1,0 +1,214 @@
+"""Benchmark: simulation speed of every controller and the control ISR's cost on the target.
+
+:func:`run_bench` runs one scenario (default ``paper_vg_step``, 2.5 s) in closed loop
+with each controller implementation and reports its real-time factor (simulated
+seconds per wall-clock second; > 1 is faster than real time):
+
+* ``rtf_float``: the float64 reference model;
+* ``rtf_fixed``: the Python integer (golden) model on ADC codes;
+* ``rtf_sil``: the generated C built for the host (cffi);
+* ``rtf_pil``: the firmware ELF on an emulated Cortex-M4 (unicorn), at the ISR level
+  (:class:`host_sim.pil.PilStep` with ``level="isr"``: the firmware booted through its
+  reset handler, then its real ``ADC_IRQHandler`` once per sample against modelled ADC
+  and TIM1 registers), with the instruction and cycle accounting on.
+
+A run can be limited to a prefix of the scenario (``fixed_seconds``,
+``pil_seconds``); ``*_rtf_basis_s`` in the result says how many simulated seconds each
+factor was measured over. The ISR cost keys come from the PIL run:
+``isr_instructions_max`` / ``_mean`` (executed instructions per ISR, IT-skipped ones
+included), ``isr_cycles_est_max`` / ``_mean`` (the cycle model of
+:mod:`host_sim.pil`, zero flash wait states, exception entry and return included) and
+``cpu_load_est_pct`` = worst-case cycles / (168 MHz / f_pwm). The ART-cache model's
+figures (``isr_cycles_art_prefetch_max`` ...) and the per-function profile are added.
+Memory figures come from :func:`pll_codegen.elfcheck.firmware_report`:
+``flash_bytes``, ``ram_bytes`` (.data + .bss + the linker's stack reserve) and
+``stack_bytes_isr`` (static worst case of the ISR's call tree from the ``.su`` files
+plus the extended exception frame); ``stack_bytes_isr_measured`` is the deepest stack
+the PIL run saw (painted stack, without the hardware frame).
+
+CLI: ``pll-codegen bench [--out FILE]`` calls ``run_bench(cfg, out=FILE)``.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+from .config import Config
+
+__all__ = ["run_bench", "format_bench", "BENCH_KEYS"]
+
+#: the keys every result has (values may be None when a part could not run)
+BENCH_KEYS = ("isr_instructions_max", "isr_instructions_mean", "isr_cycles_est_max", "cpu_load_est_pct",
+              "stack_bytes_isr", "flash_bytes", "ram_bytes", "rtf_float", "rtf_fixed", "rtf_sil", "rtf_pil")
+
+
+@contextlib.contextmanager
+def _pil_in_runner(made: list):
+    """Let ``host_sim.runner.run_scenario`` build ``pil`` / ``pil-isr`` controllers (whether
+    or not the runner knows them) and keep the adapters it builds in ``made``."""
+    from host_sim import runner
+    from host_sim.pil import make_pil_adapter
+    orig = runner.make_controller
+
+    def make(kind, cfg, p_ref_w):
+        if kind in ("pil", "pil-isr"):
+            a = make_pil_adapter(cfg, p_ref_w, "isr" if kind == "pil-isr" else "step")
+            made.append(a)
+            return a
+        return orig(kind, cfg, p_ref_w)
+
+    runner.make_controller = make
+    try:
+        yield
+    finally:
+        runner.make_controller = orig
+
+
+def _prefix(scn, seconds: float | None):
+    if seconds is None or seconds >= scn.duration:
+        return scn
+    return dataclasses.replace(scn, duration=seconds, events=tuple(e for e in scn.events if e.t < seconds))
+
+
+def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "paper_vg_step",
+              fixed_seconds: float | None = None, pil_seconds: float | None = None,
+              controllers: tuple[str, ...] = ("float", "fixed", "sil", "pil"),
+              echo: Callable[[str], None] | None = print) -> dict:
+    """Measure the real-time factors and the ISR cost; print a table, write JSON to ``out``.
+
+    Parameters
+    ----------
+    cfg : Config
+    out : path, optional
+        JSON output file.
+    scenario : str
+        Built-in scenario name or path (default ``paper_vg_step``).
+    fixed_seconds, pil_seconds : float, optional
+        Run only this prefix of the scenario for the Python integer model / the PIL
+        (default: the whole scenario).
+    controllers : tuple of str
+        Which of ``float``, ``fixed``, ``sil``, ``pil`` to run (the others report None).
+    echo : callable or None
+        Where the table goes (default ``print``; None: silent).
+
+    Returns
+    -------
+    dict
+        :data:`BENCH_KEYS` and more (see the module docstring).
+    """
+    from host_sim.runner import run_scenario
+
+    from .firmware_build import build_firmware
+    from .scenario import load_scenario
+
+    scn = load_scenario(scenario)
+    res: dict = {"scenario": scn.name, "scenario_duration_s": scn.duration, "f_pwm_hz": 1.0 / cfg.ts_s}
+    res.update({k: None for k in BENCH_KEYS})
+    basis = {"float": None, "fixed": fixed_seconds, "sil": None, "pil": pil_seconds}
+    for kind in ("float", "fixed", "sil"):
+        if kind not in controllers:
+            continue
+        s = _prefix(scn, basis[kind])
+        if kind == "sil":
+            from host_sim.sil import build_controller
+            build_controller(cfg)                       # compile outside the timed run
+        t0 = time.perf_counter()
+        r = run_scenario(cfg, s, kind)
+        wall = time.perf_counter() - t0
+        res[f"rtf_{kind}"] = s.duration / wall
+        res[f"{kind}_rtf_basis_s"] = s.duration
+        res[f"{kind}_wall_s"] = wall
+        res[f"{kind}_tripped"] = r.tripped
+
+    build = build_firmware(cfg)
+    try:
+        from .elfcheck import firmware_report
+        rep = firmware_report(build)
+        for k in ("flash_bytes", "ram_bytes", "ram_static_bytes", "ccm_bytes", "stack_bytes_isr",
+                  "stack_bytes_isr_basic", "stack_bytes_isr_frames", "stack_bytes_total",
+                  "isr_static_instructions"):
+            res[k] = rep.get(k)
+    except ImportError:  # pragma: no cover - elfcheck ships with the package
+        pass
+
+    if "pil" in controllers:
+        from host_sim.pil import pil_cost_summary
+        from host_sim.pil import load_image
+        load_image(build.elf)                           # parse the ELF outside the timed run
+        s = _prefix(scn, pil_seconds)
+        made: list = []
+        with _pil_in_runner(made):
+            t0 = time.perf_counter()
+            r = run_scenario(cfg, s, "pil-isr")
+            wall = time.perf_counter() - t0
+        res["rtf_pil"] = s.duration / wall
+        res["pil_rtf_basis_s"] = s.duration
+        res["pil_wall_s"] = wall
+        res["pil_level"] = "isr"
+        res["pil_tripped"] = r.tripped
+        step = made[-1].impl
+        cost = pil_cost_summary(step)
+        for k in ("isr_instructions_max", "isr_instructions_mean", "isr_instructions_min", "isr_cycles_est_max",
+                  "isr_cycles_est_mean", "isr_cycles_est_max_lo", "isr_cycles_est_max_hi", "cpu_load_est_pct",
+                  "cpu_load_est_mean_pct", "cycle_budget", "isr_taken_branches_max", "isr_divisions_max",
+                  "isr_cycles_art_prefetch_max", "isr_cycles_art_prefetch_mean", "isr_cycles_art_noprefetch_max",
+                  "cpu_load_art_prefetch_pct", "cpu_load_art_noprefetch_pct", "icache_misses_max",
+                  "flash_code_lines_max", "invocations", "boot_instructions", "flash_acr"):
+            if k in cost:
+                res[k] = cost[k]
+        if "stack_bytes_measured_max" in cost:
+            res["stack_bytes_isr_measured"] = cost["stack_bytes_measured_max"]
+        res["firmware_isr_cycles_max"] = step.firmware_telemetry()["isr_cycles_max"]
+        prof = step.profile()
+        res["isr_profile_inclusive"] = {k: round(v, 1) for k, v in list(prof["inclusive"].items())[:16]}
+        res["isr_profile_observer"] = {k: round(v, 1) for k, v in prof["observer_sections"].items()}
+        res["cycle_model"] = dataclasses.asdict(step.model)
+
+    if echo is not None:
+        echo(format_bench(res))
+    if out is not None:
+        Path(out).write_text(json.dumps(res, indent=2, sort_keys=False) + "\n")
+    return res
+
+
+def format_bench(res: dict) -> str:
+    """The result of :func:`run_bench` as a text table."""
+    def f(v, fmt="{:.3g}"):
+        return "-" if v is None else (fmt.format(v) if isinstance(v, float) else str(v))
+
+    rows = [("scenario", f"{res['scenario']} ({res['scenario_duration_s']:g} s)")]
+    for kind in ("float", "fixed", "sil", "pil"):
+        b = res.get(f"{kind}_rtf_basis_s")
+        rows.append((f"rtf_{kind}", f(res.get(f"rtf_{kind}")) + (f"  (over {b:g} s)" if b is not None else "")))
+    g = res.get
+    refill = (f"  (refill 1..3: {g('isr_cycles_est_max_lo')}..{g('isr_cycles_est_max_hi')})"
+              if g("isr_cycles_est_max_lo") is not None else "")
+    budget = f" % of {g('cycle_budget'):.0f} cycles" if g("cycle_budget") else ""
+    rows += [
+        ("isr_instructions_max / mean", f"{f(g('isr_instructions_max'))} / {f(g('isr_instructions_mean'), '{:.0f}')}"),
+        ("isr_cycles_est_max / mean", f"{f(g('isr_cycles_est_max'))} / {f(g('isr_cycles_est_mean'), '{:.0f}')}"
+         + refill),
+        ("cpu_load_est_pct", f(g("cpu_load_est_pct"), "{:.1f}") + budget),
+        ("with ART model (prefetch / none)",
+         f"{f(g('isr_cycles_art_prefetch_max'))} / {f(g('isr_cycles_art_noprefetch_max'))} cycles, "
+         f"{f(g('cpu_load_art_prefetch_pct'), '{:.1f}')} / {f(g('cpu_load_art_noprefetch_pct'), '{:.1f}')} %"),
+        ("stack_bytes_isr (static / measured)", f"{f(g('stack_bytes_isr'))} / {f(g('stack_bytes_isr_measured'))}"),
+        ("flash_bytes", f(res["flash_bytes"])),
+        ("ram_bytes", f(res["ram_bytes"])),
+    ]
+    w = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{w}}  {v}" for k, v in rows]
+    if res.get("isr_profile_inclusive"):
+        lines.append("ISR profile (instructions per ISR, inclusive): " + ", ".join(
+            f"{k} {v:.0f}" for k, v in list(res["isr_profile_inclusive"].items())[:10]))
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from .config import load_config
+    run_bench(load_config(), sys.argv[1] if len(sys.argv) > 1 else None)
