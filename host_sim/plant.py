@@ -45,6 +45,7 @@ from pll_codegen.frames import clarke, inv_clarke
 __all__ = ["Plant", "SUBSTEPS"]
 
 SUBSTEPS = 16
+_INV_SQRT3 = 1.0 / math.sqrt(3.0)
 
 
 class Plant:
@@ -64,6 +65,8 @@ class Plant:
         self.p = plant
         self.ts = ts
         self._cache: dict = {}
+        self._version = 0            # bumped whenever the dynamics change
+        self._cur_on = self._cur_off = None
         self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
         self.grid_angle = 0.0        # grid angle at the last event [rad]
@@ -112,6 +115,7 @@ class Plant:
         """Grid frequency [Hz], phase-continuous."""
         self._f_hz = f_hz
         self.w = 2.0 * math.pi * f_hz
+        self._version += 1
 
     def set_amplitude(self, vg_v: float) -> None:
         """Grid amplitude of the fundamental [V, phase peak]."""
@@ -160,13 +164,20 @@ class Plant:
                 x[9 + 2 * j] = -amp * math.cos(a)
         x[-2:] = u
         self.x = x
+        self._version += 1
 
     def set_short(self, r_ohm: float | None) -> None:
         """A resistor from each PCC phase to the neutral [ohm], or ``None`` to clear it."""
         self.r_short = r_ohm
+        self._version += 1
 
     # -- dynamics -------------------------------------------------------------------
     def _phi(self, enabled: bool, sub: bool = False) -> np.ndarray:
+        # the two full-period matrices of the present grid are kept at hand (hot path)
+        if not sub:
+            cur = self._cur_on if enabled else self._cur_off
+            if cur is not None and cur[0] == self._version:
+                return cur[1]
         key = (self.w, enabled, self.r_short, tuple(k for k, _ in self.extra), sub)
         m = self._cache.get(key)
         if m is None:
@@ -194,7 +205,14 @@ class Plant:
                 a[g, g + 1] = -rate * self.w        # dx/dt = rate w J x
                 a[g + 1, g] = rate * self.w
             m = expm(a * (self.ts / SUBSTEPS if sub else self.ts))
+            if len(self._cache) > 4096:          # a long frequency ramp: keep the cache bounded
+                self._cache.clear()
             self._cache[key] = m
+        if not sub:
+            if enabled:
+                self._cur_on = (self._version, m)
+            else:
+                self._cur_off = (self._version, m)
         return m
 
     def advance(self, u_abc: tuple[float, float, float] | None, hw_limit: float | None = None) -> bool:
@@ -203,10 +221,12 @@ class Plant:
         the outputs off (``None``). With ``hw_limit`` [A], model the hardware
         overcurrent trip; returns True when it tripped in this period."""
         enabled = u_abc is not None
-        iu = self.iu
         x = self.x
+        iu = len(x) - 2
         if enabled:
-            x[iu], x[iu + 1] = clarke(*u_abc)
+            a, b, c = u_abc
+            x[iu] = (2.0 * a - b - c) * (1.0 / 3.0)
+            x[iu + 1] = (b - c) * _INV_SQRT3
         else:
             x[0] = x[1] = 0.0
             x[iu] = x[iu + 1] = 0.0

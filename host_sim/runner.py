@@ -26,7 +26,7 @@ from .plant import Plant
 
 __all__ = ["RunResult", "CONTROLLERS", "make_controller", "run_scenario", "COLUMNS"]
 
-CONTROLLERS = ("float", "fixed", "sil")
+CONTROLLERS = ("float", "fixed", "sil", "pil", "pil-isr")
 
 #: recorded signals: name -> unit
 COLUMNS = {
@@ -64,7 +64,9 @@ class RunResult:
 def make_controller(kind: str, cfg: Config, p_ref_w: float):
     """The controller implementation named ``kind``: ``float`` (float64
     reference), ``fixed`` (the Python integer model on ADC codes), ``sil`` (the
-    generated C compiled for the host)."""
+    generated C compiled for the host), ``pil`` (the firmware's ctrl_step on an
+    emulated Cortex-M4), ``pil-isr`` (the firmware's control ISR, with its
+    registers mapped to the plant)."""
     if kind == "float":
         return FloatController(cfg, p_ref_w)
     if kind == "fixed":
@@ -74,6 +76,9 @@ def make_controller(kind: str, cfg: Config, p_ref_w: float):
         from .adapters import IntegerAdapter
         from .sil import CStep
         return IntegerAdapter(cfg, p_ref_w, CStep(cfg))
+    if kind in ("pil", "pil-isr"):
+        from .pil import make_pil_adapter
+        return make_pil_adapter(cfg, p_ref_w, "isr" if kind == "pil-isr" else "step")
     raise ConfigError("--controller", kind, "must be one of " + ", ".join(CONTROLLERS))
 
 

@@ -160,6 +160,13 @@ def cmd_battery(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+    cfg = _cfg(args)
+    run_bench(cfg, Path(args.out) if args.out else None)
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .summary import DEMO_RUNS, write_summary
     from .firmware_build import build_firmware, toolchain_missing
@@ -211,8 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
     sm = sub.add_parser("sim", help="run a scenario in closed loop")
     sm.add_argument("--scenario", required=True, metavar="S", help="built-in name or path of a scenario TOML")
     add_config(sm)
-    sm.add_argument("--controller", default="float", choices=("float", "fixed", "sil"),
-                    help="float: float64 reference; fixed: Python integer model; sil: the generated C on the host")
+    sm.add_argument("--controller", default="float", choices=("float", "fixed", "sil", "pil", "pil-isr"),
+                    help="float: float64 reference; fixed: Python integer model; sil: the generated C on the "
+                         "host; pil: the firmware's ctrl_step on an emulated Cortex-M4; pil-isr: its control ISR")
     sm.add_argument("--pll", choices=PLL_FAMILIES, help="PLL family (the detector, ATAN or SRF, from the config)")
     sm.add_argument("--pll-gain-scale", type=float, metavar="X", help="scale the PLL gains by X")
     sm.add_argument("--out", metavar="DIR", help="output folder (default out/sim/<scenario>_<pll>_<controller>)")
@@ -241,6 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--case", action="append", metavar="NAME", help="run only this case (repeatable)")
     b.add_argument("--out", default="out/battery", metavar="DIR")
     b.set_defaults(func=cmd_battery)
+
+    be = sub.add_parser("bench", help="ISR cost in PIL, memory, and the real-time factor of every controller")
+    add_config(be)
+    be.add_argument("--out", metavar="FILE", help="write the figures as JSON")
+    be.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
     add_config(d)
