@@ -186,7 +186,7 @@ class StartupConfig:
     lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0)
     lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0)
     ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0)
-    lost_lock_deg: float = _f(45.0, "deg", "RUN: a phase-error estimate beyond this ...", gt=0.0, le=180.0)
+    lost_lock_deg: float = _f(45.0, "deg", "RUN: a phase-error estimate beyond this (or a frequency estimate 10 % off) ...", gt=0.0, le=180.0)
     lost_lock_s: float = _f(0.04, "s", "... for this long is a loss of lock (FAULT)", gt=0.0)
 
 

@@ -642,7 +642,7 @@ class FixedController:
                 self._enter(State.RUN)
         elif self.state == State.RUN:
             tol = p.k("LOST_TOL")
-            if e > tol or e < -tol:
+            if e > tol or e < -tol or not abs(f_hat - p.k("F_NOM_Q16")) < p.k("F_TOL_Q16"):
                 if self.lock_count < I32_MAX:
                     self.lock_count += 1          # in RUN: samples out of lock
             else:

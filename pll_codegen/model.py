@@ -425,7 +425,9 @@ class FloatController:
             if self.lock_count >= round(st.lock_hold_s / ts):
                 self._enter(State.RUN)
         elif self.state == State.RUN:
-            if abs(e) > math.radians(st.lost_lock_deg):
+            # out of lock: the phase error beyond the limit, or the frequency estimate
+            # outside the band that SYNC accepts (a PLL spinning through every angle)
+            if abs(e) > math.radians(st.lost_lock_deg) or abs(f_hat - cfg.grid.f_hz) >= 0.1 * cfg.grid.f_hz:
                 self.lock_count += 1              # in RUN: samples out of lock
             else:
                 self.lock_count = 0
