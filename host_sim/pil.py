@@ -113,6 +113,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from pll_codegen.config import Config
+from pll_codegen.elfcheck import register_list
 from pll_codegen.emit import STATE_FIELDS
 from pll_codegen.fixed_model import FixedOutput
 
@@ -205,19 +206,6 @@ _BASES = sorted(_MUL1 | _LOADS | _STORES | _MULTI | {
 _SPLIT_RE = re.compile(r"^(" + "|".join(_BASES) + r")(s)?(" + _COND_RE + r")?$")
 
 
-def _regs(text: str) -> list[str]:
-    """Registers of a list such as ``{r4, r5-r7, lr}``."""
-    body = text[text.index("{") + 1:text.index("}")] if "{" in text else ""
-    out = []
-    for part in (p.strip() for p in body.split(",")):
-        m = re.fullmatch(r"([a-z]+)(\d+)-[a-z]+(\d+)", part)
-        if m:
-            out += [f"{m.group(1)}{k}" for k in range(int(m.group(2)), int(m.group(3)) + 1)]
-        elif part:
-            out.append(part)
-    return out
-
-
 @dataclass(frozen=True)
 class Insn:
     """One instruction of the image, classified for the cycle model."""
@@ -279,7 +267,7 @@ def classify(addr: int, size: int, mnemonic: str, operands: str, model: CycleMod
     elif base == "strd":
         cyc = 2
     elif base in _MULTI:
-        regs = _regs(ops)
+        regs = register_list(ops)
         cyc = 1 + len(regs)
         if "pc" in regs:
             branch = "c" if cond else "u"
@@ -297,7 +285,7 @@ def classify(addr: int, size: int, mnemonic: str, operands: str, model: CycleMod
         elif base.startswith(("vldr", "vstr")):
             cyc = 2
         elif base.startswith(("vpush", "vpop", "vldm", "vstm")):
-            cyc = 1 + len(_regs(ops))
+            cyc = 1 + len(register_list(ops))
     elif base in ("mov", "add") and first == "pc":
         branch = "c" if cond else "u"
     return Insn(addr=addr, size=size, mnemonic=mnemonic, base=base, operands=ops, cond=cond, cycles=cyc,

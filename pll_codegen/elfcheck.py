@@ -60,6 +60,7 @@ from typing import Iterable
 
 __all__ = [
     "BASIC_FRAME_BYTES",
+    "register_list",
     "EXTENDED_FRAME_BYTES",
     "ALIGN_PAD_BYTES",
     "STM32F407VG_REGIONS",
@@ -244,7 +245,7 @@ _INSN = re.compile(r"^\s*([0-9a-f]+):\t(\S+)(?:\t(.*))?$")
 _FUNC_HDR = re.compile(r"^([0-9a-f]+) <(.+)>:$")
 
 
-def _regs(text: str) -> list[str]:
+def register_list(text: str) -> list[str]:
     """Registers of a list such as ``{r4, r5-r7, lr}`` or ``{d8-d9}``."""
     body = text[text.index("{") + 1:text.index("}")] if "{" in text else ""
     out = []
@@ -605,9 +606,9 @@ def _disassembly_frame(func: Function) -> int | None:
         if ins.is_data:
             continue
         if mn.startswith("push") or (mn.startswith("stmdb") and ops.startswith("sp!")):
-            total += 4 * len(_regs(ops))
+            total += 4 * len(register_list(ops))
         elif mn.startswith("vpush") or (mn.startswith("vstmdb") and ops.startswith("sp!")):
-            total += sum(8 if r.startswith("d") else 4 for r in _regs(ops))
+            total += sum(8 if r.startswith("d") else 4 for r in register_list(ops))
         elif re.match(r"^subw?(?:\.w)?$", mn) and ops.startswith("sp"):
             m = re.search(r"#(\d+)$", ops)
             if m is None:
