@@ -167,6 +167,18 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .report import build_report
+    cfg = _cfg(args)
+    ctls = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    for c in ctls:
+        if c not in ("float", "fixed", "sil", "pil"):
+            raise ConfigError("--controllers", c, "must be float, fixed, sil or pil")
+    r = build_report(cfg, Path(args.out), controllers=ctls, battery=not args.no_battery)
+    print(f"wrote {r['markdown']} and {r['html']}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .summary import DEMO_RUNS, write_summary
     from .firmware_build import build_firmware, toolchain_missing
@@ -189,6 +201,11 @@ def cmd_demo(args) -> int:
         results.append((run, m))
     path = write_summary(base, results, out, firmware)
     print(f"wrote {path}")
+    if not args.no_report:
+        from .report import build_report
+        ctls = ("float", "fixed", "sil") + (("pil",) if firmware is not None else ())
+        r = build_report(base, out / "report", controllers=ctls)
+        print(f"wrote {r['markdown']} and {r['html']}")
     return 0
 
 
@@ -255,9 +272,18 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--out", metavar="FILE", help="write the figures as JSON")
     be.set_defaults(func=cmd_bench)
 
+    rp = sub.add_parser("report", help="the report: stability, formats, sensors, ISR cost, scenarios, battery")
+    add_config(rp)
+    rp.add_argument("--out", default="out/report", metavar="DIR")
+    rp.add_argument("--controllers", default="float,fixed,sil,pil", metavar="LIST",
+                    help="which controllers run the paper's scenarios (comma-separated)")
+    rp.add_argument("--no-battery", action="store_true", help="leave the robustness battery out")
+    rp.set_defaults(func=cmd_report)
+
     d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
     add_config(d)
     d.add_argument("--out", default="out", metavar="DIR")
+    d.add_argument("--no-report", action="store_true", help="skip the report (out/report/)")
     d.set_defaults(func=cmd_demo)
     return p
 
