@@ -95,6 +95,24 @@ def hypot32(x, y):
     return fxp._isqrt64_steps(x * x + y * y)[0]
 
 
+U64 = (1 << 64) - 1
+HYPOT_MAX = 3037000499                          # floor(sqrt(2**63)): the largest hypot32
+
+
+def sq_above(t):
+    """Threshold on q = x^2 + y^2 with floor(sqrt(q)) > t  <=>  q >= sq_above(t) (SQ_ABOVE)."""
+    return 0 if t < 0 else (U64 if t >= HYPOT_MAX else (t + 1) * (t + 1))
+
+
+def sq_below(t):
+    """Threshold on q with floor(sqrt(q)) < t  <=>  q < sq_below(t) (SQ_BELOW)."""
+    return 0 if t <= 0 else t * t
+
+
+def isqrt(q):
+    return fxp._isqrt64_steps(q)[0]
+
+
 def recip(d):
     """Reciprocal of a positive int64: ``(r, e)`` with ``1/d ~= r * 2**-e``,
     ``r`` in ``[2**30 - 8, 2**31)`` (about 30 significant bits)."""
@@ -449,8 +467,8 @@ class FixedController:
                 fault |= FAULT_OVERCURRENT
         if flags & FLAG_BREAK:
             fault |= FAULT_BREAK
-        v_amp = hypot32(y3, y4)
-        if v_amp > p.k("V_MAX"):
+        v_sq = y3 * y3 + y4 * y4                 # compared squared: no square root
+        if v_sq >= sq_above(p.k("V_MAX")):
             fault |= FAULT_OVERVOLTAGE
 
         # --- observer or conventional detector (not in INIT: the offsets are being measured) ---
@@ -464,7 +482,7 @@ class FixedController:
             else:
                 e = mc(neg(y4), "SRF_V")
             f_hat = mc(self.u1, "FHAT_U1")
-            vg_hat = conv(sat32(v_amp), fv, 16)
+            vg_hat = conv(sat32(isqrt(v_sq)), fv, 16)
 
         # --- PLL ---
         up = mc(e, "KP")
@@ -481,7 +499,7 @@ class FixedController:
         self.theta = (theta + mc(u1, "DTH")) & U32
 
         # --- state machine ---
-        self._state_machine(fault, flags, e, f_hat, vg_hat, v_amp)
+        self._state_machine(fault, flags, e, f_hat, vg_hat, v_sq)
 
         # --- current loop and modulation ---
         half = p.k("ARR") >> 1
@@ -607,7 +625,7 @@ class FixedController:
         self._x_hat = (x1h, x2h)
         return e, f_hat, vg_hat
 
-    def _state_machine(self, fault, flags, e, f_hat, vg_hat, v_amp):
+    def _state_machine(self, fault, flags, e, f_hat, vg_hat, v_sq):
         p = self.p
         if self.state == State.FAULT:
             if (flags & FLAG_RESET) and not fault:
@@ -647,12 +665,12 @@ class FixedController:
                     self.lock_count += 1          # in RUN: samples out of lock
             else:
                 self.lock_count = 0
-            if v_amp < p.k("V_MIN"):
+            if v_sq < sq_below(p.k("V_MIN")):
                 if self.uv_count < I32_MAX:
                     self.uv_count += 1
             else:
                 self.uv_count = 0
-            if self.uv_count >= p.k("N_UV") or v_amp < p.k("V_SHORT"):
+            if self.uv_count >= p.k("N_UV") or v_sq < sq_below(p.k("V_SHORT")):
                 self.fault = s32(self.fault | FAULT_UNDERVOLTAGE)
                 self._enter(State.FAULT)
             elif self.lock_count >= p.k("N_LOST"):
@@ -680,10 +698,10 @@ class FixedController:
         vv2 = conv(v2, p.F["v"], p.F["u"])
         ud = sat32(mc(e1, "KP_I") + xi1 + vv1 + mc(i2, "WL"))
         uq = sat32(mc(e2, "KP_I") + xi2 + vv2 - mc(i1, "WL"))
-        mag = hypot32(ud, uq)
+        msq = ud * ud + uq * uq
         reach = p.k("REACH")
-        if mag > reach:
-            k = _frac(reach, mag)
+        if msq >= sq_above(reach):
+            k = _frac(reach, isqrt(msq))
             return mulq(ud, k, 31), mulq(uq, k, 31), 1
         self.xi = [xi1, xi2]
         return ud, uq, 0

@@ -63,6 +63,8 @@ __all__ = [
     "shl_sat32",
     "rshr64",
     "rshr_sat32",
+    "rshr64_b",
+    "rshr_sat32_b",
     "mul_q",
     "mac_sat64",
     "clz32",
@@ -290,6 +292,31 @@ def rshr64(x: int, n: int) -> int:
     _i64(x, "x")
     _shift(n, 0, 63)
     return _rshr(x, n)
+
+
+def rshr64_b(x: int, n: int) -> int:
+    """Bounded rounding shift (``pllc_rshr64_b``): the same value as :func:`rshr64`,
+    which C computes as ``(x + 2**(n-1)) >> n``.
+
+    Precondition (checked here, undefined behaviour in C): ``0 <= n <= 63`` and
+    ``x <= INT64_MAX - 2**(n-1)`` for ``n >= 1``; true for every int32 x int32
+    product when ``n <= 62``.
+
+    Examples
+    --------
+    >>> rshr64_b(5, 1), rshr64_b(-5, 1), rshr64_b(INT32_MIN * INT32_MIN, 62)
+    (3, -2, 1)
+    """
+    _i64(x, "x")
+    _shift(n, 0, 63)
+    if n and x > INT64_MAX - (1 << (n - 1)):
+        raise ValueError(f"rshr64_b: x = {x} > INT64_MAX - 2**{n - 1}: the rounding add would overflow")
+    return _rshr(x, n)
+
+
+def rshr_sat32_b(x: int, n: int) -> int:
+    """``sat32(rshr64_b(x, n))`` (``pllc_rshr_sat32_b``), same precondition as :func:`rshr64_b`."""
+    return _sat32(rshr64_b(x, n))
 
 
 def rshr_sat32(x: int, n: int) -> int:

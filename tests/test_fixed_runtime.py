@@ -61,6 +61,17 @@ WRAPPERS = [
     ("rshr_sat32", "int32_t", [("int64_t", "x"), ("unsigned", "n")], "pllc_rshr_sat32(x, n)", fx.rshr_sat32),
     ("mul_q", "int32_t", [("int32_t", "a"), ("int32_t", "b"), ("unsigned", "n")], "pllc_mul_q(a, b, n)",
      fx.mul_q),
+    # bounded rounding shift: precondition x <= INT64_MAX - 2^(n-1), driven with what it is
+    # used on (int32 x int32 products, n <= 62) and at the edge of the precondition
+    ("rshr64_b", "int64_t", [("int32_t", "a"), ("int32_t", "b"), ("unsigned", "n")],
+     "pllc_rshr64_b((int64_t)a * b, n)", lambda a, b, n: fx.rshr64_b(a * b, n)),
+    ("rshr_sat32_b", "int32_t", [("int32_t", "a"), ("int32_t", "b"), ("unsigned", "n")],
+     "pllc_rshr_sat32_b((int64_t)a * b, n)", lambda a, b, n: fx.rshr_sat32_b(a * b, n)),
+    ("rshr64_b_top", "int64_t", [("unsigned", "n")],
+     "pllc_rshr64_b(INT64_MAX - (int64_t)((UINT64_C(1) << n) >> 1), n)",
+     lambda n: fx.rshr64_b(fx.INT64_MAX - ((1 << n) >> 1), n)),
+    ("rshr64_b_bottom", "int64_t", [("unsigned", "n")], "pllc_rshr64_b(INT64_MIN, n)",
+     lambda n: fx.rshr64_b(fx.INT64_MIN, n)),
     # constant shifts, as generated code writes them
     ("mul_q15", "int32_t", [("int32_t", "a"), ("int32_t", "b")], "pllc_mul_q(a, b, 15)",
      lambda a, b: fx.mul_q(a, b, 15)),
@@ -178,7 +189,8 @@ E_U32 = sorted(set(E_ANGLE) | {0, 1, 2, 3, 65535, 65536, 65537, (1 << 31) - 1, 1
 E_U64 = sorted({0, 1, 2, 3, 4, (1 << 32) - 1, 1 << 32, (1 << 62) - 1, 1 << 62, (1 << 63) - 1, 1 << 63,
                 (U32_MAX ** 2) - 1, U32_MAX ** 2, U32_MAX ** 2 + 1, (65535 << 16) ** 2, U64_MAX - 1, U64_MAX}
                | {k * k + j for k in (65535, 65536, 1 << 31, 3037000499, 3037000500) for j in (-1, 0, 1)})
-SHIFT_RANGE = {"sat_bits": (1, 32), "shl_sat32": (0, 31), "asr32": (0, 31)}
+SHIFT_RANGE = {"sat_bits": (1, 32), "shl_sat32": (0, 31), "asr32": (0, 31), "rshr64_b": (0, 62),
+               "rshr_sat32_b": (0, 62)}
 
 
 def _ints(lo, hi, edges):
@@ -323,6 +335,10 @@ EXACT = {
     "rshr64": _round_half_up,
     "rshr_sat32": lambda x, n: _clamp(_round_half_up(x, n), I32_MIN, I32_MAX),
     "mul_q": lambda a, b, n: _clamp(_round_half_up(a * b, n), I32_MIN, I32_MAX),
+    "rshr64_b": lambda a, b, n: _round_half_up(a * b, n),
+    "rshr_sat32_b": lambda a, b, n: _clamp(_round_half_up(a * b, n), I32_MIN, I32_MAX),
+    "rshr64_b_top": lambda n: _round_half_up(I64_MAX - ((1 << n) >> 1), n),
+    "rshr64_b_bottom": lambda n: _round_half_up(I64_MIN, n),
     "mac_sat64": lambda acc, a, b: _clamp(acc + a * b, I64_MIN, I64_MAX),
     "clz32": lambda x: 32 - x.bit_length(),
     "clz64": lambda x: 64 - x.bit_length(),
@@ -355,6 +371,22 @@ def test_documented_examples_of_overflow():
     assert fx.mac_sat64(1 << 62, I32_MIN, I32_MIN) == I64_MAX  # 2 * 2^62 would overflow int64
     assert fx.hypot32(I32_MIN, I32_MIN) == 3037000499         # 2^63 formed in uint64
     assert fx.neg_sat32(I32_MIN) == I32_MAX and fx.sat_bits(I32_MIN, 32) == I32_MIN
+
+
+def test_rshr64_b_precondition():
+    """rshr64_b equals rshr64 up to the edge of its precondition; the mirror rejects beyond it."""
+    for n in range(1, 64):
+        top = I64_MAX - (1 << (n - 1))
+        for x in (top, top - 1, I64_MIN, I64_MIN + 1, 0, -1, min(1 << 62, top), -(1 << 62)):
+            assert fx.rshr64_b(x, n) == fx.rshr64(x, n), (x, n)
+        with pytest.raises(ValueError):
+            fx.rshr64_b(top + 1, n)
+    assert fx.rshr64_b(I64_MAX, 0) == I64_MAX
+    for n in range(0, 63):   # every int32 x int32 product is within the precondition for n <= 62
+        for p in (I32_MIN * I32_MIN, I32_MIN * I32_MAX, I32_MAX * I32_MAX):
+            assert fx.rshr64_b(p, n) == fx.rshr64(p, n)
+    with pytest.raises(ValueError):
+        fx.rshr64_b(I32_MIN * I32_MIN, 63)                   # 2^62 + 2^62 = 2^63 overflows
 
 
 def test_mirror_rejects_what_c_cannot_represent():

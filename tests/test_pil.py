@@ -27,9 +27,9 @@ pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"PIL not available:
 
 ISR_HARD_LIMIT = 1500     # instructions per control ISR (issue 5): NOT MET yet, see the README
 ISR_TARGET = 800
-#: regression guard at the measured worst case (3111 instructions, default configuration): the
+#: regression guard at the measured worst case (2317 instructions in this short run; 2208 in the bench): the
 #: control ISR must not grow while it is being brought under ISR_HARD_LIMIT
-ISR_MEASURED_MAX = 3200
+ISR_MEASURED_MAX = 2390
 
 SCENARIO_TOML = """
 name = "pil_short"
@@ -339,7 +339,7 @@ def test_cost_figures(sil_closed_loop, pil_isr):
 
 
 def test_isr_instruction_budget(sil_closed_loop, pil_isr):
-    """The ISR's worst case must not grow beyond the measured 3111 instructions.
+    """The ISR's worst case must not grow beyond the measured 2317 instructions (+3 %).
     The issue's hard limit (1500, target 800) is not met yet: the README says so."""
     if not hasattr(pil_isr, "_last_cost"):
         test_cost_figures(sil_closed_loop, pil_isr)

@@ -32,6 +32,20 @@
 
 #include <stdint.h>
 
+/*
+ * ARMv7E-M (Cortex-M4) has saturating 32-bit add and subtract (QADD, QSUB: one
+ * instruction, one cycle); pllc_add_sat32 / pllc_sub_sat32 / pllc_neg_sat32 use them
+ * through ACLE. They give exactly the values of the portable code (sat32 of the exact
+ * sum); -DPLLC_PORTABLE or a target without them selects the portable code. (They set
+ * the sticky Q flag, which nothing here reads.)
+ */
+#if defined(__ARM_FEATURE_QBIT) && defined(__GNUC__) && !defined(PLLC_PORTABLE)
+#include <arm_acle.h>
+#define PLLC_HAVE_QADD_ 1
+#else
+#define PLLC_HAVE_QADD_ 0
+#endif
+
 /** Runtime version; generated code checks it with #error. Bump on any change of results. */
 #define PLLC_FIXED_VERSION 1
 
@@ -89,19 +103,31 @@ static inline int32_t pllc_sat_bits(int32_t x, unsigned n)
 /** a + b saturated to int32 (the sum is formed exactly in int64, then pllc_sat32). */
 static inline int32_t pllc_add_sat32(int32_t a, int32_t b)
 {
+#if PLLC_HAVE_QADD_
+    return __qadd(a, b);
+#else
     return pllc_sat32((int64_t)a + b);
+#endif
 }
 
 /** a - b saturated to int32 (exact in int64, then pllc_sat32). */
 static inline int32_t pllc_sub_sat32(int32_t a, int32_t b)
 {
+#if PLLC_HAVE_QADD_
+    return __qsub(a, b);
+#else
     return pllc_sat32((int64_t)a - b);
+#endif
 }
 
 /** -a saturated: -INT32_MIN (undefined in plain C) gives INT32_MAX. */
 static inline int32_t pllc_neg_sat32(int32_t a)
 {
+#if PLLC_HAVE_QADD_
+    return __qsub(0, a);                                  /* sat32(0 - a): the same value */
+#else
     return a == INT32_MIN ? INT32_MAX : -a;
+#endif
 }
 
 /** a + b saturated to [INT64_MIN, INT64_MAX]; the test comes before the add, so no overflow. */
@@ -143,6 +169,26 @@ static inline int64_t pllc_rshr64(int64_t x, unsigned n)
     return n == 0u ? x : (x >> n) + ((x >> (n - 1u)) & 1);
 }
 
+/**
+ * Bounded rounding shift: floor((x + 2^(n-1)) / 2^n), the SAME value as
+ * pllc_rshr64(x, n), computed by adding the rounding constant (one add with carry
+ * and one shift; with a product, the constant preloads the SMLAL accumulator).
+ * PRECONDITION: 0 <= n <= 63 and, for n >= 1, x <= INT64_MAX - 2^(n-1) (else the
+ * add overflows: undefined behaviour; the Python mirror raises ValueError). It
+ * holds for every int32 x int32 product when n <= 62 (|a b| <= 2^62), and for any
+ * |x| <= 2^62 + 2^61. Use it only where the bound is proven for ALL inputs.
+ */
+static inline int64_t pllc_rshr64_b(int64_t x, unsigned n)
+{
+    return n == 0u ? x : (x + (INT64_C(1) << (n - 1u))) >> n;
+}
+
+/** sat32(rshr64_b(x, n)): pllc_rshr_sat32 under the precondition of pllc_rshr64_b. */
+static inline int32_t pllc_rshr_sat32_b(int64_t x, unsigned n)
+{
+    return pllc_sat32(pllc_rshr64_b(x, n));
+}
+
 /** sat32(rshr64(x, n)), 0 <= n <= 63: narrow an int64 Q(m) to int32 Q(m - n). */
 static inline int32_t pllc_rshr_sat32(int64_t x, unsigned n)
 {
@@ -158,7 +204,24 @@ static inline int32_t pllc_rshr_sat32(int64_t x, unsigned n)
  */
 static inline int32_t pllc_mul_q(int32_t a, int32_t b, unsigned n)
 {
-    return pllc_rshr_sat32((int64_t)a * b, n);
+    const int64_t p = (int64_t)a * b;
+    const int32_t hi = (int32_t)(p >> 32);                /* |p| <= 2^62: |hi| <= 2^30 */
+    /* n = 63: floor((p + 2^62) / 2^63) with -2^62 < p <= 2^62 is 1 exactly for p = 2^62.
+     * 33 <= n <= 62: adding 2^(n-1) to p adds 2^(n-33) <= 2^29 to hi (no carry from the low
+     * word, no int32 overflow), so the rounded value is (hi + 2^(n-33)) >> (n-32); n = 32:
+     * hi + bit 31 of the low word. Both have |result| <= 2^30: no saturation can act.
+     * n <= 31: |p| <= 2^62, so p + 2^(n-1) < 2^63 (pllc_rshr64_b), then saturation.
+     * Every branch gives exactly sat32(rshr64(p, n)). */
+    if (n >= 63u) {
+        return (int32_t)(p >= (INT64_C(1) << 62));
+    }
+    if (n >= 33u) {
+        return (hi + (INT32_C(1) << (n - 33u))) >> (n - 32u);
+    }
+    if (n == 32u) {
+        return hi + (int32_t)((uint32_t)p >> 31);
+    }
+    return pllc_sat32(pllc_rshr64_b(p, n));
 }
 
 /**

@@ -13,13 +13,62 @@
 #include "pllc_controller.h"
 #include "pllc_params.h"
 
-/* x * K_name >> SH_name, rounded and saturated */
-#define MULC(x, name) pllc_mul_q((x), PLLC_K_##name, PLLC_SH_##name)
+/* a * k >> n rounded, for a constant |k| < 2^n, n <= 62: the same value as pllc_mul_q(a, k, n)
+ * with no saturation, which cannot act: |a k| < 2^(31 + n), so the rounded result lies in
+ * [-2^31, 2^31 - 2^(31 - n)] (n >= 1; n = 0 means k = 0), always an int32 */
+static inline int32_t mul_q_fits(int32_t a, int32_t k, unsigned n)
+{
+    return n >= 32u ? pllc_mul_q(a, k, n) : (int32_t)pllc_rshr64_b((int64_t)a * k, n);
+}
 
-/* Q(fa) -> Q(fb), saturating (fa, fb constants: the branch folds) */
+/* is |k| < 2^n (a constant expression: the choice folds at compile time) */
+#define K_FITS(k, n) ((int64_t)(k) < ((int64_t)1 << (n)) && (int64_t)(k) > -((int64_t)1 << (n)))
+
+/* x * K_name >> SH_name, rounded and saturated (saturation only where it can act) */
+#define MULC(x, name) (K_FITS(PLLC_K_##name, PLLC_SH_##name) \
+                       ? mul_q_fits((x), PLLC_K_##name, PLLC_SH_##name) \
+                       : pllc_mul_q((x), PLLC_K_##name, PLLC_SH_##name))
+
+/* Q(fa) -> Q(fb), saturating (fa, fb constants: the branch folds). A right shift by n >= 1
+ * needs no saturation: |x| <= 2^31 gives a rounded result in [-2^(31-n), 2^(31-n)], and the
+ * bounded rounding shift applies (the same value as pllc_rshr_sat32) */
 static inline int32_t conv_q(int32_t x, int fa, int fb)
 {
-    return fb >= fa ? pllc_shl_sat32(x, (unsigned)(fb - fa)) : pllc_rshr_sat32(x, (unsigned)(fa - fb));
+    return fb == fa ? x : (fb == fa + 1 ? pllc_add_sat32(x, x)          /* sat32(2 x) */
+                           : (fb > fa ? pllc_shl_sat32(x, (unsigned)(fb - fa))
+                                      : (int32_t)pllc_rshr64_b(x, (unsigned)(fa - fb))));
+}
+
+/* Magnitude limits compared on the squared magnitude q = x^2 + y^2 (uint64, exact), with
+ * m = floor(sqrt(q)) (pllc_hypot32, <= 3037000499) and an integer limit T:
+ *   m > T  <=>  q >= (T + 1)^2     (T < 0: always; T >= 3037000499: never)
+ *   m < T  <=>  q <  T^2           (T <= 0: never)
+ * The limits are constants, so the thresholds fold at compile time. */
+static inline uint64_t sq_above(int64_t t)
+{
+    if (t < 0) {
+        return 0u;
+    }
+    return t >= INT64_C(3037000499) ? UINT64_MAX : ((uint64_t)t + 1u) * ((uint64_t)t + 1u);
+}
+
+static inline uint64_t sq_below(int64_t t)
+{
+    return t <= 0 ? 0u : (uint64_t)t * (uint64_t)t;
+}
+#define SQ_ABOVE(T) sq_above((int64_t)(T))
+#define SQ_BELOW(T) sq_below((int64_t)(T))
+
+/* x^2 + y^2 of two int32: each square <= 2^62, the sum <= 2^63 in uint64 */
+static inline uint64_t sq_mag(int32_t x, int32_t y)
+{
+    return (uint64_t)((int64_t)x * x) + (uint64_t)((int64_t)y * y);
+}
+
+/* a < b as uint64; a function, so a threshold of 0 raises no "always false" warning */
+static inline int below_u64(uint64_t a, uint64_t b)
+{
+    return a < b;
 }
 
 /* sat32(p * 2^n), n >= 0, p any int64 */
@@ -58,40 +107,40 @@ static inline int32_t mul_recip(int64_t num, uint32_t r, int e, int sh)
     if (tot >= 0) {
         return sat_shl64(p, (unsigned)tot);
     }
-    return -tot > 62 ? 0 : pllc_rshr_sat32(p, (unsigned)-tot);
+    return -tot > 62 ? 0 : pllc_rshr_sat32_b(p, (unsigned)-tot);   /* |p| <= 2^62 */
 }
 
-/* the paper's dq transform T(theta - pi/2) on (alpha, beta), s = sin theta, c = cos theta, Q30 */
+/* the paper's dq transform T(theta - pi/2) on (alpha, beta), s = sin theta, c = cos theta, Q30;
+ * |s|, |c| <= 2^30, so each sum is <= 2^62 in magnitude: the bounded rounding shift applies */
 static inline void park(int32_t s, int32_t c, int32_t al, int32_t be, int32_t *d, int32_t *q)
 {
-    *d = pllc_rshr_sat32((int64_t)s * al - (int64_t)c * be, 30);
-    *q = pllc_rshr_sat32(-(int64_t)c * al - (int64_t)s * be, 30);
+    *d = pllc_rshr_sat32_b((int64_t)s * al - (int64_t)c * be, 30);
+    *q = pllc_rshr_sat32_b(-(int64_t)c * al - (int64_t)s * be, 30);
 }
 
-/* amplitude-invariant Clarke transform */
+/* amplitude-invariant Clarke transform; |alpha sum| <= 2^31 (2/3) 2^31 + 2^32 (1/3) 2^31
+ * = (4/3) 2^62, |beta product| <= 2^32 2^31 / sqrt(3): the bounded rounding shift applies */
 static inline void clarke(const int32_t x[3], int32_t *al, int32_t *be)
 {
-    *al = pllc_rshr_sat32((int64_t)x[0] * PLLC_K_C_2_3 - ((int64_t)x[1] + x[2]) * PLLC_K_C_1_3, 31);
-    *be = pllc_rshr_sat32(((int64_t)x[1] - x[2]) * PLLC_K_C_INV_SQRT3, 31);
+    *al = pllc_rshr_sat32_b((int64_t)x[0] * PLLC_K_C_2_3 - ((int64_t)x[1] + x[2]) * PLLC_K_C_1_3, 31);
+    *be = pllc_rshr_sat32_b(((int64_t)x[1] - x[2]) * PLLC_K_C_INV_SQRT3, 31);
 }
 
-/* first-order low-pass lambda/(p + lambda) by Tustin, on a pair: st = {y0, y1, u0, u1} */
+/* first-order low-pass lambda/(p + lambda) by Tustin, on a pair: st = {y0, y1, u0, u1};
+ * |sum| <= 2^31 (|FA| + 2 |FB|) <= 2^31 (2^31 + 2) (FA + 2 FB = 1 before rounding; checked
+ * below), so the bounded rounding shift applies */
+typedef char tustin_bound_[(PLLC_K_FA >= 0 && PLLC_K_FB >= 0
+                            && (int64_t)PLLC_K_FA + 2 * (int64_t)PLLC_K_FB <= (INT64_C(1) << 31) + 2) ? 1 : -1];
 static inline void tustin(int32_t st[4], int32_t u0, int32_t u1)
 {
-    int32_t o0 = pllc_rshr_sat32((int64_t)st[0] * PLLC_K_FA + (int64_t)u0 * PLLC_K_FB
-                                 + (int64_t)st[2] * PLLC_K_FB, 31);
-    int32_t o1 = pllc_rshr_sat32((int64_t)st[1] * PLLC_K_FA + (int64_t)u1 * PLLC_K_FB
-                                 + (int64_t)st[3] * PLLC_K_FB, 31);
+    int32_t o0 = pllc_rshr_sat32_b((int64_t)st[0] * PLLC_K_FA + (int64_t)u0 * PLLC_K_FB
+                                   + (int64_t)st[2] * PLLC_K_FB, 31);
+    int32_t o1 = pllc_rshr_sat32_b((int64_t)st[1] * PLLC_K_FA + (int64_t)u1 * PLLC_K_FB
+                                   + (int64_t)st[3] * PLLC_K_FB, 31);
     st[0] = o0;
     st[1] = o1;
     st[2] = u0;
     st[3] = u1;
-}
-
-/* a < b as signed 64-bit; a function, so a limit of 0 raises no "always false" warning */
-static inline int below(int64_t a, int64_t b)
-{
-    return a < b;
 }
 
 static inline int32_t sat32_u(uint32_t x)
@@ -100,10 +149,14 @@ static inline int32_t sat32_u(uint32_t x)
 }
 
 /* R+ = lam R + leak + gam prod */
+/* The sums of two products below lie within +-(2^63 - 3 2^31 + 1) (see observer()), so the
+ * bounded rounding shift applies for shifts <= 32 (2^31 <= 3 2^31 - 2); else the general one */
+#define RSAT_PAIR(x, n) ((n) <= 32 ? pllc_rshr_sat32_b((x), (n)) : pllc_rshr_sat32((x), (n)))
+
 static inline int32_t r_update(int32_t r, int64_t prod, int32_t leak)
 {
-    int32_t t = pllc_add_sat32(pllc_mul_q(r, PLLC_K_FORGET, 31), leak);
-    return pllc_add_sat32(t, MULC(pllc_rshr_sat32(prod, 2 * PLLC_F_OM - PLLC_F_OO), GAM_R));
+    int32_t t = pllc_add_sat32(mul_q_fits(r, PLLC_K_FORGET, 31), leak);  /* 0 <= FORGET < 2^31 */
+    return pllc_add_sat32(t, MULC(RSAT_PAIR(prod, 2 * PLLC_F_OM - PLLC_F_OO), GAM_R));
 }
 
 void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref)
@@ -146,6 +199,9 @@ void ctrl_init(ctrl_state_t *s)
 }
 
 #if PLLC_ADAPTIVE
+/* the x_hat shifts are within the precondition of pllc_rshr64_b (<= 62) */
+typedef char xhat_shift_[(PLLC_F_W + PLLC_F_TH - PLLC_F_X <= 62 && 30 + PLLC_F_TH - PLLC_F_X <= 62) ? 1 : -1];
+
 /* GPEBO dynamic extension, F(p) filters, least squares, x_hat; returns e_phi [binary angle] */
 static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[4],
                         int32_t v_al, int32_t v_be, int32_t g_al, int32_t g_be,
@@ -166,7 +222,7 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[
     park(s, c, st->zs[0], st->zs[1], &z1, &z2);
     /* w = -z + J y12, J y12 = [-y2, y1] */
     int32_t w1 = pllc_sat32(-(int64_t)conv_q(z1, PLLC_F_Z, PLLC_F_W) - conv_q(y[1], PLLC_F_I, PLLC_F_W));
-    int32_t w2 = pllc_sat32(-(int64_t)conv_q(z2, PLLC_F_Z, PLLC_F_W) + conv_q(y[0], PLLC_F_I, PLLC_F_W));
+    int32_t w2 = pllc_sub_sat32(conv_q(y[0], PLLC_F_I, PLLC_F_W), conv_q(z2, PLLC_F_Z, PLLC_F_W));
     /* g = (u1 J - rg/Lg) y12 + y34/Lg */
     int32_t g1 = pllc_sat32(-(int64_t)pllc_mul_q(st->u1, y[1], PLLC_SH_U1_Y) - MULC(y[0], RG_LG_G)
                             + MULC(y[2], INV_LG_G));
@@ -195,29 +251,46 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[
     int32_t o10 = pllc_neg_sat32(conv_q(st->f_w[1], PLLC_F_W, PLLC_F_OM));
     int32_t o01 = pllc_neg_sat32(pc), o02 = ps;
     int32_t o11 = pllc_neg_sat32(ps), o12 = pllc_neg_sat32(pc);
-    /* information matrix R = [[a, b, c], [b, d, 0], [c, 0, d]] (the Phi columns are orthogonal) */
+    /* information matrix R = [[a, b, c], [b, d, 0], [c, 0, d]] (the Phi columns are orthogonal).
+     * No int64 saturation needed, for any state: o00, o10, o01, o11, o12 come out of
+     * pllc_neg_sat32, so |.| <= 2^31 - 1; o02 is any int32 (|.| <= 2^31). Every sum of two
+     * products here has at most one factor 2^31, so
+     * |sum| <= (2^31 - 1) 2^31 + (2^31 - 1)^2 = 2^63 - 3 2^31 + 1 < 2^63. The same bound holds
+     * for the rhs sums below (e1, e2 any int32). */
     int32_t *r = st->r;
-    r[0] = r_update(r[0], pllc_mac_sat64((int64_t)o00 * o00, o10, o10), PLLC_LEAK_R);
-    r[1] = r_update(r[1], pllc_mac_sat64((int64_t)o00 * o01, o10, o11), 0);
-    r[2] = r_update(r[2], pllc_mac_sat64((int64_t)o00 * o02, o10, o12), 0);
-    r[3] = r_update(r[3], pllc_mac_sat64((int64_t)o01 * o01, o11, o11), PLLC_LEAK_R);
+    r[0] = r_update(r[0], (int64_t)o00 * o00 + (int64_t)o10 * o10, PLLC_LEAK_R);
+    r[1] = r_update(r[1], (int64_t)o00 * o01 + (int64_t)o10 * o11, 0);
+    r[2] = r_update(r[2], (int64_t)o00 * o02 + (int64_t)o10 * o12, 0);
+    r[3] = r_update(r[3], (int64_t)o01 * o01 + (int64_t)o11 * o11, PLLC_LEAK_R);
     int32_t *th = st->th;
+#if PLLC_F_OM <= 28 && PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR <= 62
+    /* no saturation needed, for any state: the Phi entries are conv_q(F Phi, 30 -> F_OM) of an
+     * int32, so |o01|, |o02|, |o11|, |o12| <= 2^(F_OM + 1) <= 2^29, and |o00|, |o10| < 2^31:
+     * |dot| < 2^62 + 2 2^29 2^31 = 2^62 + 2^61, and + 2^(n-1) <= 2^61 stays below 2^63 */
+    int64_t dot1 = (int64_t)o00 * th[0] + (int64_t)o01 * th[1] + (int64_t)o02 * th[2];
+    int64_t dot2 = (int64_t)o10 * th[0] + (int64_t)o11 * th[1] + (int64_t)o12 * th[2];
+    int32_t e1 = pllc_sub_sat32(conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32_b(dot1, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
+    int32_t e2 = pllc_sub_sat32(conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32_b(dot2, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
+#else
     int64_t dot1 = pllc_mac_sat64(pllc_mac_sat64((int64_t)o00 * th[0], o01, th[1]), o02, th[2]);
     int64_t dot2 = pllc_mac_sat64(pllc_mac_sat64((int64_t)o10 * th[0], o11, th[1]), o12, th[2]);
     int32_t e1 = pllc_sub_sat32(conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32(dot1, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
     int32_t e2 = pllc_sub_sat32(conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32(dot2, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
+#endif
     /* rhs = gam Omega^T err */
     const unsigned shr = PLLC_F_OM + PLLC_F_ERR - PLLC_F_OE;
-    int32_t r0 = MULC(pllc_rshr_sat32(pllc_mac_sat64((int64_t)o00 * e1, o10, e2), shr), GAM_RHS);
-    int32_t r1 = MULC(pllc_rshr_sat32(pllc_mac_sat64((int64_t)o01 * e1, o11, e2), shr), GAM_RHS);
-    int32_t r2 = MULC(pllc_rshr_sat32(pllc_mac_sat64((int64_t)o02 * e1, o12, e2), shr), GAM_RHS);
+    int32_t r0 = MULC(RSAT_PAIR((int64_t)o00 * e1 + (int64_t)o10 * e2, shr), GAM_RHS);
+    int32_t r1 = MULC(RSAT_PAIR((int64_t)o01 * e1 + (int64_t)o11 * e2, shr), GAM_RHS);
+    int32_t r2 = MULC(RSAT_PAIR((int64_t)o02 * e1 + (int64_t)o12 * e2, shr), GAM_RHS);
     /* structured solve R dth = rhs:
      *   dth0 = (d r0 - b r1 - c r2) / (a d - b^2 - c^2), dth1,2 = (r1,2 - b,c dth0) / d */
-    int64_t sden = pllc_add_sat64(pllc_add_sat64((int64_t)r[0] * r[3], -((int64_t)r[1] * r[1])),
-                                  -((int64_t)r[2] * r[2]));
+    /* the first difference of two int32 products cannot overflow: it lies in
+     * [-(2^62 - 2^31) - 2^62, 2^62] (a d >= -(2^62 - 2^31) as d, a are int32, b^2 <= 2^62) */
+    int64_t sden = pllc_add_sat64((int64_t)r[0] * r[3] - (int64_t)r[1] * r[1], -((int64_t)r[2] * r[2]));
     if (sden > 0 && r[3] > 0) {
-        int64_t num0 = pllc_add_sat64(pllc_add_sat64((int64_t)r[3] * r0, -((int64_t)r[1] * r1)),
-                                      -((int64_t)r[2] * r2));
+        /* d r0 - b r1: each product in [-(2^62 - 2^31), 2^62], so the difference is within
+         * +-(2^63 - 2^31): no overflow */
+        int64_t num0 = pllc_add_sat64((int64_t)r[3] * r0 - (int64_t)r[1] * r1, -((int64_t)r[2] * r2));
         uint32_t rs, rd;
         int es, ed;
         recip(sden, &rs, &es);
@@ -232,11 +305,13 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[
         th[1] = pllc_add_sat32(th[1], x1);
         th[2] = pllc_add_sat32(th[2], x2);
     }
-    /* x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]] */
-    int32_t x1h = pllc_sat32(pllc_rshr64((int64_t)w1 * th[0], PLLC_F_W + PLLC_F_TH - PLLC_F_X)
-                             + pllc_rshr64((int64_t)c * th[1] - (int64_t)s * th[2], 30 + PLLC_F_TH - PLLC_F_X));
-    int32_t x2h = pllc_sat32(pllc_rshr64((int64_t)w2 * th[0], PLLC_F_W + PLLC_F_TH - PLLC_F_X)
-                             + pllc_rshr64((int64_t)s * th[1] + (int64_t)c * th[2], 30 + PLLC_F_TH - PLLC_F_X));
+    /* x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]]; a single int32 product and a
+     * sum of two products with a Q30 factor are <= 2^62 in magnitude: bounded shifts (the
+     * shifts are <= 62, checked at compile time) */
+    int32_t x1h = pllc_sat32(pllc_rshr64_b((int64_t)w1 * th[0], PLLC_F_W + PLLC_F_TH - PLLC_F_X)
+                             + pllc_rshr64_b((int64_t)c * th[1] - (int64_t)s * th[2], 30 + PLLC_F_TH - PLLC_F_X));
+    int32_t x2h = pllc_sat32(pllc_rshr64_b((int64_t)w2 * th[0], PLLC_F_W + PLLC_F_TH - PLLC_F_X)
+                             + pllc_rshr64_b((int64_t)s * th[1] + (int64_t)c * th[2], 30 + PLLC_F_TH - PLLC_F_X));
     int32_t e;
 #if PLLC_ATAN
     e = pllc_bam_diff(st->ref_phi, pllc_atan2_bam32(x2h, x1h));
@@ -258,7 +333,7 @@ static void enter(ctrl_state_t *s, int32_t state)
 }
 
 static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32_t e,
-                          int32_t f_hat, int32_t vg_hat, uint32_t v_amp)
+                          int32_t f_hat, int32_t vg_hat, uint64_t v_sq)
 {
     if (s->state == CTRL_STATE_FAULT) {
         if ((flags & CTRL_IN_RESET) != 0u && fault == 0u) {
@@ -315,14 +390,14 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
         } else {
             s->lock_count = 0;
         }
-        if (below(v_amp, PLLC_V_MIN)) {
+        if (below_u64(v_sq, SQ_BELOW(PLLC_V_MIN))) {               /* |v| < V_MIN */
             if (s->uv_count < INT32_MAX) {
                 s->uv_count++;
             }
         } else {
             s->uv_count = 0;
         }
-        if (s->uv_count >= PLLC_N_UV || below(v_amp, PLLC_V_SHORT)) {
+        if (s->uv_count >= PLLC_N_UV || below_u64(v_sq, SQ_BELOW(PLLC_V_SHORT))) {
             s->fault = (int32_t)((uint32_t)s->fault | CTRL_FAULT_UNDERVOLTAGE);
             enter(s, CTRL_STATE_FAULT);
         } else if (s->lock_count >= PLLC_N_LOST) {
@@ -344,11 +419,12 @@ static int32_t current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32
     int32_t vv2 = conv_q(y[3], PLLC_F_V, PLLC_F_U);
     *ud = pllc_sat32((int64_t)MULC(e1, KP_I) + xi1 + vv1 + MULC(y[5], WL));
     *uq = pllc_sat32((int64_t)MULC(e2, KP_I) + xi2 + vv2 - MULC(y[4], WL));
-    uint32_t mag = pllc_hypot32(*ud, *uq);
-    if (mag > (uint32_t)PLLC_REACH) {
+    uint64_t msq = sq_mag(*ud, *uq);
+    if (!below_u64(msq, SQ_ABOVE(PLLC_REACH))) {                 /* |u| > REACH */
+        uint32_t mag = pllc_isqrt64(msq);
         int32_t k = pllc_frac_q31((uint32_t)PLLC_REACH, mag);
-        *ud = pllc_mul_q(*ud, k, 31);
-        *uq = pllc_mul_q(*uq, k, 31);
+        *ud = mul_q_fits(*ud, k, 31);                      /* 0 <= k < 2^31 */
+        *uq = mul_q_fits(*uq, k, 31);
         return 1;                                          /* conditional integration */
     }
     s->xi[0] = xi1;
@@ -367,11 +443,13 @@ static void modulate(pllc_bam32_t theta, int32_t ud, int32_t uq, uint16_t ccr[3]
 {
     int32_t s, c;
     pllc_sincos_q30(theta + (uint32_t)PLLC_ADV, &s, &c);
-    int32_t al = pllc_rshr_sat32((int64_t)s * ud - (int64_t)c * uq, 30);
-    int32_t be = pllc_rshr_sat32(-(int64_t)c * ud - (int64_t)s * uq, 30);
-    int32_t h = pllc_mul_q(be, PLLC_K_C_SQRT3_2, 31);
-    int64_t ha = pllc_rshr64(al, 1);
-    int32_t p[3] = {al, pllc_sat32(-ha + h), pllc_sat32(-ha - h)};
+    int32_t al = pllc_rshr_sat32_b((int64_t)s * ud - (int64_t)c * uq, 30);   /* |.| <= 2^62 */
+    int32_t be = pllc_rshr_sat32_b(-(int64_t)c * ud - (int64_t)s * uq, 30);
+    int32_t h = mul_q_fits(be, PLLC_K_C_SQRT3_2, 31);                    /* < 2^31 */
+    /* ha = rshr(al, 1) in [-2^30, 2^30]: ha and -ha are exact int32, so sat32(-ha + h) and
+     * sat32(-ha - h) are one saturating subtraction each */
+    int32_t ha = (int32_t)pllc_rshr64(al, 1);
+    int32_t p[3] = {al, pllc_sub_sat32(h, ha), pllc_sub_sat32(-ha, h)};
 #if PLLC_MINMAX
     int32_t mx = p[0] > p[1] ? p[0] : p[1];
     mx = mx > p[2] ? mx : p[2];
@@ -402,9 +480,10 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     /* scaling: x = ((code << 4) - off16) * GAIN >> SH */
     int32_t ia[3], iga[3], va[3];
     for (int k = 0; k < 3; k++) {
-        ia[k] = MULC(pllc_sat32(((int64_t)in->i_abc[k] << 4) - s->off16[k]), I_GAIN);
-        iga[k] = MULC(pllc_sat32(((int64_t)in->ig_abc[k] << 4) - s->off16[3 + k]), I_GAIN);
-        va[k] = MULC(pllc_sat32(((int64_t)in->v_abc[k] << 4) - s->off16[6 + k]), V_GAIN);
+        /* code << 4 <= 65535 * 16 < 2^31 is an int32: sat32(code 16 - off16) = sub_sat32 */
+        ia[k] = MULC(pllc_sub_sat32((int32_t)in->i_abc[k] * 16, s->off16[k]), I_GAIN);
+        iga[k] = MULC(pllc_sub_sat32((int32_t)in->ig_abc[k] * 16, s->off16[3 + k]), I_GAIN);
+        va[k] = MULC(pllc_sub_sat32((int32_t)in->v_abc[k] * 16, s->off16[6 + k]), V_GAIN);
     }
     int32_t i_al, i_be, g_al, g_be, v_al, v_be;
     clarke(ia, &i_al, &i_be);
@@ -428,8 +507,8 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     if ((in->flags & CTRL_IN_BREAK) != 0u) {
         fault |= CTRL_FAULT_BREAK;
     }
-    uint32_t v_amp = pllc_hypot32(y[2], y[3]);
-    if (below(PLLC_V_MAX, v_amp)) {
+    uint64_t v_sq = sq_mag(y[2], y[3]);
+    if (!below_u64(v_sq, SQ_ABOVE(PLLC_V_MAX))) {                /* |v| > V_MAX */
         fault |= CTRL_FAULT_OVERVOLTAGE;
     }
 
@@ -449,7 +528,7 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
         e = MULC(pllc_neg_sat32(y[3]), SRF_V);
 #endif
         f_hat = MULC(s->u1, FHAT_U1);
-        vg_hat = conv_q(sat32_u(v_amp), PLLC_F_V, 16);
+        vg_hat = conv_q(sat32_u(pllc_isqrt64(v_sq)), PLLC_F_V, 16);
 #endif
     }
 
@@ -466,7 +545,7 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     s->u1 = (int32_t)u1;
     s->theta = pllc_bam_add(theta, MULC(s->u1, DTH));
 
-    state_machine(s, fault, in->flags, e, f_hat, vg_hat, v_amp);
+    state_machine(s, fault, in->flags, e, f_hat, vg_hat, v_sq);
 
     /* current loop and modulation */
     int32_t ir1 = 0, ir2 = 0, sat = 0;
