@@ -42,7 +42,7 @@ TELEMETRY = (
     (4, "id_ref", "A, Q16"),
     (5, "iq_ref", "A, Q16"),
     (6, "saturated", "1 when the voltage command was limited"),
-    (7, "cycles", "ISR cycles (written by the firmware, 0 here)"),
+    (7, "cycles", "0 (the firmware reports its ISR cycles in fw_telemetry)"),
 )
 
 

@@ -39,7 +39,7 @@
 #define CTRL_TEL_ID_REF     4  /* A, Q16 */
 #define CTRL_TEL_IQ_REF     5  /* A, Q16 */
 #define CTRL_TEL_SATURATED  6  /* 1 when the voltage command was limited */
-#define CTRL_TEL_CYCLES     7  /* ISR cycles (written by the firmware, 0 here) */
+#define CTRL_TEL_CYCLES     7  /* 0 (the firmware reports its ISR cycles in fw_telemetry) */
 
 /** What the ISR reads from the hardware: raw 12-bit ADC codes and flags. */
 typedef struct {
