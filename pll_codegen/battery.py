@@ -79,17 +79,9 @@ def _scenario(case: Case, cfg: Config) -> dict:
     return d
 
 
-def _settle(err_deg: np.ndarray, tol: float, ts: float) -> float | None:
-    ok = np.abs(err_deg) < tol
-    if not ok[-1]:
-        return None
-    bad = np.nonzero(~ok)[0]
-    return 0.0 if len(bad) == 0 else float((bad[-1] + 1) * ts)
-
-
 def run_case(cfg: Config, case: Case, kind: str, controller: str) -> dict:
     """Run one case with the PLL ``kind``; returns its row of figures."""
-    from host_sim.metrics import compute_metrics
+    from host_sim.metrics import compute_metrics, settle_time
     from host_sim.runner import run_scenario
     c = with_overrides(cfg, pll={"kind": kind}, **case.config)
     scn = parse_scenario(_scenario(case, c), f"<battery {case.name}>")
@@ -100,7 +92,7 @@ def run_case(cfg: Config, case: Case, kind: str, controller: str) -> dict:
     # relock after the event; for a case present from the start, the start-up lock
     t_ev = case.events[0]["t"] if case.events and case.events[0]["t"] >= 0.1 else 0.0
     k_ev = int(round(t_ev / ts))
-    relock = _settle(d["phi_err_deg"][k_ev:], RELOCK_TOL_DEG, ts)
+    relock = settle_time(np.abs(d["phi_err_deg"][k_ev:]) < RELOCK_TOL_DEG, ts)
     tail = d["phi_err_deg"][-int(round(0.2 / ts)):]
     f = m["final"]
     return {

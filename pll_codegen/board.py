@@ -39,10 +39,6 @@ import hashlib
 import math
 import re
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
-
-import jinja2
 
 from pll_codegen.config import Config, ConfigError, config_to_toml
 
@@ -724,18 +720,6 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
     ]
 
 
-def _environment() -> jinja2.Environment:
-    try:
-        root = resources.files("pll_codegen.templates")
-    except ModuleNotFoundError:
-        # Running from a source tree that is not installed: pyproject.toml maps the
-        # package pll_codegen.templates to templates/.
-        root = Path(__file__).resolve().parent.parent / "templates"
-    loader = jinja2.FunctionLoader(lambda name: root.joinpath(name).read_text(encoding="utf-8"))
-    return jinja2.Environment(loader=loader, undefined=jinja2.StrictUndefined, trim_blocks=True,
-                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
-
-
 def render_board_config_h(cfg: Config, **kwargs) -> str:
     """Render ``board_config.h`` for ``cfg`` (reproducible: no time stamps).
 
@@ -744,6 +728,7 @@ def render_board_config_h(cfg: Config, **kwargs) -> str:
     bc = board_constants(cfg, **kwargs)
     sections = _sections(bc)
     width = max(len(name) for _, defs in sections for name, _, _ in defs)
-    return _environment().get_template(TEMPLATE).render(
+    from .emit import template_environment
+    return template_environment().get_template(TEMPLATE).render(
         template=f"templates/{TEMPLATE}", source=bc.source, config_sha256=bc.config_sha256,
         sections=sections, width=width, vwidth=max(len(v) for _, defs in sections for _, v, _ in defs))

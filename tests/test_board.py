@@ -259,7 +259,8 @@ def test_render_reproducible_with_banner(cfg):
 
 
 def test_template_is_strict():
-    env = B._environment()
+    from pll_codegen.emit import template_environment
+    env = template_environment()           # the environment render_board_config_h uses
     assert env.undefined is jinja2.StrictUndefined
     with pytest.raises(jinja2.UndefinedError):
         env.get_template(B.TEMPLATE).render(sections=[])
