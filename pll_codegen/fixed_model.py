@@ -8,8 +8,9 @@ the range analysis proves nothing. It takes raw ADC codes and returns TIM1
 compare values.
 
 Conventions: ``F_X`` is the number of fraction bits of signal group ``X``;
-``mulc(x, K)`` multiplies by a quantised constant ``K = (k, n)`` as
-``sat32(rshr64(x * k, n))``. The fast local helpers below are the same
+``mulc(x, K)`` multiplies by a quantised constant ``K``: in its "hi" form as
+``shl_ssat(mulhr(x, k), m)`` (the rounded high word of the product, one SMMULR),
+else as ``sat32(rshr64(x * k, n))``. The fast local helpers below are the same
 functions as in :mod:`pll_codegen.fixedpoint` without its argument checks
 (tested equal in ``tests/test_fixed_model.py``).
 """
@@ -66,6 +67,47 @@ def rsat(x, n):
 
 def mulq(a, b, n):
     return sat32(rshr(a * b, n))
+
+
+def mulhr(a, b):
+    """pllc_mulhr: the rounded high word of a * b (SMMULR)."""
+    return (a * b + (1 << 31)) >> 32
+
+
+def shl_ssat(x, m):
+    """pllc_shl_ssat: clamp to 32 - m bits, then shift left by m."""
+    if m == 0:
+        return x
+    lim = 1 << (31 - m)
+    return (lim - 1 if x >= lim else (-lim if x < -lim else x)) << m
+
+
+def sat_bits(x, n):
+    lim = 1 << (n - 1)
+    return lim - 1 if x >= lim else (-lim if x < -lim else x)
+
+
+def conv_hi(x, fa, fb):
+    """Q(fa) -> Q(fb) after a high-word product: left by shl_ssat, right by a rounding shift."""
+    return shl_ssat(x, fb - fa) if fb >= fa else rshr(x, fa - fb)
+
+
+def dbl(x):
+    """sat32(2 x) (QADD x, x)."""
+    return sat32(x + x)
+
+
+def park_hi(s31, c31, nc31, al, be):
+    """The paper's dq transform with Q31 sin/cos (s31, c31, nc31 = -c31): each output is the
+    sum of two rounded high-word products (half the value), saturated, then doubled."""
+    return (dbl(sat32(mulhr(s31, al) - mulhr(c31, be))), dbl(sat32(mulhr(nc31, al) - mulhr(s31, be))))
+
+
+def mulc(x, c):
+    """``x`` times the constant ``c`` (:class:`Const`), as the C's ``MULC``."""
+    if c.hi:
+        return shl_ssat((x * c.k + (1 << 31)) >> 32, c.m)
+    return sat32(rshr(x * c.k, c.n))
 
 
 def s32(x):
@@ -142,13 +184,17 @@ def mul_recip(num, r, e, sh):
 @dataclass(frozen=True)
 class Const:
     """A quantised constant ``value ~= k * 2**-frac``; multiplying a Q(fx) value by
-    it and shifting right by ``n`` gives Q(fo)."""
+    it and shifting right by ``n`` (then left by ``m``) gives Q(fo)."""
     name: str
     value: float
     k: int
     n: int
     frac: int
     doc: str
+    #: "hi" form: ``shl_ssat(mulhr(x, k), m)`` (SMMULR, and SSAT/LSL when ``m > 0``), ``n = 32``;
+    #: else ``sat32(rshr64(x * k, n))``
+    hi: bool = False
+    m: int = 0
 
     @property
     def quantised(self) -> float:
@@ -171,6 +217,13 @@ class Int:
 class FixedParams:
     """Every constant of the integer controller, quantised for the formats."""
 
+    #: largest left shift after a high-word product. It costs no information: k >= 2^30 by
+    #: construction (m is the smallest shift with |k| < 2^31), so the rounding of the high
+    #: word, 2^(m-1) output LSB, is at most 4 x the input's own half LSB carried through
+    #: the constant (|value| 2^(fo - fx - 1) = |k| 2^(m - 33) output LSB)
+    HI_MAX_M = 30
+    HI_MAX_REL = 2.0 ** -20      # largest relative quantisation error of a "hi" constant
+
     def __init__(self, cfg: Config, formats: dict[str, SignalRange]):
         from .sensors import current_chain, software_trip, voltage_chain
         self.cfg = cfg
@@ -185,40 +238,41 @@ class FixedParams:
         bam = 2.0 ** 32 / (2.0 * math.pi)         # binary-angle LSB per rad
         ic, vc = current_chain(cfg), voltage_chain(cfg)
         self.arr = _board_arr(cfg)
-        # sensor scaling: x = ((code << 4) - OFF16) * GAIN >> n
-        self.c("I_GAIN", ic.phys_per_lsb, 4, F["i"], "A per LSB (input: code in Q4)")
-        self.c("V_GAIN", vc.phys_per_lsb, 4, F["v"], "V per LSB (input: code in Q4)")
+        # sensor scaling fused with the Clarke transform: d = (code << 4) - OFF16 (Q4 LSB),
+        # alpha = (2 d0 - d1 - d2) gain / 3, beta = (d1 - d2) gain / sqrt(3); the integer
+        # sums are pre-shifted by 8 and 9 bits (exact: |2 d0 - d1 - d2| <= 2^22) for the products
+        self.c("I_AL", ic.phys_per_lsb / 3.0, 4 + 8, F["i"], "A per LSB / 3 (input: 2 d0 - d1 - d2, Q12)")
+        self.c("I_BE", ic.phys_per_lsb / math.sqrt(3.0), 4 + 9, F["i"], "A per LSB / sqrt(3) (input: d1 - d2, Q13)")
+        self.c("V_AL", vc.phys_per_lsb / 3.0, 4 + 8, F["v"], "V per LSB / 3 (input: 2 d0 - d1 - d2, Q12)")
+        self.c("V_BE", vc.phys_per_lsb / math.sqrt(3.0), 4 + 9, F["v"], "V per LSB / sqrt(3) (input: d1 - d2, Q13)")
         self.i("I_OFF16", ic.code_zero * 16, round(ic.code_zero * 16), "current zero code x 16")
         self.i("V_OFF16", vc.code_zero * 16, round(vc.code_zero * 16), "voltage zero code x 16")
         trip = software_trip(cfg)
         self.i("I_TRIP_LO", trip.i_lo_a, trip.code_lo, "overcurrent below this code [LSB]")
         self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")
-        # transforms (Q31)
-        self.q31("C_2_3", 2.0 / 3.0, "Clarke 2/3")
-        self.q31("C_1_3", 1.0 / 3.0, "Clarke 1/3")
-        self.q31("C_INV_SQRT3", 1.0 / math.sqrt(3.0), "Clarke 1/sqrt(3)")
-        self.q31("C_SQRT3_2", math.sqrt(3.0) / 2.0, "inverse Clarke sqrt(3)/2")
+        # inverse Clarke: sqrt(3)/2 x = x - (1 - sqrt(3)/2) x (the complement fits a high-word product)
+        self.q32("C_1M_SQRT3_2", 1.0 - math.sqrt(3.0) / 2.0, "inverse Clarke 1 - sqrt(3)/2")
         # observer
         self.c("INV_LG", 1.0 / pl.lg_h, F["v"], F["fz"], "1/Lg [1/H]")
         self.c("RG_LG_FZ", pl.rg_ohm / pl.lg_h, F["i"], F["fz"], "rg/Lg [1/s] (into fz)")
         half = 0.5 * w0 * ts
         self.c("K_INT", 0.5 * ts * math.tan(half) / half, F["fz"], F["z"], "Ts/2, prewarped at f_nom [s]")
-        self.i("SH_U1_Y", 0.0, F["u1"] + F["i"] - F["g"], "right shift of u1 * y into g")
         self.c("RG_LG_G", pl.rg_ohm / pl.lg_h, F["i"], F["g"], "rg/Lg [1/s] (into g)")
         self.c("INV_LG_G", 1.0 / pl.lg_h, F["v"], F["g"], "1/Lg [1/H] (into g)")
         lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * ts
-        self.q31("FA", (1.0 - lam_ts2) / (1.0 + lam_ts2), "Tustin pole of F(p)")
-        self.q31("FB", lam_ts2 / (1.0 + lam_ts2), "Tustin input weight of F(p)")
+        # y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, computed as y + FB (u - y) + FB (u_prev - y)
+        self.q32("FB", lam_ts2 / (1.0 + lam_ts2), "Tustin input weight of F(p)")
         self.c("LAM", cfg.ls.lambda_rad_s, F["i"], F["y"], "lambda of F(p) [rad/s]")
         ls = cfg.ls
         lam = math.exp(-ls.beta * ts) if ls.beta > 0 else 1.0
         gam = ls.alpha * (1.0 - lam) / ls.beta if ls.beta > 0 else ls.alpha * ts
-        self.q31("FORGET", lam, "forgetting factor exp(-beta Ts)")
-        # the products Omega^T Omega and Omega^T err get formats of their own,
-        # from the bounds of their factors, before the gain brings them down
+        # lam R = R - (1 - lam) R: the complement fits a high-word product
+        self.q32("ONE_M_FORGET", 1.0 - lam, "1 - forgetting factor, 1 - exp(-beta Ts)")
+        # the products Omega^T Omega and Omega^T err are sums of high-word products: their
+        # formats follow from those of the factors
         b_om, b_err = formats["om"].bound, formats["err"].bound
-        f_oo = 31 - max(0, math.ceil(math.log2(2.0 * b_om * b_om)))
-        f_oe = 31 - max(0, math.ceil(math.log2(2.0 * b_om * b_err)))
+        f_oo = 2 * F["om"] - 32
+        f_oe = F["om"] + F["err"] - 32
         self.i("F_OO", 2.0 * b_om * b_om, f_oo, "fraction bits of Omega^T Omega")
         self.i("F_OE", 2.0 * b_om * b_err, f_oe, "fraction bits of Omega^T err")
         self.c("GAM_R", gam, f_oo, F["r"], "gain alpha (1 - lam)/beta [s] into R")
@@ -244,7 +298,7 @@ class FixedParams:
         self.c("DTH", ts * bam, F["u1"], 0, "Ts in binary angle per rad/s")
         self.c("FHAT_TH", 1.0 / (2 * math.pi), F["th"], 16, "theta_hat[0] to Hz Q16")
         self.c("FHAT_U1", 1.0 / (2 * math.pi), F["u1"], 16, "u1 to Hz Q16")
-        self.c("VG_X", pl.lg_h, F["x"], 16, "Lg |x_hat| to V Q16")
+        self.c("VG_X", pl.lg_h, F["x"] - 1, 16, "Lg |x_hat| to V Q16 (input: |x_hat| in Q(F_x - 1))")
         # state machine and protection
         st = cfg.startup
         n_period = round(1.0 / (cfg.grid.f_hz * ts))
@@ -298,7 +352,22 @@ class FixedParams:
         return t
 
     def c(self, name, value, fx, fo, doc):
-        """A constant multiplied into a Q(fx) value to give Q(fo)."""
+        """A constant multiplied into a Q(fx) value to give Q(fo).
+
+        Preferred: the "hi" form, the rounded high word of the product (one SMMULR) and a
+        saturating left shift by ``m`` when the constant does not fit below 2^31 at
+        ``frac = fo + 32 - fx`` (``m <= HI_MAX_M``, so at most that many low bits of the
+        result are given up), provided it quantises to within ``HI_MAX_REL`` relative
+        error. Else the wide form: int64 product, rounding shift by ``n``, saturation."""
+        if value != 0:
+            for m in range(self.HI_MAX_M + 1):
+                frac = fo + 32 - fx - m
+                k = round(value * 2.0 ** frac)
+                if abs(k) < 1 << 31:
+                    if abs(k * 2.0 ** -frac - value) <= self.HI_MAX_REL * abs(value):
+                        self.consts[name] = Const(name, value, k, 32, frac, doc, True, m)
+                        return
+                    break
         if value == 0:
             k, frac = 0, 0
         else:
@@ -315,6 +384,13 @@ class FixedParams:
     def q31(self, name, value, doc):
         k = min(round(value * 2 ** 31), I32_MAX)
         self.consts[name] = Const(name, value, k, 31, 31, doc)
+
+    def q32(self, name, value, doc):
+        """A factor in [0, 1/2) for pllc_mulhr: ``k = value * 2^32`` (Q32 in an int32)."""
+        k = round(value * 2 ** 32)
+        if not 0 <= k <= I32_MAX:
+            raise ValueError(f"constant {name} = {value}: outside [0, 1/2), not a Q32 factor in an int32")
+        self.consts[name] = Const(name, value, k, 32, 32, doc, True, 0)
 
     def i(self, name, value, k, doc):
         k = int(k)
@@ -428,36 +504,30 @@ class FixedController:
         fi, fv = F["i"], F["v"]
 
         def mc(x, name):
-            c = K[name]
-            return sat32(rshr(x * c.k, c.n))
+            return mulc(x, K[name])
 
         # --- offset calibration in INIT: sum the raw codes ---
         codes = (*i_abc, *ig_abc, *v_abc)
         if self.state == State.INIT and p.k("CALIBRATE"):
             self.cal_sum = [(a + b) & U32 for a, b in zip(self.cal_sum, codes)]
-        # --- scaling: ((code << 4) - off16) * GAIN >> n ---
+        # --- scaling fused with Clarke: d = sat21((code << 4) - off16), then
+        # alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3) (integer sums exact) ---
         o = self.off16
-        ia = [mc(sat32((c << 4) - o[j]), "I_GAIN") for j, c in enumerate(i_abc)]
-        iga = [mc(sat32((c << 4) - o[3 + j]), "I_GAIN") for j, c in enumerate(ig_abc)]
-        va = [mc(sat32((c << 4) - o[6 + j]), "V_GAIN") for j, c in enumerate(v_abc)]
-        k23, k13, ks3 = K["C_2_3"].k, K["C_1_3"].k, K["C_INV_SQRT3"].k
 
-        def clarke(x):
-            al = rsat(x[0] * k23 - (x[1] + x[2]) * k13, 31)
-            be = rsat((x[1] - x[2]) * ks3, 31)
-            return al, be
-        i_al, i_be = clarke(ia)
-        g_al, g_be = clarke(iga)
-        v_al, v_be = clarke(va)
+        def clarke(codes, j0, kal, kbe):
+            d0, d1, d2 = (sat_bits(sat32((cd << 4) - o[j0 + j]), 21) for j, cd in enumerate(codes))
+            return mc((2 * d0 - d1 - d2) << 8, kal), mc((d1 - d2) << 9, kbe)
+        i_al, i_be = clarke(i_abc, 0, "I_AL", "I_BE")
+        g_al, g_be = clarke(ig_abc, 3, "I_AL", "I_BE")
+        v_al, v_be = clarke(v_abc, 6, "V_AL", "V_BE")
         theta = self.theta
         self.theta_k = theta
         s, c = _sincos(theta)
-
-        def park(al, be):
-            return rsat(s * al - c * be, 30), rsat(-c * al - s * be, 30)
-        y1, y2 = park(g_al, g_be)
-        y3, y4 = park(v_al, v_be)
-        y5, y6 = park(i_al, i_be)
+        s31, c31 = dbl(s), dbl(c)                # Q31 (+1.0 saturates to INT32_MAX)
+        nc31 = sat32(-c31)
+        y1, y2 = park_hi(s31, c31, nc31, g_al, g_be)
+        y3, y4 = park_hi(s31, c31, nc31, v_al, v_be)
+        y5, y6 = park_hi(s31, c31, nc31, i_al, i_be)
 
         # --- protection ---
         fault = 0
@@ -475,7 +545,7 @@ class FixedController:
         if self.state == State.INIT:
             e, f_hat, vg_hat = 0, p.k("F_NOM_Q16"), 0
         elif p.k("ADAPTIVE"):
-            e, f_hat, vg_hat = self._observer(s, c, y1, y2, y3, y4, v_al, v_be, g_al, g_be)
+            e, f_hat, vg_hat = self._observer(s, c, (s31, c31, nc31), y1, y2, y3, y4, v_al, v_be, g_al, g_be)
         else:
             if p.k("ATAN"):
                 e = fxp.bam_to_s32((-atan2_bam(y4, y3)) & U32)
@@ -506,8 +576,8 @@ class FixedController:
         sat = 0
         if self.state == State.RUN:
             self.ramp = min(self.ramp + p.k("RAMP_STEP"), I32_MAX)
-            ir1 = mulq(self.ref[0], self.ramp, 31)
-            ir2 = mulq(self.ref[1], self.ramp, 31)
+            ir1 = dbl(mulhr(self.ref[0], self.ramp))
+            ir2 = dbl(mulhr(self.ref[1], self.ramp))
             ud, uq, sat = self._current_pi(ir1, ir2, y5, y6, y3, y4)
             ccr = self._modulate(ud, uq)
             enable = 1
@@ -520,14 +590,13 @@ class FixedController:
         tel = (f_hat, vg_hat, e, fxp.bam_to_s32(theta), conv(ir1, fi, 16), conv(ir2, fi, 16), sat, 0)
         return FixedOutput(ccr=ccr, enable=enable, state=self.state & 0xFF, fault=self.fault & U32, telemetry=tel)
 
-    def _observer(self, s, c, y1, y2, y3, y4, v_al, v_be, g_al, g_be):
+    def _observer(self, s, c, sc31, y1, y2, y3, y4, v_al, v_be, g_al, g_be):
         p = self.p
         F = p.F
         K = p.consts
 
         def mc(x, name):
-            k = K[name]
-            return sat32(rshr(x * k.k, k.n))
+            return mulc(x, K[name])
         # (v - rg ig)/Lg in the stationary frame
         fa = sat32(mc(v_al, "INV_LG") - mc(g_al, "RG_LG_FZ"))
         fb = sat32(mc(v_be, "INV_LG") - mc(g_be, "RG_LG_FZ"))
@@ -537,27 +606,28 @@ class FixedController:
             self.zs[0] = sat32(self.zs[0] + db)      # dz/dt = -J f: [f_b, -f_a]
             self.zs[1] = sat32(self.zs[1] - da)
         self.fz_prev = [fa, fb]
-        z1 = rsat(s * self.zs[0] - c * self.zs[1], 30)
-        z2 = rsat(-c * self.zs[0] - s * self.zs[1], 30)
+        s31, c31, nc31 = sc31
+        z1, z2 = park_hi(s31, c31, nc31, self.zs[0], self.zs[1])
         fz, fw, fi, fg = F["z"], F["w"], F["i"], F["g"]
         # w = -z + J y12, J y12 = [-y2, y1]
         w1 = sat32(-conv(z1, fz, fw) - conv(y2, fi, fw))
         w2 = sat32(-conv(z2, fz, fw) + conv(y1, fi, fw))
         u1 = self.u1
-        shu = p.k("SH_U1_Y")
-        g1 = sat32(-mulq(u1, y2, shu) - mc(y1, "RG_LG_G") + mc(y3, "INV_LG_G"))
-        g2 = sat32(mulq(u1, y1, shu) - mc(y2, "RG_LG_G") + mc(y4, "INV_LG_G"))
+        fu = F["u1"] + fi - 32                   # u1 y as a high-word product
+        g1 = sat32(-conv_hi(mulhr(u1, y2), fu, fg) - mc(y1, "RG_LG_G") + mc(y3, "INV_LG_G"))
+        g2 = sat32(conv_hi(mulhr(u1, y1), fu, fg) - mc(y2, "RG_LG_G") + mc(y4, "INV_LG_G"))
         if not self.started:
             self.f_y = [y1, y2, y1, y2]
             self.f_g = [g1, g2, g1, g2]
             self.f_w = [w1, w2, w1, w2]
             self.f_phi = [c, s, c, s]
             self.started = 1
-        fa_k, fb_k = K["FA"].k, K["FB"].k
+        fb_k = K["FB"].k
 
         def tustin(st, u0, u1_):
-            o0 = rsat(st[0] * fa_k + u0 * fb_k + st[2] * fb_k, 31)
-            o1 = rsat(st[1] * fa_k + u1_ * fb_k + st[3] * fb_k, 31)
+            # y + FB (u - y) + FB (u_prev - y)
+            o0 = sat32(st[0] + sat32(mulhr(sat32(u0 - st[0]), fb_k) + mulhr(sat32(st[2] - st[0]), fb_k)))
+            o1 = sat32(st[1] + sat32(mulhr(sat32(u1_ - st[1]), fb_k) + mulhr(sat32(st[3] - st[1]), fb_k)))
             st[0], st[1], st[2], st[3] = o0, o1, u0, u1_
             return o0, o1
         fy1, fy2 = tustin(self.f_y, y1, y2)
@@ -575,27 +645,31 @@ class FixedController:
         o01, o02 = neg(pc), ps
         o11, o12 = neg(ps), neg(pc)
         fr = F["r"]
-        sh = 2 * fom - p.k("F_OO")
-        lam, leak = K["FORGET"].k, p.k("LEAK_R")
+        k1l, leak = K["ONE_M_FORGET"].k, p.k("LEAK_R")
         a, b, cc, d = self.r
 
+        def hp(x1, y1_, x2, y2_):
+            """sat32 of the sum of two rounded high-word products"""
+            return sat32(mulhr(x1, y1_) + mulhr(x2, y2_))
+
         def upd(rv, prod, lk):
-            return sat32(sat32(mulq(rv, lam, 31) + lk) + mc(rsat(prod, sh), "GAM_R"))
-        a = upd(a, sat64(o00 * o00 + o10 * o10), leak)
-        b = upd(b, sat64(o00 * o01 + o10 * o11), 0)
-        cc = upd(cc, sat64(o00 * o02 + o10 * o12), 0)
-        d = upd(d, sat64(o01 * o01 + o11 * o11), leak)
+            # lam R + leak + gam prod, lam R = R - (1 - lam) R
+            return sat32(sat32(sat32(rv - mulhr(rv, k1l)) + lk) + mc(prod, "GAM_R"))
+        a = upd(a, hp(o00, o00, o10, o10), leak)
+        b = upd(b, hp(o00, o01, o10, o11), 0)
+        cc = upd(cc, hp(o00, o02, o10, o12), 0)
+        d = upd(d, hp(o01, o01, o11, o11), leak)
         self.r = [a, b, cc, d]
         th = self.th
         fth, ferr, frhs = F["th"], F["err"], F["rhs"]
-        dot1 = sat64(sat64(o00 * th[0] + o01 * th[1]) + o02 * th[2])
-        dot2 = sat64(sat64(o10 * th[0] + o11 * th[1]) + o12 * th[2])
-        e1 = sat32(conv(Y1, fyf, ferr) - rsat(dot1, fom + fth - ferr))
-        e2 = sat32(conv(Y2, fyf, ferr) - rsat(dot2, fom + fth - ferr))
-        shr = fom + ferr - p.k("F_OE")
-        r0 = mc(rsat(sat64(o00 * e1 + o10 * e2), shr), "GAM_RHS")
-        r1 = mc(rsat(sat64(o01 * e1 + o11 * e2), shr), "GAM_RHS")
-        r2 = mc(rsat(sat64(o02 * e1 + o12 * e2), shr), "GAM_RHS")
+        fdot = fom + fth - 32
+        dot1 = sat32(hp(o00, th[0], o01, th[1]) + mulhr(o02, th[2]))
+        dot2 = sat32(hp(o10, th[0], o11, th[1]) + mulhr(o12, th[2]))
+        e1 = sat32(conv(Y1, fyf, ferr) - conv_hi(dot1, fdot, ferr))
+        e2 = sat32(conv(Y2, fyf, ferr) - conv_hi(dot2, fdot, ferr))
+        r0 = mc(hp(o00, e1, o10, e2), "GAM_RHS")
+        r1 = mc(hp(o01, e1, o11, e2), "GAM_RHS")
+        r2 = mc(hp(o02, e1, o12, e2), "GAM_RHS")
         # structured solve: R = [[a, b, c], [b, d, 0], [c, 0, d]]
         sden = sat64(sat64(a * d - b * b) - cc * cc)
         if sden > 0 and d > 0:
@@ -614,14 +688,20 @@ class FixedController:
             th[2] = sat32(th[2] + x2)
         # x_hat = [w | Phi] theta, Phi = [[c, -s], [s, c]]
         fx = F["x"]
-        x1h = sat32(rshr(w1 * th[0], fw + fth - fx) + rshr(c * th[1] - s * th[2], 30 + fth - fx))
-        x2h = sat32(rshr(w2 * th[0], fw + fth - fx) + rshr(s * th[1] + c * th[2], 30 + fth - fx))
+        fwt, fpt = fw + fth - 32, fth - 1
+        x1h = sat32(conv_hi(mulhr(w1, th[0]), fwt, fx) + conv_hi(sat32(mulhr(c31, th[1]) - mulhr(s31, th[2])), fpt, fx))
+        x2h = sat32(conv_hi(mulhr(w2, th[0]), fwt, fx) + conv_hi(hp(s31, th[1], c31, th[2]), fpt, fx))
         if p.k("ATAN"):
-            e = fxp.bam_diff(self.ref[2], atan2_bam(x2h, x1h))
+            ang = atan2_bam(x2h, x1h)
+            e = fxp.bam_diff(self.ref[2], ang)
+            # |x_hat| as the projection on its own direction: x1 cos(ang) + x2 sin(ang)
+            sa, ca = _sincos(ang)
+            mag = hp(dbl(ca), x1h, dbl(sa), x2h)           # Q(F_x - 1)
         else:
             e = mc(rsat(p.k("SPHI") * x1h - p.k("CPHI") * x2h, 30), "SRF_X")
+            mag = rshr(sat32(hypot32(x1h, x2h)), 1)
         f_hat = mc(th[0], "FHAT_TH")
-        vg_hat = mc(sat32(hypot32(x1h, x2h)), "VG_X")
+        vg_hat = mc(mag, "VG_X")
         self._x_hat = (x1h, x2h)
         return e, f_hat, vg_hat
 
@@ -688,8 +768,7 @@ class FixedController:
         K = p.consts
 
         def mc(x, name):
-            k = K[name]
-            return sat32(rshr(x * k.k, k.n))
+            return mulc(x, K[name])
         e1 = sat32(ir1 - i1)
         e2 = sat32(ir2 - i2)
         xi1 = sat32(self.xi[0] + mc(e1, "KI_TS_I"))
@@ -709,9 +788,9 @@ class FixedController:
     def _modulate(self, ud, uq):
         p = self.p
         s, c = _sincos((self.theta_k + p.k("ADV")) & U32)
-        al = rsat(s * ud - c * uq, 30)
-        be = rsat(-c * ud - s * uq, 30)
-        h = mulq(be, p.consts["C_SQRT3_2"].k, 31)
+        s31, c31 = dbl(s), dbl(c)
+        al, be = park_hi(s31, c31, sat32(-c31), ud, uq)     # the same rotation as the dq transform
+        h = sat32(be - mulhr(be, p.consts["C_1M_SQRT3_2"].k))    # sqrt(3)/2 be
         ha = rshr(al, 1)
         pa, pb, pc = al, sat32(-ha + h), sat32(-ha - h)
         if p.k("MINMAX"):
@@ -724,6 +803,6 @@ class FixedController:
         k = p.consts["CCR_V"]
         out = []
         for x in (pa, pb, pc):
-            v = half + sat32(rshr(x * k.k, k.n))
+            v = half + mulc(x, k)
             out.append(0 if v < 0 else (arr if v > arr else v))
         return tuple(out)

@@ -56,6 +56,9 @@ __all__ = [
     "FRAC_Q31_MAX_ERR_LSB",
     "sat32",
     "sat_bits",
+    "mulhr",
+    "rshr32",
+    "shl_ssat",
     "add_sat32",
     "sub_sat32",
     "neg_sat32",
@@ -374,6 +377,51 @@ def mac_sat64(acc: int, a: int, b: int) -> int:
     _i32(a, "a")
     _i32(b, "b")
     return add_sat64(acc, a * b)
+
+
+def rshr32(x: int, n: int) -> int:
+    """Rounding right shift of an int32 (``pllc_rshr32``): ``rshr64(x, n)``, ``0 <= n <= 31``.
+
+    Examples
+    --------
+    >>> rshr32(5, 1), rshr32(-5, 1), rshr32(INT32_MAX, 31), rshr32(INT32_MIN, 31)
+    (3, -2, 1, -1)
+    """
+    _i32(x, "x")
+    _shift(n, 0, 31)
+    return _rshr(x, n)
+
+
+def mulhr(a: int, b: int) -> int:
+    """Rounded high word of a product (``pllc_mulhr``, one SMMULR on the Cortex-M4).
+
+    ``floor((a * b + 2**31) / 2**32)``, the same as ``rshr64(a * b, 32)``: Q(p)
+    times Q(q) gives Q(p + q - 32). Never saturates (``|result| <= 2**30``).
+
+    Examples
+    --------
+    >>> mulhr(1 << 30, 1 << 30), mulhr(INT32_MIN, INT32_MIN), mulhr(-1, 1), mulhr(-3, 1 << 30)
+    (268435456, 1073741824, 0, -1)
+    """
+    _i32(a, "a")
+    _i32(b, "b")
+    return (a * b + (1 << 31)) >> 32
+
+
+def shl_ssat(x: int, m: int) -> int:
+    """Left shift that saturates to the largest multiple of ``2**m`` (``pllc_shl_ssat``).
+
+    ``sat_bits(x, 32 - m) * 2**m`` (SSAT then LSL on the Cortex-M4), ``0 <= m <= 30``:
+    Q(p) -> Q(p + m). The positive limit is ``2**31 - 2**m``, not ``INT32_MAX``.
+
+    Examples
+    --------
+    >>> shl_ssat(3, 2), shl_ssat(INT32_MAX, 2), shl_ssat(INT32_MIN, 2), shl_ssat(-7, 0)
+    (12, 2147483644, -2147483648, -7)
+    """
+    _i32(x, "x")
+    _shift(m, 0, 30)
+    return sat_bits(x, 32 - m) << m
 
 
 # --- bit helpers --------------------------------------------------------------------

@@ -61,6 +61,14 @@ WRAPPERS = [
     ("rshr_sat32", "int32_t", [("int64_t", "x"), ("unsigned", "n")], "pllc_rshr_sat32(x, n)", fx.rshr_sat32),
     ("mul_q", "int32_t", [("int32_t", "a"), ("int32_t", "b"), ("unsigned", "n")], "pllc_mul_q(a, b, n)",
      fx.mul_q),
+    ("rshr32", "int32_t", [("int32_t", "x"), ("unsigned", "n")], "pllc_rshr32(x, n)", fx.rshr32),
+    ("mulhr", "int32_t", [("int32_t", "a"), ("int32_t", "b")], "pllc_mulhr(a, b)", fx.mulhr),
+    ("shl_ssat", "int32_t", [("int32_t", "x"), ("unsigned", "m")], "pllc_shl_ssat(x, m)", fx.shl_ssat),
+    # as generated code writes them: a constant shift (SSAT #29, LSL #3)
+    ("mulhr_shl3", "int32_t", [("int32_t", "a"), ("int32_t", "b")], "PLLC_SHL_SSAT(pllc_mulhr(a, b), 3)",
+     lambda a, b: fx.shl_ssat(fx.mulhr(a, b), 3)),
+    ("ssat21", "int32_t", [("int32_t", "x")], "PLLC_SSAT(x, 21)", lambda x: fx.sat_bits(x, 21)),
+    ("shl_ssat0", "int32_t", [("int32_t", "x")], "PLLC_SHL_SSAT(x, 0)", lambda x: x),
     # bounded rounding shift: precondition x <= INT64_MAX - 2^(n-1), driven with what it is
     # used on (int32 x int32 products, n <= 62) and at the edge of the precondition
     ("rshr64_b", "int64_t", [("int32_t", "a"), ("int32_t", "b"), ("unsigned", "n")],
@@ -189,7 +197,7 @@ E_U32 = sorted(set(E_ANGLE) | {0, 1, 2, 3, 65535, 65536, 65537, (1 << 31) - 1, 1
 E_U64 = sorted({0, 1, 2, 3, 4, (1 << 32) - 1, 1 << 32, (1 << 62) - 1, 1 << 62, (1 << 63) - 1, 1 << 63,
                 (U32_MAX ** 2) - 1, U32_MAX ** 2, U32_MAX ** 2 + 1, (65535 << 16) ** 2, U64_MAX - 1, U64_MAX}
                | {k * k + j for k in (65535, 65536, 1 << 31, 3037000499, 3037000500) for j in (-1, 0, 1)})
-SHIFT_RANGE = {"sat_bits": (1, 32), "shl_sat32": (0, 31), "asr32": (0, 31), "rshr64_b": (0, 62),
+SHIFT_RANGE = {"sat_bits": (1, 32), "shl_ssat": (0, 30), "rshr32": (0, 31), "shl_sat32": (0, 31), "asr32": (0, 31), "rshr64_b": (0, 62),
                "rshr_sat32_b": (0, 62)}
 
 
@@ -335,6 +343,9 @@ EXACT = {
     "rshr64": _round_half_up,
     "rshr_sat32": lambda x, n: _clamp(_round_half_up(x, n), I32_MIN, I32_MAX),
     "mul_q": lambda a, b, n: _clamp(_round_half_up(a * b, n), I32_MIN, I32_MAX),
+    "mulhr": lambda a, b: _round_half_up(a * b, 32),
+    "rshr32": _round_half_up,
+    "shl_ssat": lambda x, m: _clamp(x, -(1 << (31 - m)), (1 << (31 - m)) - 1) * 2 ** m,
     "rshr64_b": lambda a, b, n: _round_half_up(a * b, n),
     "rshr_sat32_b": lambda a, b, n: _clamp(_round_half_up(a * b, n), I32_MIN, I32_MAX),
     "rshr64_b_top": lambda n: _round_half_up(I64_MAX - ((1 << n) >> 1), n),
@@ -591,8 +602,9 @@ def test_sanitized_harness(variant):
 # --- 5. ARM: clean compile, instruction counts, no library calls, same bits ----------------
 MAX_INSNS = {"sin_q30": 40, "cos_q30": 40, "sincos_q30": 55, "atan2_bam32": 120, "frac_q31": 40,
              "isqrt64": 130, "hypot32": 150, "mul_q15": 25, "mul_q30": 25, "mul_q31": 25, "bam_to_s32": 4,
-             "add_sat32": 20, "sat32": 20}
-NO_CALLS = {"sin_q30", "cos_q30", "sincos_q30", "atan2_bam32", "frac_q31", "isqrt64", "hypot32", "mul_q15",
+             "add_sat32": 20, "sat32": 20,
+             "mulhr": 3, "mulhr_shl3": 4, "ssat21": 3}        # mulhr: SMMULR, BX LR and the alignment NOP
+NO_CALLS = {"mulhr", "mulhr_shl3", "shl_ssat", "ssat21", "sin_q30", "cos_q30", "sincos_q30", "atan2_bam32", "frac_q31", "isqrt64", "hypot32", "mul_q15",
             "mul_q30", "mul_q31", "mul_q", "rshr64", "rshr_sat32", "mac_sat64", "add_sat64"}
 
 needs_arm = pytest.mark.skipif(ARM_CC is None or ARM_OBJDUMP is None,

@@ -39,8 +39,10 @@
  * sum); -DPLLC_PORTABLE or a target without them selects the portable code. (They set
  * the sticky Q flag, which nothing here reads.)
  */
-#if defined(__ARM_FEATURE_QBIT) && defined(__GNUC__) && !defined(PLLC_PORTABLE)
+#if (defined(__ARM_FEATURE_QBIT) || defined(__ARM_FEATURE_SAT)) && defined(__GNUC__) && !defined(PLLC_PORTABLE)
 #include <arm_acle.h>
+#endif
+#if defined(__ARM_FEATURE_QBIT) && defined(__GNUC__) && !defined(PLLC_PORTABLE)
 #define PLLC_HAVE_QADD_ 1
 #else
 #define PLLC_HAVE_QADD_ 0
@@ -170,6 +172,16 @@ static inline int64_t pllc_rshr64(int64_t x, unsigned n)
 }
 
 /**
+ * Rounding arithmetic right shift of an int32: pllc_rshr64(x, n) for int32 x, computed
+ * in 32 bits (ASR, UBFX, ADD), 0 <= n <= 31. (x >> n) <= 2^(31-n) - 1 for n >= 1, so
+ * adding the half bit cannot overflow.
+ */
+static inline int32_t pllc_rshr32(int32_t x, unsigned n)
+{
+    return n == 0u ? x : (x >> n) + ((x >> (n - 1u)) & 1);
+}
+
+/**
  * Bounded rounding shift: floor((x + 2^(n-1)) / 2^n), the SAME value as
  * pllc_rshr64(x, n), computed by adding the rounding constant (one add with carry
  * and one shift; with a product, the constant preloads the SMLAL accumulator).
@@ -223,6 +235,50 @@ static inline int32_t pllc_mul_q(int32_t a, int32_t b, unsigned n)
     }
     return pllc_sat32(pllc_rshr64_b(p, n));
 }
+
+/**
+ * Rounded high word of a product: floor((a b + 2^31) / 2^32), the same value as
+ * rshr64((int64)a * b, 32), for EVERY int32 a, b. Q(p) x Q(q) -> Q(p + q - 32).
+ * |a b| <= 2^62, so the sum cannot overflow and |result| <= 2^30: no saturation can
+ * act. Cortex-M4 (ARMv7E-M): one SMMULR instruction, one cycle; elsewhere plain C.
+ */
+static inline int32_t pllc_mulhr(int32_t a, int32_t b)
+{
+#if defined(__ARM_FEATURE_DSP) && defined(__GNUC__) && !defined(PLLC_PORTABLE)
+    int32_t r;
+    __asm__("smmulr %0, %1, %2" : "=r"(r) : "r"(a), "r"(b));
+    return r;
+#else
+    return (int32_t)(((int64_t)a * b + INT64_C(0x80000000)) >> 32);
+#endif
+}
+
+/**
+ * Saturating left shift to the largest multiple of 2^m: clamp x to the signed
+ * (32 - m)-bit range, then multiply by 2^m (exact: no overflow), 0 <= m <= 30
+ * (m = 0 returns x). Q(p) -> Q(p + m). The positive limit is 2^31 - 2^m, not
+ * INT32_MAX: this is SSAT #(32 - m) followed by LSL #m on the Cortex-M4 (two
+ * instructions), not pllc_shl_sat32.
+ */
+static inline int32_t pllc_shl_ssat(int32_t x, unsigned m)
+{
+    return pllc_sat_bits(x, 32u - m) * (int32_t)(UINT32_C(1) << m);
+}
+
+/**
+ * The same two operations as macros, for a constant count (an integer constant
+ * expression, as generated code writes it): on ARMv7E-M the builtin behind ACLE __ssat, which
+ * is always the one SSAT instruction (GCC otherwise may split a clamp inside a large
+ * function into compare-and-move pairs), elsewhere the functions above.
+ *   PLLC_SSAT(x, n)      = pllc_sat_bits(x, n), 1 <= n <= 32
+ *   PLLC_SHL_SSAT(x, m)  = pllc_shl_ssat(x, m), 0 <= m <= 30
+ */
+#if defined(__ARM_FEATURE_SAT) && defined(__GNUC__) && !defined(PLLC_PORTABLE)
+#define PLLC_SSAT(x, n) ((int32_t)__builtin_arm_ssat((int32_t)(x), (n)))
+#else
+#define PLLC_SSAT(x, n) pllc_sat_bits((x), (unsigned)(n))
+#endif
+#define PLLC_SHL_SSAT(x, m) ((m) == 0 ? (int32_t)(x) : PLLC_SSAT((x), 32 - (m)) * (INT32_C(1) << (m)))
 
 /**
  * acc + (int64)a * b, saturated to int64 (the product is exact: Q(p + q), no

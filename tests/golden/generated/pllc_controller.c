@@ -6,9 +6,11 @@
 /*
  * The control step of the adaptive PLL (GPEBO + least squares) and the dq current loop, in
  * integer arithmetic. pll_codegen/fixed_model.py is its golden model, operation for
- * operation; the two agree bit for bit (tests/test_sil.py). All products are formed in
- * int64 and narrowed by rounding (half up) right shifts; every result the range analysis
- * cannot bound saturates. Angles are uint32 binary angles that wrap by unsigned overflow.
+ * operation; the two agree bit for bit (tests/test_sil.py). Most products are the rounded
+ * high word of the int32 x int32 product (pllc_mulhr: one SMMULR, never overflows) and most
+ * sums saturate in 32 bits (QADD/QSUB: one instruction), so no result needs a proof of range;
+ * the least-squares solve and the squared magnitudes use int64. Rounding is half up
+ * throughout. Angles are uint32 binary angles that wrap by unsigned overflow.
  */
 #include "pllc_controller.h"
 #include "pllc_params.h"
@@ -24,8 +26,11 @@ static inline int32_t mul_q_fits(int32_t a, int32_t k, unsigned n)
 /* is |k| < 2^n (a constant expression: the choice folds at compile time) */
 #define K_FITS(k, n) ((int64_t)(k) < ((int64_t)1 << (n)) && (int64_t)(k) > -((int64_t)1 << (n)))
 
-/* x * K_name >> SH_name, rounded and saturated (saturation only where it can act) */
-#define MULC(x, name) (K_FITS(PLLC_K_##name, PLLC_SH_##name) \
+/* x times the constant K_name: the "hi" form (HI_name = 1) is the rounded high word of the
+ * product and a saturating left shift by M_name (SMMULR, SSAT, LSL); else x * K >> SH,
+ * rounded and saturated (saturation only where it can act) */
+#define MULC(x, name) (PLLC_HI_##name ? PLLC_SHL_SSAT(pllc_mulhr((x), PLLC_K_##name), PLLC_M_##name) \
+                       : K_FITS(PLLC_K_##name, PLLC_SH_##name) \
                        ? mul_q_fits((x), PLLC_K_##name, PLLC_SH_##name) \
                        : pllc_mul_q((x), PLLC_K_##name, PLLC_SH_##name))
 
@@ -36,7 +41,29 @@ static inline int32_t conv_q(int32_t x, int fa, int fb)
 {
     return fb == fa ? x : (fb == fa + 1 ? pllc_add_sat32(x, x)          /* sat32(2 x) */
                            : (fb > fa ? pllc_shl_sat32(x, (unsigned)(fb - fa))
-                                      : (int32_t)pllc_rshr64_b(x, (unsigned)(fa - fb))));
+                                      : pllc_rshr32(x, (unsigned)(fa - fb))));
+}
+
+/* Q(fa) -> Q(fb) after a high-word product: left by PLLC_SHL_SSAT (SSAT, LSL), right by a
+ * rounding shift (fa, fb constant expressions; fb - fa <= 30, checked where they are fixed) */
+#define CONV_HI(x, fa, fb) ((fb) >= (fa) ? PLLC_SHL_SSAT((x), ((fb) >= (fa) ? (fb) - (fa) : 0)) \
+                                         : pllc_rshr32((x), (unsigned)((fa) >= (fb) ? (fa) - (fb) : 0)))
+
+/* sat32(2 x): one QADD */
+static inline int32_t dbl(int32_t x)
+{
+    return pllc_add_sat32(x, x);
+}
+
+/* sat32(hi(a b) + hi(c d)) and sat32(hi(a b) - hi(c d)): two SMMULR and a QADD/QSUB */
+static inline int32_t hp(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return pllc_add_sat32(pllc_mulhr(a, b), pllc_mulhr(c, d));
+}
+
+static inline int32_t hm(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return pllc_sub_sat32(pllc_mulhr(a, b), pllc_mulhr(c, d));
 }
 
 /* Magnitude limits compared on the squared magnitude q = x^2 + y^2 (uint64, exact), with
@@ -110,33 +137,51 @@ static inline int32_t mul_recip(int64_t num, uint32_t r, int e, int sh)
     return -tot > 62 ? 0 : pllc_rshr_sat32_b(p, (unsigned)-tot);   /* |p| <= 2^62 */
 }
 
-/* the paper's dq transform T(theta - pi/2) on (alpha, beta), s = sin theta, c = cos theta, Q30;
- * |s|, |c| <= 2^30, so each sum is <= 2^62 in magnitude: the bounded rounding shift applies */
-static inline void park(int32_t s, int32_t c, int32_t al, int32_t be, int32_t *d, int32_t *q)
+/* sin/cos of one angle in Q31 (+1.0 saturates to INT32_MAX) and -cos */
+typedef struct {
+    int32_t s, c, nc;
+} rot31_t;
+
+static inline rot31_t rot31(int32_t s30, int32_t c30)
 {
-    *d = pllc_rshr_sat32_b((int64_t)s * al - (int64_t)c * be, 30);
-    *q = pllc_rshr_sat32_b(-(int64_t)c * al - (int64_t)s * be, 30);
+    rot31_t r = {dbl(s30), dbl(c30), 0};
+    r.nc = pllc_neg_sat32(r.c);
+    return r;
 }
 
-/* amplitude-invariant Clarke transform; |alpha sum| <= 2^31 (2/3) 2^31 + 2^32 (1/3) 2^31
- * = (4/3) 2^62, |beta product| <= 2^32 2^31 / sqrt(3): the bounded rounding shift applies */
-static inline void clarke(const int32_t x[3], int32_t *al, int32_t *be)
+/* the paper's dq transform T(theta - pi/2) on (alpha, beta): d = s al - c be, q = -c al - s be,
+ * each as the saturated sum of two high-word products with the Q31 sin/cos (half the value),
+ * doubled */
+static inline void park(rot31_t r, int32_t al, int32_t be, int32_t *d, int32_t *q)
 {
-    *al = pllc_rshr_sat32_b((int64_t)x[0] * PLLC_K_C_2_3 - ((int64_t)x[1] + x[2]) * PLLC_K_C_1_3, 31);
-    *be = pllc_rshr_sat32_b(((int64_t)x[1] - x[2]) * PLLC_K_C_INV_SQRT3, 31);
+    *d = dbl(hm(r.s, al, r.c, be));
+    *q = dbl(hm(r.nc, al, r.s, be));
 }
+
+/* ADC codes to (alpha, beta), the sensor scaling fused with the amplitude-invariant Clarke
+ * transform: d = sat21(16 code - off16) (Q4 LSB; a state off16 outside the 20 bits of any
+ * zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
+ * The integer sums are exact: |2 d0 - d1 - d2| 256 <= 2^30 and |d1 - d2| 512 <= 2^30. */
+#define CLARKE_CODES(codes, off, KAL, KBE, al, be) do { \
+        int32_t d0_ = PLLC_SSAT(pllc_sub_sat32((int32_t)(codes)[0] * 16, (off)[0]), 21); \
+        int32_t d1_ = PLLC_SSAT(pllc_sub_sat32((int32_t)(codes)[1] * 16, (off)[1]), 21); \
+        int32_t d2_ = PLLC_SSAT(pllc_sub_sat32((int32_t)(codes)[2] * 16, (off)[2]), 21); \
+        (al) = MULC((2 * d0_ - d1_ - d2_) * 256, KAL); \
+        (be) = MULC((d1_ - d2_) * 512, KBE); \
+    } while (0)
 
 /* first-order low-pass lambda/(p + lambda) by Tustin, on a pair: st = {y0, y1, u0, u1};
- * |sum| <= 2^31 (|FA| + 2 |FB|) <= 2^31 (2^31 + 2) (FA + 2 FB = 1 before rounding; checked
- * below), so the bounded rounding shift applies */
-typedef char tustin_bound_[(PLLC_K_FA >= 0 && PLLC_K_FB >= 0
-                            && (int64_t)PLLC_K_FA + 2 * (int64_t)PLLC_K_FB <= (INT64_C(1) << 31) + 2) ? 1 : -1];
+ * y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, as y + FB (u - y) + FB (u_prev - y) with
+ * FB in Q32 (one SMMULR each) */
+static inline int32_t tustin1(int32_t y, int32_t u, int32_t up)
+{
+    return pllc_add_sat32(y, hp(pllc_sub_sat32(u, y), PLLC_K_FB, pllc_sub_sat32(up, y), PLLC_K_FB));
+}
+
 static inline void tustin(int32_t st[4], int32_t u0, int32_t u1)
 {
-    int32_t o0 = pllc_rshr_sat32_b((int64_t)st[0] * PLLC_K_FA + (int64_t)u0 * PLLC_K_FB
-                                   + (int64_t)st[2] * PLLC_K_FB, 31);
-    int32_t o1 = pllc_rshr_sat32_b((int64_t)st[1] * PLLC_K_FA + (int64_t)u1 * PLLC_K_FB
-                                   + (int64_t)st[3] * PLLC_K_FB, 31);
+    int32_t o0 = tustin1(st[0], u0, st[2]);
+    int32_t o1 = tustin1(st[1], u1, st[3]);
     st[0] = o0;
     st[1] = o1;
     st[2] = u0;
@@ -148,15 +193,11 @@ static inline int32_t sat32_u(uint32_t x)
     return x > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)x;
 }
 
-/* R+ = lam R + leak + gam prod */
-/* The sums of two products below lie within +-(2^63 - 3 2^31 + 1) (see observer()), so the
- * bounded rounding shift applies for shifts <= 32 (2^31 <= 3 2^31 - 2); else the general one */
-#define RSAT_PAIR(x, n) ((n) <= 32 ? pllc_rshr_sat32_b((x), (n)) : pllc_rshr_sat32((x), (n)))
-
-static inline int32_t r_update(int32_t r, int64_t prod, int32_t leak)
+/* R+ = lam R + leak + gam prod, lam R = R - (1 - lam) R; prod in Q(F_OO) */
+static inline int32_t r_update(int32_t r, int32_t prod, int32_t leak)
 {
-    int32_t t = pllc_add_sat32(mul_q_fits(r, PLLC_K_FORGET, 31), leak);  /* 0 <= FORGET < 2^31 */
-    return pllc_add_sat32(t, MULC(RSAT_PAIR(prod, 2 * PLLC_F_OM - PLLC_F_OO), GAM_R));
+    int32_t t = pllc_add_sat32(pllc_sub_sat32(r, pllc_mulhr(r, PLLC_K_ONE_M_FORGET)), leak);
+    return pllc_add_sat32(t, MULC(prod, GAM_R));
 }
 
 void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref)
@@ -199,11 +240,18 @@ void ctrl_init(ctrl_state_t *s)
 }
 
 #if PLLC_ADAPTIVE
-/* the x_hat shifts are within the precondition of pllc_rshr64_b (<= 62) */
-typedef char xhat_shift_[(PLLC_F_W + PLLC_F_TH - PLLC_F_X <= 62 && 30 + PLLC_F_TH - PLLC_F_X <= 62) ? 1 : -1];
+/* formats of high-word products: u1 y, Omega theta_hat, w theta_hat[0], Phi theta_hat[1:] (Q31 Phi) */
+#define FU_   (PLLC_F_U1 + PLLC_F_I - 32)
+#define FDOT_ (PLLC_F_OM + PLLC_F_TH - 32)
+#define FWT_  (PLLC_F_W + PLLC_F_TH - 32)
+#define FPT_  (PLLC_F_TH - 1)
+/* the left shifts after them are within PLLC_SHL_SSAT's 30 */
+#define HI_SHIFT_OK(fa, fb) ((fb) - (fa) <= 30)
+typedef char hi_shifts_[(HI_SHIFT_OK(FU_, PLLC_F_G) && HI_SHIFT_OK(FDOT_, PLLC_F_ERR)
+                         && HI_SHIFT_OK(FWT_, PLLC_F_X) && HI_SHIFT_OK(FPT_, PLLC_F_X)) ? 1 : -1];
 
 /* GPEBO dynamic extension, F(p) filters, least squares, x_hat; returns e_phi [binary angle] */
-static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[4],
+static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, const int32_t y[4],
                         int32_t v_al, int32_t v_be, int32_t g_al, int32_t g_be,
                         int32_t *f_hat, int32_t *vg_hat)
 {
@@ -219,14 +267,14 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[
     st->fz_prev[0] = fa;
     st->fz_prev[1] = fb;
     int32_t z1, z2;
-    park(s, c, st->zs[0], st->zs[1], &z1, &z2);
+    park(rot, st->zs[0], st->zs[1], &z1, &z2);
     /* w = -z + J y12, J y12 = [-y2, y1] */
     int32_t w1 = pllc_sat32(-(int64_t)conv_q(z1, PLLC_F_Z, PLLC_F_W) - conv_q(y[1], PLLC_F_I, PLLC_F_W));
     int32_t w2 = pllc_sub_sat32(conv_q(y[0], PLLC_F_I, PLLC_F_W), conv_q(z2, PLLC_F_Z, PLLC_F_W));
     /* g = (u1 J - rg/Lg) y12 + y34/Lg */
-    int32_t g1 = pllc_sat32(-(int64_t)pllc_mul_q(st->u1, y[1], PLLC_SH_U1_Y) - MULC(y[0], RG_LG_G)
+    int32_t g1 = pllc_sat32(-(int64_t)CONV_HI(pllc_mulhr(st->u1, y[1]), FU_, PLLC_F_G) - MULC(y[0], RG_LG_G)
                             + MULC(y[2], INV_LG_G));
-    int32_t g2 = pllc_sat32((int64_t)pllc_mul_q(st->u1, y[0], PLLC_SH_U1_Y) - MULC(y[1], RG_LG_G)
+    int32_t g2 = pllc_sat32((int64_t)CONV_HI(pllc_mulhr(st->u1, y[0]), FU_, PLLC_F_G) - MULC(y[1], RG_LG_G)
                             + MULC(y[3], INV_LG_G));
     if (!st->started) {
         const int32_t init[4][2] = { {y[0], y[1]}, {g1, g2}, {w1, w2}, {c, s} };
@@ -251,37 +299,23 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[
     int32_t o10 = pllc_neg_sat32(conv_q(st->f_w[1], PLLC_F_W, PLLC_F_OM));
     int32_t o01 = pllc_neg_sat32(pc), o02 = ps;
     int32_t o11 = pllc_neg_sat32(ps), o12 = pllc_neg_sat32(pc);
-    /* information matrix R = [[a, b, c], [b, d, 0], [c, 0, d]] (the Phi columns are orthogonal).
-     * No int64 saturation needed, for any state: o00, o10, o01, o11, o12 come out of
-     * pllc_neg_sat32, so |.| <= 2^31 - 1; o02 is any int32 (|.| <= 2^31). Every sum of two
-     * products here has at most one factor 2^31, so
-     * |sum| <= (2^31 - 1) 2^31 + (2^31 - 1)^2 = 2^63 - 3 2^31 + 1 < 2^63. The same bound holds
-     * for the rhs sums below (e1, e2 any int32). */
+    /* information matrix R = [[a, b, c], [b, d, 0], [c, 0, d]] (the Phi columns are
+     * orthogonal); the products are sums of high-word products, in Q(F_OO) = Q(2 F_OM - 32) */
     int32_t *r = st->r;
-    r[0] = r_update(r[0], (int64_t)o00 * o00 + (int64_t)o10 * o10, PLLC_LEAK_R);
-    r[1] = r_update(r[1], (int64_t)o00 * o01 + (int64_t)o10 * o11, 0);
-    r[2] = r_update(r[2], (int64_t)o00 * o02 + (int64_t)o10 * o12, 0);
-    r[3] = r_update(r[3], (int64_t)o01 * o01 + (int64_t)o11 * o11, PLLC_LEAK_R);
+    r[0] = r_update(r[0], hp(o00, o00, o10, o10), PLLC_LEAK_R);
+    r[1] = r_update(r[1], hp(o00, o01, o10, o11), 0);
+    r[2] = r_update(r[2], hp(o00, o02, o10, o12), 0);
+    r[3] = r_update(r[3], hp(o01, o01, o11, o11), PLLC_LEAK_R);
     int32_t *th = st->th;
-#if PLLC_F_OM <= 28 && PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR <= 62
-    /* no saturation needed, for any state: the Phi entries are conv_q(F Phi, 30 -> F_OM) of an
-     * int32, so |o01|, |o02|, |o11|, |o12| <= 2^(F_OM + 1) <= 2^29, and |o00|, |o10| < 2^31:
-     * |dot| < 2^62 + 2 2^29 2^31 = 2^62 + 2^61, and + 2^(n-1) <= 2^61 stays below 2^63 */
-    int64_t dot1 = (int64_t)o00 * th[0] + (int64_t)o01 * th[1] + (int64_t)o02 * th[2];
-    int64_t dot2 = (int64_t)o10 * th[0] + (int64_t)o11 * th[1] + (int64_t)o12 * th[2];
-    int32_t e1 = pllc_sub_sat32(conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32_b(dot1, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
-    int32_t e2 = pllc_sub_sat32(conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32_b(dot2, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
-#else
-    int64_t dot1 = pllc_mac_sat64(pllc_mac_sat64((int64_t)o00 * th[0], o01, th[1]), o02, th[2]);
-    int64_t dot2 = pllc_mac_sat64(pllc_mac_sat64((int64_t)o10 * th[0], o11, th[1]), o12, th[2]);
-    int32_t e1 = pllc_sub_sat32(conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32(dot1, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
-    int32_t e2 = pllc_sub_sat32(conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), pllc_rshr_sat32(dot2, PLLC_F_OM + PLLC_F_TH - PLLC_F_ERR));
-#endif
-    /* rhs = gam Omega^T err */
-    const unsigned shr = PLLC_F_OM + PLLC_F_ERR - PLLC_F_OE;
-    int32_t r0 = MULC(RSAT_PAIR((int64_t)o00 * e1 + (int64_t)o10 * e2, shr), GAM_RHS);
-    int32_t r1 = MULC(RSAT_PAIR((int64_t)o01 * e1 + (int64_t)o11 * e2, shr), GAM_RHS);
-    int32_t r2 = MULC(RSAT_PAIR((int64_t)o02 * e1 + (int64_t)o12 * e2, shr), GAM_RHS);
+    /* err = Y - Omega theta_hat, Omega theta_hat in Q(F_OM + F_TH - 32) */
+    int32_t dot1 = pllc_add_sat32(hp(o00, th[0], o01, th[1]), pllc_mulhr(o02, th[2]));
+    int32_t dot2 = pllc_add_sat32(hp(o10, th[0], o11, th[1]), pllc_mulhr(o12, th[2]));
+    int32_t e1 = pllc_sub_sat32(conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), CONV_HI(dot1, FDOT_, PLLC_F_ERR));
+    int32_t e2 = pllc_sub_sat32(conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), CONV_HI(dot2, FDOT_, PLLC_F_ERR));
+    /* rhs = gam Omega^T err, Omega^T err in Q(F_OE) = Q(F_OM + F_ERR - 32) */
+    int32_t r0 = MULC(hp(o00, e1, o10, e2), GAM_RHS);
+    int32_t r1 = MULC(hp(o01, e1, o11, e2), GAM_RHS);
+    int32_t r2 = MULC(hp(o02, e1, o12, e2), GAM_RHS);
     /* structured solve R dth = rhs:
      *   dth0 = (d r0 - b r1 - c r2) / (a d - b^2 - c^2), dth1,2 = (r1,2 - b,c dth0) / d */
     /* the first difference of two int32 products cannot overflow: it lies in
@@ -305,21 +339,26 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, const int32_t y[
         th[1] = pllc_add_sat32(th[1], x1);
         th[2] = pllc_add_sat32(th[2], x2);
     }
-    /* x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]]; a single int32 product and a
-     * sum of two products with a Q30 factor are <= 2^62 in magnitude: bounded shifts (the
-     * shifts are <= 62, checked at compile time) */
-    int32_t x1h = pllc_sat32(pllc_rshr64_b((int64_t)w1 * th[0], PLLC_F_W + PLLC_F_TH - PLLC_F_X)
-                             + pllc_rshr64_b((int64_t)c * th[1] - (int64_t)s * th[2], 30 + PLLC_F_TH - PLLC_F_X));
-    int32_t x2h = pllc_sat32(pllc_rshr64_b((int64_t)w2 * th[0], PLLC_F_W + PLLC_F_TH - PLLC_F_X)
-                             + pllc_rshr64_b((int64_t)s * th[1] + (int64_t)c * th[2], 30 + PLLC_F_TH - PLLC_F_X));
-    int32_t e;
+    /* x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]] (Q31 sin/cos) */
+    int32_t x1h = pllc_add_sat32(CONV_HI(pllc_mulhr(w1, th[0]), FWT_, PLLC_F_X),
+                                 CONV_HI(hm(rot.c, th[1], rot.s, th[2]), FPT_, PLLC_F_X));
+    int32_t x2h = pllc_add_sat32(CONV_HI(pllc_mulhr(w2, th[0]), FWT_, PLLC_F_X),
+                                 CONV_HI(hp(rot.s, th[1], rot.c, th[2]), FPT_, PLLC_F_X));
+    int32_t e, mag;                                        /* mag: |x_hat| in Q(F_X - 1) */
 #if PLLC_ATAN
-    e = pllc_bam_diff(st->ref_phi, pllc_atan2_bam32(x2h, x1h));
+    pllc_bam32_t ang = pllc_atan2_bam32(x2h, x1h);
+    e = pllc_bam_diff(st->ref_phi, ang);
+    /* |x_hat| as the projection on its own direction, x1 cos(ang) + x2 sin(ang): a sin/cos
+     * instead of a 64-bit square root */
+    int32_t sa, ca;
+    pllc_sincos_q30(ang, &sa, &ca);
+    mag = hp(dbl(ca), x1h, dbl(sa), x2h);
 #else
     e = MULC(pllc_rshr_sat32((int64_t)PLLC_SPHI * x1h - (int64_t)PLLC_CPHI * x2h, 30), SRF_X);
+    mag = pllc_rshr32(sat32_u(pllc_hypot32(x1h, x2h)), 1);
 #endif
     *f_hat = MULC(th[0], FHAT_TH);
-    *vg_hat = MULC(sat32_u(pllc_hypot32(x1h, x2h)), VG_X);
+    *vg_hat = MULC(mag, VG_X);
     return e;
 }
 #endif /* PLLC_ADAPTIVE */
@@ -441,11 +480,10 @@ static inline uint16_t to_ccr(int32_t x)
 /* inverse dq, inverse Clarke, min-max injection, compare values */
 static void modulate(pllc_bam32_t theta, int32_t ud, int32_t uq, uint16_t ccr[3])
 {
-    int32_t s, c;
+    int32_t s, c, al, be;
     pllc_sincos_q30(theta + (uint32_t)PLLC_ADV, &s, &c);
-    int32_t al = pllc_rshr_sat32_b((int64_t)s * ud - (int64_t)c * uq, 30);   /* |.| <= 2^62 */
-    int32_t be = pllc_rshr_sat32_b(-(int64_t)c * ud - (int64_t)s * uq, 30);
-    int32_t h = mul_q_fits(be, PLLC_K_C_SQRT3_2, 31);                    /* < 2^31 */
+    park(rot31(s, c), ud, uq, &al, &be);                  /* the same rotation as the dq transform */
+    int32_t h = pllc_sub_sat32(be, pllc_mulhr(be, PLLC_K_C_1M_SQRT3_2));   /* sqrt(3)/2 be */
     /* ha = rshr(al, 1) in [-2^30, 2^30]: ha and -ha are exact int32, so sat32(-ha + h) and
      * sat32(-ha - h) are one saturating subtraction each */
     int32_t ha = (int32_t)pllc_rshr64(al, 1);
@@ -477,25 +515,19 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
         }
     }
 #endif
-    /* scaling: x = ((code << 4) - off16) * GAIN >> SH */
-    int32_t ia[3], iga[3], va[3];
-    for (int k = 0; k < 3; k++) {
-        /* code << 4 <= 65535 * 16 < 2^31 is an int32: sat32(code 16 - off16) = sub_sat32 */
-        ia[k] = MULC(pllc_sub_sat32((int32_t)in->i_abc[k] * 16, s->off16[k]), I_GAIN);
-        iga[k] = MULC(pllc_sub_sat32((int32_t)in->ig_abc[k] * 16, s->off16[3 + k]), I_GAIN);
-        va[k] = MULC(pllc_sub_sat32((int32_t)in->v_abc[k] * 16, s->off16[6 + k]), V_GAIN);
-    }
+    /* scaling and Clarke (code 16 <= 65535 16 < 2^31 is an int32) */
     int32_t i_al, i_be, g_al, g_be, v_al, v_be;
-    clarke(ia, &i_al, &i_be);
-    clarke(iga, &g_al, &g_be);
-    clarke(va, &v_al, &v_be);
+    CLARKE_CODES(in->i_abc, &s->off16[0], I_AL, I_BE, i_al, i_be);
+    CLARKE_CODES(in->ig_abc, &s->off16[3], I_AL, I_BE, g_al, g_be);
+    CLARKE_CODES(in->v_abc, &s->off16[6], V_AL, V_BE, v_al, v_be);
     const pllc_bam32_t theta = s->theta;
     int32_t sn, cs;
     pllc_sincos_q30(theta, &sn, &cs);
+    const rot31_t rot = rot31(sn, cs);
     int32_t y[6];                                          /* ig_dq, v_dq, i_dq */
-    park(sn, cs, g_al, g_be, &y[0], &y[1]);
-    park(sn, cs, v_al, v_be, &y[2], &y[3]);
-    park(sn, cs, i_al, i_be, &y[4], &y[5]);
+    park(rot, g_al, g_be, &y[0], &y[1]);
+    park(rot, v_al, v_be, &y[2], &y[3]);
+    park(rot, i_al, i_be, &y[4], &y[5]);
 
     /* protection, in the same sample */
     uint32_t fault = 0u;
@@ -520,7 +552,7 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
         vg_hat = 0;
     } else {
 #if PLLC_ADAPTIVE
-        e = observer(s, sn, cs, y, v_al, v_be, g_al, g_be, &f_hat, &vg_hat);
+        e = observer(s, sn, cs, rot, y, v_al, v_be, g_al, g_be, &f_hat, &vg_hat);
 #else
 #if PLLC_ATAN
         e = pllc_bam_to_s32(0u - pllc_atan2_bam32(y[3], y[2]));
@@ -551,8 +583,8 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     int32_t ir1 = 0, ir2 = 0, sat = 0;
     if (s->state == CTRL_STATE_RUN) {
         s->ramp = s->ramp > INT32_MAX - PLLC_RAMP_STEP ? INT32_MAX : s->ramp + PLLC_RAMP_STEP;
-        ir1 = pllc_mul_q(s->ref_id, s->ramp, 31);
-        ir2 = pllc_mul_q(s->ref_iq, s->ramp, 31);
+        ir1 = dbl(pllc_mulhr(s->ref_id, s->ramp));         /* ramp in Q31 */
+        ir2 = dbl(pllc_mulhr(s->ref_iq, s->ramp));
         int32_t ud, uq;
         sat = current_pi(s, ir1, ir2, y, &ud, &uq);
         modulate(theta, ud, uq, out->ccr);

@@ -24,74 +24,125 @@
 #define PLLC_F_U1      20  /* u1 [rad/s]: simulated, max |x| seen 628.3, bound 1257 */
 #define PLLC_F_U       20  /* u [V]: simulated, max |x| seen 586, bound 1172 */
 
-/* Constants multiplied into a signal: x * K >> SH (K = value * 2^FRAC, rounded). */
-#define PLLC_K_I_GAIN          942379792  /* A per LSB (input: code in Q4): 0.003428357713, rel. quantisation error -3.61e-10 */
-#define PLLC_SH_I_GAIN                16
-#define PLLC_K_V_GAIN          661739377  /* V per LSB (input: code in Q4): 0.3081464103, rel. quantisation error -5.07e-10 */
-#define PLLC_SH_V_GAIN                16
-#define PLLC_K_C_2_3          1431655765  /* Clarke 2/3: 0.6666666667, rel. quantisation error -2.33e-10 */
-#define PLLC_SH_C_2_3                 31
-#define PLLC_K_C_1_3           715827883  /* Clarke 1/3: 0.3333333333, rel. quantisation error 4.66e-10 */
-#define PLLC_SH_C_1_3                 31
-#define PLLC_K_C_INV_SQRT3    1239850262  /* Clarke 1/sqrt(3): 0.5773502692, rel. quantisation error -2.04e-10 */
-#define PLLC_SH_C_INV_SQRT3           31
-#define PLLC_K_C_SQRT3_2      1859775393  /* inverse Clarke sqrt(3)/2: 0.8660254038, rel. quantisation error -2.04e-10 */
-#define PLLC_SH_C_SQRT3_2             31
-#define PLLC_K_INV_LG          951898780  /* 1/Lg [1/H]: 3.546099291, rel. quantisation error -1.49e-10 */
-#define PLLC_SH_INV_LG                29
+/* Constants multiplied into a signal (K = value * 2^FRAC, rounded). HI = 1: the rounded
+ * high word of x * K (SH = 32, one SMMULR), then a saturating left shift by M (SSAT, LSL);
+ * HI = 0: x * K >> SH in int64, rounded, saturated. */
+#define PLLC_K_I_AL           1256506390  /* A per LSB / 3 (input: 2 d0 - d1 - d2, Q12): 0.001142785904, rel. quantisation error 1.69e-10 */
+#define PLLC_SH_I_AL                  32
+#define PLLC_HI_I_AL                   1
+#define PLLC_M_I_AL                    6
+#define PLLC_K_I_BE           1088166454  /* A per LSB / sqrt(3) (input: d1 - d2, Q13): 0.001979363248, rel. quantisation error 3.92e-10 */
+#define PLLC_SH_I_BE                  32
+#define PLLC_HI_I_BE                   1
+#define PLLC_M_I_BE                    6
+#define PLLC_K_V_AL           1764638340  /* V per LSB / 3 (input: 2 d0 - d1 - d2, Q12): 0.1027154701, rel. quantisation error 2.48e-10 */
+#define PLLC_SH_V_AL                  32
+#define PLLC_HI_V_AL                   1
+#define PLLC_M_V_AL                    5
+#define PLLC_K_V_BE           1528221631  /* V per LSB / sqrt(3) (input: d1 - d2, Q13): 0.1779084129, rel. quantisation error 2.93e-10 */
+#define PLLC_SH_V_BE                  32
+#define PLLC_HI_V_BE                   1
+#define PLLC_M_V_BE                    5
+#define PLLC_K_C_1M_SQRT3_2    575416509  /* inverse Clarke 1 - sqrt(3)/2: 0.1339745962, rel. quantisation error -4.18e-10 */
+#define PLLC_SH_C_1M_SQRT3_2           32
+#define PLLC_HI_C_1M_SQRT3_2            1
+#define PLLC_M_C_1M_SQRT3_2            0
+#define PLLC_K_INV_LG         1903797560  /* 1/Lg [1/H]: 3.546099291, rel. quantisation error -1.49e-10 */
+#define PLLC_SH_INV_LG                32
+#define PLLC_HI_INV_LG                 1
+#define PLLC_M_INV_LG                  2
 #define PLLC_K_RG_LG_FZ        761519024  /* rg/Lg [1/s] (into fz): 45.39007092, rel. quantisation error -1.49e-10 */
 #define PLLC_SH_RG_LG_FZ              32
-#define PLLC_K_K_INT           586411560  /* Ts/2, prewarped at f_nom [s]: 1.666681898e-05, rel. quantisation error -7.26e-10 */
-#define PLLC_SH_K_INT                 37
-#define PLLC_K_RG_LG_G         761519024  /* rg/Lg [1/s] (into g): 45.39007092, rel. quantisation error -1.49e-10 */
-#define PLLC_SH_RG_LG_G               31
-#define PLLC_K_INV_LG_G        951898780  /* 1/Lg [1/H] (into g): 3.546099291, rel. quantisation error -1.49e-10 */
-#define PLLC_SH_INV_LG_G              28
-#define PLLC_K_FA             2077074348  /* Tustin pole of F(p): 0.9672131148, rel. quantisation error -3.16e-11 */
-#define PLLC_SH_FA                    31
-#define PLLC_K_FB               35204650  /* Tustin input weight of F(p): 0.01639344262, rel. quantisation error 9.31e-10 */
-#define PLLC_SH_FB                    31
-#define PLLC_K_LAM            1048576000  /* lambda of F(p) [rad/s]: 1000, rel. quantisation error 0.00e+00 */
-#define PLLC_SH_LAM                   27
-#define PLLC_K_FORGET         2111988865  /* forgetting factor exp(-beta Ts): 0.9834714538, rel. quantisation error -1.69e-10 */
-#define PLLC_SH_FORGET                31
+#define PLLC_HI_RG_LG_FZ               1
+#define PLLC_M_RG_LG_FZ                0
+#define PLLC_K_K_INT            18325361  /* Ts/2, prewarped at f_nom [s]: 1.666681898e-05, rel. quantisation error -1.44e-08 */
+#define PLLC_SH_K_INT                 32
+#define PLLC_HI_K_INT                  1
+#define PLLC_M_K_INT                   0
+#define PLLC_K_RG_LG_G        1523038048  /* rg/Lg [1/s] (into g): 45.39007092, rel. quantisation error -1.49e-10 */
+#define PLLC_SH_RG_LG_G               32
+#define PLLC_HI_RG_LG_G                1
+#define PLLC_M_RG_LG_G                 0
+#define PLLC_K_INV_LG_G       1903797560  /* 1/Lg [1/H] (into g): 3.546099291, rel. quantisation error -1.49e-10 */
+#define PLLC_SH_INV_LG_G              32
+#define PLLC_HI_INV_LG_G               1
+#define PLLC_M_INV_LG_G                3
+#define PLLC_K_FB               70409300  /* Tustin input weight of F(p): 0.01639344262, rel. quantisation error 9.31e-10 */
+#define PLLC_SH_FB                    32
+#define PLLC_HI_FB                     1
+#define PLLC_M_FB                      0
+#define PLLC_K_LAM            2097152000  /* lambda of F(p) [rad/s]: 1000, rel. quantisation error 0.00e+00 */
+#define PLLC_SH_LAM                   32
+#define PLLC_HI_LAM                    1
+#define PLLC_M_LAM                     4
+#define PLLC_K_ONE_M_FORGET     70989565  /* 1 - forgetting factor, 1 - exp(-beta Ts): 0.01652854618, rel. quantisation error -4.04e-09 */
+#define PLLC_SH_ONE_M_FORGET           32
+#define PLLC_HI_ONE_M_FORGET            1
+#define PLLC_M_ONE_M_FORGET            0
 #define PLLC_K_GAM_R           681499827  /* gain alpha (1 - lam)/beta [s] into R: 0.01983425541, rel. quantisation error 3.65e-10 */
-#define PLLC_SH_GAM_R                 33
-#define PLLC_K_GAM_RHS         681499827  /* gain alpha (1 - lam)/beta [s] into rhs: 0.01983425541, rel. quantisation error 3.65e-10 */
-#define PLLC_SH_GAM_RHS               24
-#define PLLC_K_SRF_X           636196231  /* SRF: 1/(Vg/Lg) to binary angle: 621285.3817, rel. quantisation error 2.01e-10 */
-#define PLLC_SH_SRF_X                 29
-#define PLLC_K_SRF_V           564003749  /* SRF: 1/V_ref to binary angle: 2203139.646, rel. quantisation error -7.19e-10 */
-#define PLLC_SH_SRF_V                 27
-#define PLLC_K_KP              658839732  /* PLL Kp [rad/s per rad]: 2.925836159e-07, rel. quantisation error 5.07e-10 */
-#define PLLC_SH_KP                    31
-#define PLLC_K_KI_TS           562209904  /* PLL Ki Ts [rad/s per rad]: 2.438196799e-10, rel. quantisation error -6.32e-10 */
-#define PLLC_SH_KI_TS                 41
-#define PLLC_K_DTH             746635565  /* Ts in binary angle per rad/s: 22785.50919, rel. quantisation error -3.95e-12 */
-#define PLLC_SH_DTH                   35
-#define PLLC_K_FHAT_TH         683565276  /* theta_hat[0] to Hz Q16: 0.1591549431, rel. quantisation error 6.20e-10 */
-#define PLLC_SH_FHAT_TH               35
-#define PLLC_K_FHAT_U1         683565276  /* u1 to Hz Q16: 0.1591549431, rel. quantisation error 6.20e-10 */
-#define PLLC_SH_FHAT_U1               36
-#define PLLC_K_VG_X            605590389  /* Lg |x_hat| to V Q16: 0.282, rel. quantisation error 4.36e-10 */
-#define PLLC_SH_VG_X                  34
-#define PLLC_K_KP_I            750780416  /* current Kp [V/A]: 89.5, rel. quantisation error 0.00e+00 */
-#define PLLC_SH_KP_I                  29
-#define PLLC_K_KI_TS_I        1025065528  /* current Ki Ts [V/A]: 0.1193333333, rel. quantisation error 2.08e-11 */
-#define PLLC_SH_KI_TS_I               39
-#define PLLC_K_WL              801149114  /* decoupling w_nom L [ohm]: 2.984513021, rel. quantisation error 3.67e-10 */
-#define PLLC_SH_WL                    34
-#define PLLC_K_CCR_V          1073741824  /* timer counts per volt: 4, rel. quantisation error 0.00e+00 */
-#define PLLC_SH_CCR_V                 48
+#define PLLC_SH_GAM_R                 32
+#define PLLC_HI_GAM_R                  1
+#define PLLC_M_GAM_R                   0
+#define PLLC_K_GAM_RHS        1362999654  /* gain alpha (1 - lam)/beta [s] into rhs: 0.01983425541, rel. quantisation error 3.65e-10 */
+#define PLLC_SH_GAM_RHS               32
+#define PLLC_HI_GAM_RHS                1
+#define PLLC_M_GAM_RHS                 8
+#define PLLC_K_SRF_X          1272392462  /* SRF: 1/(Vg/Lg) to binary angle: 621285.3817, rel. quantisation error 2.01e-10 */
+#define PLLC_SH_SRF_X                 32
+#define PLLC_HI_SRF_X                  1
+#define PLLC_M_SRF_X                   2
+#define PLLC_K_SRF_V          1128007499  /* SRF: 1/V_ref to binary angle: 2203139.646, rel. quantisation error 1.68e-10 */
+#define PLLC_SH_SRF_V                 32
+#define PLLC_HI_SRF_V                  1
+#define PLLC_M_SRF_V                   4
+#define PLLC_K_KP             1317679463  /* PLL Kp [rad/s per rad]: 2.925836159e-07, rel. quantisation error -2.52e-10 */
+#define PLLC_SH_KP                    32
+#define PLLC_HI_KP                     1
+#define PLLC_M_KP                      0
+#define PLLC_K_KI_TS             1098066  /* PLL Ki Ts [rad/s per rad]: 2.438196799e-10, rel. quantisation error -2.00e-07 */
+#define PLLC_SH_KI_TS                 32
+#define PLLC_HI_KI_TS                  1
+#define PLLC_M_KI_TS                   0
+#define PLLC_K_DTH              93329446  /* Ts in binary angle per rad/s: 22785.50919, rel. quantisation error 4.01e-09 */
+#define PLLC_SH_DTH                   32
+#define PLLC_HI_DTH                    1
+#define PLLC_M_DTH                     0
+#define PLLC_K_FHAT_TH          85445659  /* theta_hat[0] to Hz Q16: 0.1591549431, rel. quantisation error -5.23e-09 */
+#define PLLC_SH_FHAT_TH               32
+#define PLLC_HI_FHAT_TH                1
+#define PLLC_M_FHAT_TH                 0
+#define PLLC_K_FHAT_U1          42722830  /* u1 to Hz Q16: 0.1591549431, rel. quantisation error 6.47e-09 */
+#define PLLC_SH_FHAT_U1               32
+#define PLLC_HI_FHAT_U1                1
+#define PLLC_M_FHAT_U1                 0
+#define PLLC_K_VG_X            302795194  /* Lg |x_hat| to V Q16 (input: |x_hat| in Q(F_x - 1)): 0.282, rel. quantisation error -1.22e-09 */
+#define PLLC_SH_VG_X                  32
+#define PLLC_HI_VG_X                   1
+#define PLLC_M_VG_X                    0
+#define PLLC_K_KP_I           1501560832  /* current Kp [V/A]: 89.5, rel. quantisation error 0.00e+00 */
+#define PLLC_SH_KP_I                  32
+#define PLLC_HI_KP_I                   1
+#define PLLC_M_KP_I                    2
+#define PLLC_K_KI_TS_I           8008324  /* current Ki Ts [V/A]: 0.1193333333, rel. quantisation error -5.46e-08 */
+#define PLLC_SH_KI_TS_I               32
+#define PLLC_HI_KI_TS_I                1
+#define PLLC_M_KI_TS_I                 0
+#define PLLC_K_WL              200287278  /* decoupling w_nom L [ohm]: 2.984513021, rel. quantisation error -2.13e-09 */
+#define PLLC_SH_WL                    32
+#define PLLC_HI_WL                     1
+#define PLLC_M_WL                      0
+#define PLLC_K_CCR_V               16384  /* timer counts per volt: 4, rel. quantisation error 0.00e+00 */
+#define PLLC_SH_CCR_V                 32
+#define PLLC_HI_CCR_V                  1
+#define PLLC_M_CCR_V                   0
 
 /* Integer constants: thresholds, counts, offsets, references. */
 #define PLLC_I_OFF16        32768  /* current zero code x 16 (real value 32768) */
 #define PLLC_V_OFF16        32768  /* voltage zero code x 16 (real value 32768) */
 #define PLLC_I_TRIP_LO      882  /* overcurrent below this code [LSB] (real value -3.997465093) */
 #define PLLC_I_TRIP_HI      3214  /* overcurrent above this code [LSB] (real value 3.997465093) */
-#define PLLC_SH_U1_Y        27  /* right shift of u1 * y into g (real value 0) */
-#define PLLC_F_OO           21  /* fraction bits of Omega^T Omega (real value 566.0513103) */
-#define PLLC_F_OE           14  /* fraction bits of Omega^T err (real value 84905.23209) */
+#define PLLC_F_OO           20  /* fraction bits of Omega^T Omega (real value 566.0513103) */
+#define PLLC_F_OE           13  /* fraction bits of Omega^T err (real value 84905.23209) */
 #define PLLC_LEAK_R         1387  /* (1 - lam)/M in the R format (keeps R >= I/M) (real value 0.0001652854618) */
 #define PLLC_R0             8388608  /* initial R = f0 I (real value 1) */
 #define PLLC_TH0_W          164709933  /* initial theta_hat[0] = w_nom (real value 314.1592654) */
