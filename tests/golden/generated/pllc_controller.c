@@ -110,22 +110,60 @@ static inline int32_t sat_shl64(int64_t p, unsigned n)
     return (int32_t)(p * ((int64_t)1 << n));
 }
 
-/* 1/d ~= r * 2^-e for d > 0, r in [2^30 - 8, 2^31) */
+/* pllc_frac_q31(2^31, m) for a normalised m in [2^31, 2^32): the shift by clz(m) = 0 and the
+ * final product by 2^31 drop out (y1 >> 1); ~ 2^62 / m in [2^30 - 8, 2^31) */
+static inline uint32_t recip_norm(uint32_t m)
+{
+    const uint32_t y0 = UINT32_C(0xFFFFFFFF) / ((m >> 16) + 1u);   /* [65535, 131068] */
+    const uint32_t e = (uint32_t)(((UINT64_C(1) << 48) - (uint64_t)m * y0) >> 3); /* < 2^31 */
+    const uint32_t y1 = (y0 << 15) + (uint32_t)(((uint64_t)y0 * e) >> 30);        /* < 2^32 */
+    return y1 >> 1;
+}
+
+/* 1/d ~= r * 2^-e for d > 0, r in [2^30 - 8, 2^31): m = the top 32 bits of d << clz64(d),
+ * formed from the two words */
 static inline void recip(int64_t d, uint32_t *r, int *e)
 {
-    unsigned lz = pllc_clz64((uint64_t)d);
-    uint32_t m = (uint32_t)(((uint64_t)d << lz) >> 32);   /* [2^31, 2^32) */
-    *r = (uint32_t)pllc_frac_q31(0x80000000u, m);         /* ~ 2^62 / m */
+    const uint32_t hi = (uint32_t)((uint64_t)d >> 32), lo = (uint32_t)d;
+    uint32_t m;
+    unsigned lz;
+    if (hi != 0u) {
+        lz = pllc_clz32(hi);
+        m = lz != 0u ? (hi << lz) | (lo >> (32u - lz)) : hi;
+    } else {
+        lz = pllc_clz32(lo);                               /* lo != 0: d > 0 */
+        m = lo << lz;
+        lz += 32u;
+    }
+    *r = recip_norm(m);
     *e = 94 - (int)lz;
 }
 
-/* num * r * 2^(sh - e), rounded and saturated to int32 */
+/* sat32(rshr64(p, n)) for |p| <= 2^62 and 1 <= n <= 62, from the words where it can be:
+ * n >= 33: (hi + 2^(n-33)) >> (n-32) (the low word cannot carry into the result, |hi| <= 2^30,
+ * no saturation can act); n = 32: hi + bit 31 of the low word; else the bounded shift */
+static inline int32_t rshr_sat32_var(int64_t p, unsigned n)
+{
+    const int32_t hi = (int32_t)(p >> 32);
+    if (n >= 33u) {
+        return (hi + (INT32_C(1) << (n - 33u))) >> (n - 32u);
+    }
+    if (n == 32u) {
+        return hi + (int32_t)((uint32_t)p >> 31);
+    }
+    return pllc_rshr_sat32_b(p, n);
+}
+
+/* num * r * 2^(sh - e), rounded and saturated to int32: |num| is first rounded to at most
+ * 31 bits (kn = bit length - 31 when positive) */
 static inline int32_t mul_recip(int64_t num, uint32_t r, int e, int sh)
 {
-    uint64_t mag = num < 0 ? (uint64_t)0 - (uint64_t)num : (uint64_t)num;
-    int kn = 64 - (int)pllc_clz64(mag) - 31;
+    const uint64_t mag = num < 0 ? (uint64_t)0 - (uint64_t)num : (uint64_t)num;
+    const uint32_t mhi = (uint32_t)(mag >> 32);
+    int kn = mhi != 0u ? 33 - (int)pllc_clz32(mhi) : 1 - (int)pllc_clz32((uint32_t)mag);
     if (kn > 0) {
-        num = pllc_rshr64(num, (unsigned)kn);
+        const int64_t t = num >> (kn - 1);                 /* |t| < 2^32 */
+        num = (t >> 1) + (t & 1);                          /* pllc_rshr64(num, kn) */
     } else {
         kn = 0;
     }
@@ -134,7 +172,7 @@ static inline int32_t mul_recip(int64_t num, uint32_t r, int e, int sh)
     if (tot >= 0) {
         return sat_shl64(p, (unsigned)tot);
     }
-    return -tot > 62 ? 0 : pllc_rshr_sat32_b(p, (unsigned)-tot);   /* |p| <= 2^62 */
+    return -tot > 62 ? 0 : rshr_sat32_var(p, (unsigned)-tot);
 }
 
 /* sin/cos of one angle in Q31 (+1.0 saturates to INT32_MAX) and -cos */
