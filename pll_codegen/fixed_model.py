@@ -332,6 +332,10 @@ class FixedParams:
         self.i("REACH", reach, round(reach * 2 ** F["u"]), "modulator reach [V]")
         adv = 1.5 * ts * w0 if cfg.converter.delay_comp else 0.0
         self.i("ADV", adv, round(adv * bam), "output-angle advance [binary angle]")
+        adv_q = self.k("ADV") * 2.0 * math.pi / 2.0 ** 32
+        self.i("ADV_C31", math.cos(adv_q), min(round(math.cos(adv_q) * 2 ** 31), I32_MAX),
+               "cos(advance) Q31: the output angle is the sample's rotated by it")
+        self.i("ADV_S31", math.sin(adv_q), round(math.sin(adv_q) * 2 ** 31), "sin(advance) Q31")
         self.c("CCR_V", self.arr / cfg.converter.vdc_v, F["u"], 0, "timer counts per volt")
         self.i("ARR", self.arr, self.arr, "TIM1 auto-reload (counts)")
         self.i("MINMAX", 1.0 if cfg.converter.modulation == "minmax" else 0.0,
@@ -525,6 +529,7 @@ class FixedController:
         s, c = _sincos(theta)
         s31, c31 = dbl(s), dbl(c)                # Q31 (+1.0 saturates to INT32_MAX)
         nc31 = sat32(-c31)
+        self._rot31 = (s31, c31)
         y1, y2 = park_hi(s31, c31, nc31, g_al, g_be)
         y3, y4 = park_hi(s31, c31, nc31, v_al, v_be)
         y5, y6 = park_hi(s31, c31, nc31, i_al, i_be)
@@ -787,9 +792,12 @@ class FixedController:
 
     def _modulate(self, ud, uq):
         p = self.p
-        s, c = _sincos((self.theta_k + p.k("ADV")) & U32)
-        s31, c31 = dbl(s), dbl(c)
-        al, be = park_hi(s31, c31, sat32(-c31), ud, uq)     # the same rotation as the dq transform
+        # the output angle theta + ADV: the sample's Q31 sin/cos rotated by the constant advance
+        s31, c31 = self._rot31
+        ca, sa = p.k("ADV_C31"), p.k("ADV_S31")
+        s31a = dbl(sat32(mulhr(s31, ca) + mulhr(c31, sa)))
+        c31a = dbl(sat32(mulhr(c31, ca) - mulhr(s31, sa)))
+        al, be = park_hi(s31a, c31a, sat32(-c31a), ud, uq)   # the same rotation as the dq transform
         h = sat32(be - mulhr(be, p.consts["C_1M_SQRT3_2"].k))    # sqrt(3)/2 be
         ha = rshr(al, 1)
         pa, pb, pc = al, sat32(-ha + h), sat32(-ha - h)

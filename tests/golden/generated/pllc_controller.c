@@ -509,18 +509,24 @@ static int32_t current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32
     return 0;
 }
 
+/* ARR/2 + x CCR_V clamped to [0, ARR]; the sum saturates in 32 bits (QADD) only beyond the
+ * clamp, so this is the clamp of the exact sum */
 static inline uint16_t to_ccr(int32_t x)
 {
-    int64_t v = (int64_t)(PLLC_ARR / 2) + MULC(x, CCR_V);
+    int32_t v = pllc_add_sat32(PLLC_ARR / 2, MULC(x, CCR_V));
     return (uint16_t)(v < 0 ? 0 : (v > PLLC_ARR ? PLLC_ARR : v));
 }
 
-/* inverse dq, inverse Clarke, min-max injection, compare values */
-static void modulate(pllc_bam32_t theta, int32_t ud, int32_t uq, uint16_t ccr[3])
+/* inverse dq, inverse Clarke, min-max injection, compare values; rot: the sample's angle */
+static void modulate(rot31_t rot, int32_t ud, int32_t uq, uint16_t ccr[3])
 {
-    int32_t s, c, al, be;
-    pllc_sincos_q30(theta + (uint32_t)PLLC_ADV, &s, &c);
-    park(rot31(s, c), ud, uq, &al, &be);                  /* the same rotation as the dq transform */
+    /* the output angle theta + ADV: rot turned by the constant advance */
+    rot31_t a;
+    a.s = dbl(hp(rot.s, PLLC_ADV_C31, rot.c, PLLC_ADV_S31));
+    a.c = dbl(hm(rot.c, PLLC_ADV_C31, rot.s, PLLC_ADV_S31));
+    a.nc = pllc_neg_sat32(a.c);
+    int32_t al, be;
+    park(a, ud, uq, &al, &be);                             /* the same rotation as the dq transform */
     int32_t h = pllc_sub_sat32(be, pllc_mulhr(be, PLLC_K_C_1M_SQRT3_2));   /* sqrt(3)/2 be */
     /* ha = rshr(al, 1) in [-2^30, 2^30]: ha and -ha are exact int32, so sat32(-ha + h) and
      * sat32(-ha - h) are one saturating subtraction each */
@@ -625,7 +631,7 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
         ir2 = dbl(pllc_mulhr(s->ref_iq, s->ramp));
         int32_t ud, uq;
         sat = current_pi(s, ir1, ir2, y, &ud, &uq);
-        modulate(theta, ud, uq, out->ccr);
+        modulate(rot, ud, uq, out->ccr);
         out->enable = 1u;
     } else {
         s->ramp = 0;

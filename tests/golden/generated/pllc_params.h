@@ -170,6 +170,8 @@
 #define PLLC_IQ_REF         -26302645  /* q current reference at 600 W [A] (real value -0.3919399567) */
 #define PLLC_REACH          423776945  /* modulator reach [V] (real value 404.1451884) */
 #define PLLC_ADV            10737418u  /* output-angle advance [binary angle] (real value 0.01570796327) */
+#define PLLC_ADV_C31        2147218718  /* cos(advance) Q31: the output angle is the sample's rotated by it (real value 0.9998766325) */
+#define PLLC_ADV_S31        33731206  /* sin(advance) Q31 (real value 0.01570731696) */
 #define PLLC_ARR            2800  /* TIM1 auto-reload (counts) (real value 2800) */
 #define PLLC_MINMAX         1  /* min-max zero-sequence injection (real value 1) */
 #define PLLC_ADAPTIVE       1  /* 1: adaptive PLL, 0: conventional (real value 1) */
