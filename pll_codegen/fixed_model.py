@@ -696,15 +696,12 @@ class FixedController:
         fwt, fpt = fw + fth - 32, fth - 1
         x1h = sat32(conv_hi(mulhr(w1, th[0]), fwt, fx) + conv_hi(sat32(mulhr(c31, th[1]) - mulhr(s31, th[2])), fpt, fx))
         x2h = sat32(conv_hi(mulhr(w2, th[0]), fwt, fx) + conv_hi(hp(s31, th[1], c31, th[2]), fpt, fx))
+        # |x_hat| from the octant ratio of the arctangent (fixedpoint.mag32), to Q(F_x - 1)
+        mag = (fxp.mag32(x2h, x1h) + 1) >> 1
         if p.k("ATAN"):
-            ang = atan2_bam(x2h, x1h)
-            e = fxp.bam_diff(self.ref[2], ang)
-            # |x_hat| as the projection on its own direction: x1 cos(ang) + x2 sin(ang)
-            sa, ca = _sincos(ang)
-            mag = hp(dbl(ca), x1h, dbl(sa), x2h)           # Q(F_x - 1)
+            e = fxp.bam_diff(self.ref[2], atan2_bam(x2h, x1h))
         else:
             e = mc(rsat(p.k("SPHI") * x1h - p.k("CPHI") * x2h, 30), "SRF_X")
-            mag = rshr(sat32(hypot32(x1h, x2h)), 1)
         f_hat = mc(th[0], "FHAT_TH")
         vg_hat = mc(mag, "VG_X")
         self._x_hat = (x1h, x2h)
@@ -785,7 +782,8 @@ class FixedController:
         msq = ud * ud + uq * uq
         reach = p.k("REACH")
         if msq >= sq_above(reach):
-            k = _frac(reach, isqrt(msq))
+            # |u| from the octant-ratio magnitude (fixedpoint.mag32), at least REACH
+            k = _frac(reach, max(fxp.mag32(uq, ud), reach))
             return mulq(ud, k, 31), mulq(uq, k, 31), 1
         self.xi = [xi1, xi2]
         return ud, uq, 0

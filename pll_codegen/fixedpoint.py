@@ -50,6 +50,8 @@ __all__ = [
     "SIN_TABLE_Q30",
     "ATAN_TABLE_BITS",
     "ATAN_TABLE_BAM32",
+    "HYP_TABLE_Q30",
+    "MAG_MAX_REL_ERR",
     "PI_Q29",
     "SIN_MAX_ERR_LSB",
     "ATAN2_MAX_ERR_LSB",
@@ -57,6 +59,8 @@ __all__ = [
     "sat32",
     "sat_bits",
     "mulhr",
+    "atan2_mag_bam32",
+    "mag32",
     "rshr32",
     "shl_ssat",
     "add_sat32",
@@ -102,6 +106,10 @@ SIN_TABLE_Q30 = tuple(round(math.sin(2.0 * math.pi * k / 256) * 2**30) for k in 
 ATAN_TABLE_BITS = 8
 #: ``round(atan(k / 256) * 2**31 / pi)``, k = 0..256 (bam32, first octant).
 ATAN_TABLE_BAM32 = tuple(round(math.atan(k / 256) * 2**31 / math.pi) for k in range(257))
+#: ``round(sqrt(1 + (k/256)**2) * 2**30)``, k = 0..256: the magnitude factor of :func:`mag32`.
+HYP_TABLE_Q30 = tuple(round(math.sqrt(1 + (k / 256) ** 2) * 2**30) for k in range(257))
+#: error bound of :func:`mag32`: ``|mag - hypot| <= MAG_MAX_REL_ERR * hypot + 1/2`` (interpolation 1.9e-6)
+MAG_MAX_REL_ERR = 2.0 ** -18
 #: ``round(pi * 2**29)``: turns the table offset into radians (see :func:`sin_q30`).
 PI_Q29 = round(math.pi * 2**29)
 
@@ -649,6 +657,49 @@ def atan2_bam32(y: int, x: int) -> int:
     if y < 0:
         a = (-a) & UINT32_MAX
     return a
+
+
+def _mag_ratio(m: int, r: int) -> int:
+    t = HYP_TABLE_Q30
+    i, f = r >> 23, r & 0x7FFFFF
+    g = t[i] + (((t[i + 1] - t[i]) * f + (1 << 22)) >> 23)
+    return (m * g + (1 << 29)) >> 30
+
+
+def atan2_mag_bam32(y: int, x: int) -> tuple[int, int]:
+    """Arctangent and magnitude together (``pllc_atan2_mag_bam32``): ``(atan2_bam32(y, x), mag)``.
+
+    ``mag ~= sqrt(x**2 + y**2)`` as ``max(|x|, |y|) * sqrt(1 + r**2)`` with the octant
+    ratio ``r`` of :func:`atan2_bam32` and ``sqrt(1 + r**2)`` from ``HYP_TABLE_Q30`` with
+    linear interpolation; ``|mag - hypot| <= MAG_MAX_REL_ERR * hypot + 1/2``.
+
+    Examples
+    --------
+    >>> atan2_mag_bam32(0, 0), atan2_mag_bam32(0, -5)
+    ((0, 0), (2147483648, 5))
+    >>> atan2_mag_bam32(3 << 20, 4 << 20)[1] == 5 << 20
+    True
+    """
+    a = atan2_bam32(y, x)
+    return a, mag32(y, x)
+
+
+def mag32(y: int, x: int) -> int:
+    """The magnitude of :func:`atan2_mag_bam32` alone (``pllc_mag32``), uint32.
+
+    Examples
+    --------
+    >>> mag32(INT32_MIN, INT32_MIN)       # 2**31 sqrt(2) = 3037000499.98
+    3037000498
+    """
+    _i32(y, "y")
+    _i32(x, "x")
+    ax = -x if x < 0 else x
+    ay = -y if y < 0 else y
+    m, n = (ay, ax) if ay > ax else (ax, ay)
+    if m == 0:
+        return 0
+    return _mag_ratio(m, _frac_q31(n, m))
 
 
 # --- square root --------------------------------------------------------------------

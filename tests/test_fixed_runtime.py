@@ -99,6 +99,12 @@ WRAPPERS = [
     ("frac_q31", "int32_t", [("uint32_t", "n"), ("uint32_t", "d")], "pllc_frac_q31(n, d)", fx.frac_q31),
     ("atan2_bam32", "uint32_t", [("int32_t", "y"), ("int32_t", "x")], "pllc_atan2_bam32(y, x)",
      fx.atan2_bam32),
+    ("mag32", "uint32_t", [("int32_t", "y"), ("int32_t", "x")], "pllc_mag32(y, x)", fx.mag32),
+    # the combined function, one result each (the angle must be pllc_atan2_bam32's)
+    ("atan2_mag_a", "uint32_t", [("int32_t", "y"), ("int32_t", "x")],
+     "atan2_mag_a_(y, x)", lambda y, x: fx.atan2_mag_bam32(y, x)[0]),
+    ("atan2_mag_m", "uint32_t", [("int32_t", "y"), ("int32_t", "x")],
+     "atan2_mag_m_(y, x)", lambda y, x: fx.atan2_mag_bam32(y, x)[1]),
     ("isqrt64", "uint32_t", [("uint64_t", "x")], "pllc_isqrt64(x)", fx.isqrt64),
     ("hypot32", "uint32_t", [("int32_t", "x"), ("int32_t", "y")], "pllc_hypot32(x, y)", fx.hypot32),
     # the one implementation-defined assumption: arithmetic >> of negative values
@@ -116,7 +122,10 @@ def _params(w):
 
 WRAP_DEFS = "\n".join(f"{w[1]} w_{w[0]}({_params(w)});" for w in WRAPPERS) + (
     "\nvoid w_sincos_q30(uint32_t a, int32_t *s, int32_t *c);\nint w_version(void);\n")
-WRAP_SRC = '#include "pllc_fixed.h"\n' + WRAP_DEFS + "\n".join(
+WRAP_SRC = '#include "pllc_fixed.h"\n' + """
+static uint32_t atan2_mag_a_(int32_t y, int32_t x) { uint32_t m; return pllc_atan2_mag_bam32(y, x, &m); }
+static uint32_t atan2_mag_m_(int32_t y, int32_t x) { uint32_t m; (void)pllc_atan2_mag_bam32(y, x, &m); return m; }
+""" + WRAP_DEFS + "\n".join(
     f"{w[1]} w_{w[0]}({_params(w)}) {{ return {w[3]}; }}" for w in WRAPPERS) + """
 void w_sincos_q30(uint32_t a, int32_t *s, int32_t *c) { pllc_sincos_q30(a, s, c); }
 int w_version(void) { return PLLC_FIXED_VERSION; }
@@ -126,6 +135,7 @@ int w_version(void) { return PLLC_FIXED_VERSION; }
 HOST_CDEF = WRAP_DEFS + """
 const int32_t *w_sin_table(void);
 const uint32_t *w_atan_table(void);
+const uint32_t *w_hyp_table(void);
 void b_sincos(const uint32_t *a, int32_t *s, int32_t *c, size_t n);
 void b_atan2(const int32_t *y, const int32_t *x, uint32_t *out, size_t n);
 void b_isqrt(const uint64_t *x, uint32_t *out, size_t n);
@@ -137,6 +147,7 @@ HOST_SRC = WRAP_SRC + r"""
 #include <stddef.h>
 const int32_t *w_sin_table(void) { return pllc_sin_table_q30_; }
 const uint32_t *w_atan_table(void) { return pllc_atan_table_bam32_; }
+const uint32_t *w_hyp_table(void) { return pllc_hyp_table_q30_; }
 void b_sincos(const uint32_t *a, int32_t *s, int32_t *c, size_t n)
 { for (size_t k = 0; k < n; k++) pllc_sincos_q30(a[k], &s[k], &c[k]); }
 void b_atan2(const int32_t *y, const int32_t *x, uint32_t *out, size_t n)
@@ -310,6 +321,8 @@ def test_tables_equal_and_version(host):
     ffi, lib = host
     assert list(ffi.unpack(lib.w_sin_table(), 256)) == list(fx.SIN_TABLE_Q30)
     assert list(ffi.unpack(lib.w_atan_table(), 257)) == list(fx.ATAN_TABLE_BAM32)
+    assert list(ffi.unpack(lib.w_hyp_table(), 257)) == list(fx.HYP_TABLE_Q30)
+    assert all(b > a for a, b in zip(fx.HYP_TABLE_Q30, fx.HYP_TABLE_Q30[1:]))   # pllc_mag_ratio_ needs it
     assert fx.SIN_TABLE_Q30[64] == 1 << 30 and fx.SIN_TABLE_Q30[192] == -(1 << 30)
     assert fx.ATAN_TABLE_BAM32[0] == 0 and fx.ATAN_TABLE_BAM32[256] == 1 << 29
     assert all(b > a for a, b in zip(fx.ATAN_TABLE_BAM32, fx.ATAN_TABLE_BAM32[1:]))  # pllc_atan2 needs it
@@ -449,6 +462,35 @@ def test_sin_cos_error_bound(host):
     assert max(worst) >= 0.97 * fx.SIN_MAX_ERR_LSB, "bound no longer tight: update the docs"
     assert fx.sin_q30(0) == 0 and fx.cos_q30(0) == 1 << 30 and fx.sin_q30(1 << 30) == 1 << 30
     assert fx.cos_q30(1 << 31) == -(1 << 30) and fx.sin_q30(3 << 30) == -(1 << 30)
+
+
+def test_mag32_error_bound(host):
+    """pllc_mag32 (and the magnitude of pllc_atan2_mag_bam32) against the exact hypot: a dense
+    ratio sweep at full scale, small magnitudes, random points and the corners."""
+    _, lib = host
+    worst = 0.0
+
+    def rel(y, x):
+        """relative error beyond the half LSB of the integer result"""
+        exact = math.hypot(x, y)
+        return max(0.0, abs(lib.w_mag32(y, x) - exact) - 0.5) / exact
+
+    for k in range(0, 1 << 16):
+        y = (k * I32_MAX) >> 16
+        worst = max(worst, rel(y, I32_MAX), rel(-y, I32_MIN), rel(I32_MAX, -y))
+    for y in range(0, 1001):
+        worst = max(worst, rel(y, 1000))
+    rng = random.Random(17)
+    for _ in range(20000):
+        y = rng.randint(I32_MIN, I32_MAX) >> rng.randint(0, 31)
+        x = rng.randint(I32_MIN, I32_MAX) >> rng.randint(0, 31)
+        if x or y:
+            worst = max(worst, rel(y, x))
+    print(f"\nmag32 max relative error (beyond the result's half LSB): {worst:.3e} "
+          f"(bound {fx.MAG_MAX_REL_ERR:.3e})")
+    assert worst <= fx.MAG_MAX_REL_ERR
+    assert worst >= 0.2 * fx.MAG_MAX_REL_ERR, "bound far from tight: update the docs"
+    assert lib.w_mag32(0, 0) == 0 and lib.w_mag32(0, -7) == 7 and lib.w_mag32(I32_MIN, 0) == 1 << 31
 
 
 def test_atan2_error_bound(host):
@@ -602,9 +644,9 @@ def test_sanitized_harness(variant):
 # --- 5. ARM: clean compile, instruction counts, no library calls, same bits ----------------
 MAX_INSNS = {"sin_q30": 40, "cos_q30": 40, "sincos_q30": 55, "atan2_bam32": 120, "frac_q31": 40,
              "isqrt64": 130, "hypot32": 150, "mul_q15": 25, "mul_q30": 25, "mul_q31": 25, "bam_to_s32": 4,
-             "add_sat32": 20, "sat32": 20,
-             "mulhr": 3, "mulhr_shl3": 4, "ssat21": 3}        # mulhr: SMMULR, BX LR and the alignment NOP
-NO_CALLS = {"mulhr", "mulhr_shl3", "shl_ssat", "ssat21", "sin_q30", "cos_q30", "sincos_q30", "atan2_bam32", "frac_q31", "isqrt64", "hypot32", "mul_q15",
+             "add_sat32": 20, "sat32": 20, "atan2_mag_a": 100, "atan2_mag_m": 100,
+             "mulhr": 3, "mulhr_shl3": 4, "ssat21": 3, "mag32": 80}        # mulhr: SMMULR, BX LR and the alignment NOP
+NO_CALLS = {"mulhr", "mulhr_shl3", "shl_ssat", "ssat21", "mag32", "atan2_mag_a", "atan2_mag_m", "sin_q30", "cos_q30", "sincos_q30", "atan2_bam32", "frac_q31", "isqrt64", "hypot32", "mul_q15",
             "mul_q30", "mul_q31", "mul_q", "rshr64", "rshr_sat32", "mac_sat64", "add_sat64"}
 
 needs_arm = pytest.mark.skipif(ARM_CC is None or ARM_OBJDUMP is None,

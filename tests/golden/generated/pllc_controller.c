@@ -382,19 +382,17 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, con
                                  CONV_HI(hm(rot.c, th[1], rot.s, th[2]), FPT_, PLLC_F_X));
     int32_t x2h = pllc_add_sat32(CONV_HI(pllc_mulhr(w2, th[0]), FWT_, PLLC_F_X),
                                  CONV_HI(hp(rot.s, th[1], rot.c, th[2]), FPT_, PLLC_F_X));
-    int32_t e, mag;                                        /* mag: |x_hat| in Q(F_X - 1) */
+    /* |x_hat| from the octant ratio of the arctangent (pllc_atan2_mag_bam32: a table, not a
+     * 64-bit square root), halved to Q(F_X - 1) so that it is an int32 */
+    int32_t e;
+    uint32_t m;
 #if PLLC_ATAN
-    pllc_bam32_t ang = pllc_atan2_bam32(x2h, x1h);
-    e = pllc_bam_diff(st->ref_phi, ang);
-    /* |x_hat| as the projection on its own direction, x1 cos(ang) + x2 sin(ang): a sin/cos
-     * instead of a 64-bit square root */
-    int32_t sa, ca;
-    pllc_sincos_q30(ang, &sa, &ca);
-    mag = hp(dbl(ca), x1h, dbl(sa), x2h);
+    e = pllc_bam_diff(st->ref_phi, pllc_atan2_mag_bam32(x2h, x1h, &m));
 #else
     e = MULC(pllc_rshr_sat32((int64_t)PLLC_SPHI * x1h - (int64_t)PLLC_CPHI * x2h, 30), SRF_X);
-    mag = pllc_rshr32(sat32_u(pllc_hypot32(x1h, x2h)), 1);
+    m = pllc_mag32(x2h, x1h);
 #endif
+    const int32_t mag = (int32_t)((m + 1u) >> 1);          /* m <= 2^31 sqrt(2) + 1/2 */
     *f_hat = MULC(th[0], FHAT_TH);
     *vg_hat = MULC(mag, VG_X);
     return e;
@@ -498,7 +496,9 @@ static int32_t current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32
     *uq = pllc_sat32((int64_t)MULC(e2, KP_I) + xi2 + vv2 - MULC(y[4], WL));
     uint64_t msq = sq_mag(*ud, *uq);
     if (!below_u64(msq, SQ_ABOVE(PLLC_REACH))) {                 /* |u| > REACH */
-        uint32_t mag = pllc_isqrt64(msq);
+        /* |u| from the octant ratio (pllc_mag32, within 2^-18), at least REACH: k <= 1 */
+        uint32_t mag = pllc_mag32(*uq, *ud);
+        mag = mag > (uint32_t)PLLC_REACH ? mag : (uint32_t)PLLC_REACH;
         int32_t k = pllc_frac_q31((uint32_t)PLLC_REACH, mag);
         *ud = mul_q_fits(*ud, k, 31);                      /* 0 <= k < 2^31 */
         *uq = mul_q_fits(*uq, k, 31);
