@@ -619,8 +619,8 @@ class FixedController:
         w2 = sat32(-conv(z2, fz, fw) + conv(y1, fi, fw))
         u1 = self.u1
         fu = F["u1"] + fi - 32                   # u1 y as a high-word product
-        g1 = sat32(-conv_hi(mulhr(u1, y2), fu, fg) - mc(y1, "RG_LG_G") + mc(y3, "INV_LG_G"))
-        g2 = sat32(conv_hi(mulhr(u1, y1), fu, fg) - mc(y2, "RG_LG_G") + mc(y4, "INV_LG_G"))
+        g1 = sat32(sat32(mc(y3, "INV_LG_G") - mc(y1, "RG_LG_G")) - conv_hi(mulhr(u1, y2), fu, fg))
+        g2 = sat32(sat32(mc(y4, "INV_LG_G") - mc(y2, "RG_LG_G")) + conv_hi(mulhr(u1, y1), fu, fg))
         if not self.started:
             self.f_y = [y1, y2, y1, y2]
             self.f_g = [g1, g2, g1, g2]
@@ -777,14 +777,14 @@ class FixedController:
         xi2 = sat32(self.xi[1] + mc(e2, "KI_TS_I"))
         vv1 = conv(v1, p.F["v"], p.F["u"])
         vv2 = conv(v2, p.F["v"], p.F["u"])
-        ud = sat32(mc(e1, "KP_I") + xi1 + vv1 + mc(i2, "WL"))
-        uq = sat32(mc(e2, "KP_I") + xi2 + vv2 - mc(i1, "WL"))
+        ud = sat32(sat32(sat32(mc(e1, "KP_I") + xi1) + vv1) + mc(i2, "WL"))      # QADD chain
+        uq = sat32(sat32(sat32(mc(e2, "KP_I") + xi2) + vv2) - mc(i1, "WL"))
         msq = ud * ud + uq * uq
         reach = p.k("REACH")
         if msq >= sq_above(reach):
             # |u| from the octant-ratio magnitude (fixedpoint.mag32), at least REACH
             k = _frac(reach, max(fxp.mag32(uq, ud), reach))
-            return mulq(ud, k, 31), mulq(uq, k, 31), 1
+            return dbl(mulhr(ud, k)), dbl(mulhr(uq, k)), 1          # k in Q31
         self.xi = [xi1, xi2]
         return ud, uq, 0
 

@@ -310,10 +310,10 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, con
     int32_t w1 = pllc_sat32(-(int64_t)conv_q(z1, PLLC_F_Z, PLLC_F_W) - conv_q(y[1], PLLC_F_I, PLLC_F_W));
     int32_t w2 = pllc_sub_sat32(conv_q(y[0], PLLC_F_I, PLLC_F_W), conv_q(z2, PLLC_F_Z, PLLC_F_W));
     /* g = (u1 J - rg/Lg) y12 + y34/Lg */
-    int32_t g1 = pllc_sat32(-(int64_t)CONV_HI(pllc_mulhr(st->u1, y[1]), FU_, PLLC_F_G) - MULC(y[0], RG_LG_G)
-                            + MULC(y[2], INV_LG_G));
-    int32_t g2 = pllc_sat32((int64_t)CONV_HI(pllc_mulhr(st->u1, y[0]), FU_, PLLC_F_G) - MULC(y[1], RG_LG_G)
-                            + MULC(y[3], INV_LG_G));
+    int32_t g1 = pllc_sub_sat32(pllc_sub_sat32(MULC(y[2], INV_LG_G), MULC(y[0], RG_LG_G)),
+                                CONV_HI(pllc_mulhr(st->u1, y[1]), FU_, PLLC_F_G));
+    int32_t g2 = pllc_add_sat32(pllc_sub_sat32(MULC(y[3], INV_LG_G), MULC(y[1], RG_LG_G)),
+                                CONV_HI(pllc_mulhr(st->u1, y[0]), FU_, PLLC_F_G));
     if (!st->started) {
         const int32_t init[4][2] = { {y[0], y[1]}, {g1, g2}, {w1, w2}, {c, s} };
         int32_t *flt[4] = {st->f_y, st->f_g, st->f_w, st->f_phi};
@@ -440,8 +440,9 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
             enter(s, CTRL_STATE_SYNC);
         }
     } else if (s->state == CTRL_STATE_SYNC) {
-        int64_t df = (int64_t)f_hat - PLLC_F_NOM_Q16;
-        int f_ok = df > -(int64_t)PLLC_F_TOL_Q16 && df < PLLC_F_TOL_Q16;
+        /* sat32(f_hat - f_nom): it saturates only far outside the band (F_TOL < 2^31) */
+        int32_t df = pllc_sub_sat32(f_hat, PLLC_F_NOM_Q16);
+        int f_ok = df > -PLLC_F_TOL_Q16 && df < PLLC_F_TOL_Q16;
         int v_ok = vg_hat > PLLC_VG_LO_Q16 && vg_hat < PLLC_VG_HI_Q16;
         if (e > -PLLC_LOCK_TOL && e < PLLC_LOCK_TOL && f_ok && v_ok) {
             if (s->lock_count < INT32_MAX) {
@@ -456,8 +457,9 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
     } else if (s->state == CTRL_STATE_RUN) {
         /* out of lock: the phase error beyond the limit, or the frequency estimate outside
          * the band SYNC accepts (a PLL spinning through every angle) */
-        int64_t df = (int64_t)f_hat - PLLC_F_NOM_Q16;
-        int f_ok = df > -(int64_t)PLLC_F_TOL_Q16 && df < PLLC_F_TOL_Q16;
+        /* sat32(f_hat - f_nom): it saturates only far outside the band (F_TOL < 2^31) */
+        int32_t df = pllc_sub_sat32(f_hat, PLLC_F_NOM_Q16);
+        int f_ok = df > -PLLC_F_TOL_Q16 && df < PLLC_F_TOL_Q16;
         if (e > PLLC_LOST_TOL || e < -PLLC_LOST_TOL || !f_ok) {
             if (s->lock_count < INT32_MAX) {
                 s->lock_count++;                           /* in RUN: samples out of lock */
@@ -492,16 +494,16 @@ static int32_t current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32
     int32_t xi2 = pllc_add_sat32(s->xi[1], MULC(e2, KI_TS_I));
     int32_t vv1 = conv_q(y[2], PLLC_F_V, PLLC_F_U);
     int32_t vv2 = conv_q(y[3], PLLC_F_V, PLLC_F_U);
-    *ud = pllc_sat32((int64_t)MULC(e1, KP_I) + xi1 + vv1 + MULC(y[5], WL));
-    *uq = pllc_sat32((int64_t)MULC(e2, KP_I) + xi2 + vv2 - MULC(y[4], WL));
+    *ud = pllc_add_sat32(pllc_add_sat32(pllc_add_sat32(MULC(e1, KP_I), xi1), vv1), MULC(y[5], WL));
+    *uq = pllc_sub_sat32(pllc_add_sat32(pllc_add_sat32(MULC(e2, KP_I), xi2), vv2), MULC(y[4], WL));
     uint64_t msq = sq_mag(*ud, *uq);
     if (!below_u64(msq, SQ_ABOVE(PLLC_REACH))) {                 /* |u| > REACH */
         /* |u| from the octant ratio (pllc_mag32, within 2^-18), at least REACH: k <= 1 */
         uint32_t mag = pllc_mag32(*uq, *ud);
         mag = mag > (uint32_t)PLLC_REACH ? mag : (uint32_t)PLLC_REACH;
         int32_t k = pllc_frac_q31((uint32_t)PLLC_REACH, mag);
-        *ud = mul_q_fits(*ud, k, 31);                      /* 0 <= k < 2^31 */
-        *uq = mul_q_fits(*uq, k, 31);
+        *ud = dbl(pllc_mulhr(*ud, k));                     /* k in Q31 */
+        *uq = dbl(pllc_mulhr(*uq, k));
         return 1;                                          /* conditional integration */
     }
     s->xi[0] = xi1;
@@ -530,16 +532,18 @@ static void modulate(rot31_t rot, int32_t ud, int32_t uq, uint16_t ccr[3])
     int32_t h = pllc_sub_sat32(be, pllc_mulhr(be, PLLC_K_C_1M_SQRT3_2));   /* sqrt(3)/2 be */
     /* ha = rshr(al, 1) in [-2^30, 2^30]: ha and -ha are exact int32, so sat32(-ha + h) and
      * sat32(-ha - h) are one saturating subtraction each */
-    int32_t ha = (int32_t)pllc_rshr64(al, 1);
+    int32_t ha = pllc_rshr32(al, 1);
     int32_t p[3] = {al, pllc_sub_sat32(h, ha), pllc_sub_sat32(-ha, h)};
 #if PLLC_MINMAX
     int32_t mx = p[0] > p[1] ? p[0] : p[1];
     mx = mx > p[2] ? mx : p[2];
     int32_t mn = p[0] < p[1] ? p[0] : p[1];
     mn = mn < p[2] ? mn : p[2];
-    int64_t u0 = -pllc_rshr64((int64_t)mx + mn, 1);
+    /* zero sequence -rshr64(mx + mn, 1) in 32 bits: floor((a + b + 1) / 2)
+     * = (a >> 1) + (b >> 1) + ((a | b) & 1), an int32; then sat32(p - mid) is one QSUB */
+    int32_t mid = (mx >> 1) + (mn >> 1) + ((mx | mn) & 1);
     for (int k = 0; k < 3; k++) {
-        p[k] = pllc_sat32(p[k] + u0);
+        p[k] = pllc_sub_sat32(p[k], mid);
     }
 #endif
     for (int k = 0; k < 3; k++) {
