@@ -232,6 +232,9 @@ class FixedParams:
         self.F = F
         self.consts: dict[str, Const] = {}
         self.ints: dict[str, Int] = {}
+        if not 0 <= F["r"] + F["th"] - F["rhs"] <= 31:
+            raise ValueError(f"formats: F_r + F_th - F_rhs = {F['r'] + F['th'] - F['rhs']} must lie in [0, 31] "
+                             "(the least-squares solve narrows b x0 into the rhs format)")
         ts = cfg.ts_s
         w0 = cfg.omega_nom
         pl = cfg.plant
@@ -260,7 +263,7 @@ class FixedParams:
         self.c("RG_LG_G", pl.rg_ohm / pl.lg_h, F["i"], F["g"], "rg/Lg [1/s] (into g)")
         self.c("INV_LG_G", 1.0 / pl.lg_h, F["v"], F["g"], "1/Lg [1/H] (into g)")
         lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * ts
-        # y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, computed as y + FB (u - y) + FB (u_prev - y)
+        # y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, computed as y + FB ((u - y) + (u_prev - y))
         self.q32("FB", lam_ts2 / (1.0 + lam_ts2), "Tustin input weight of F(p)")
         self.c("LAM", cfg.ls.lambda_rad_s, F["i"], F["y"], "lambda of F(p) [rad/s]")
         ls = cfg.ls
@@ -630,9 +633,9 @@ class FixedController:
         fb_k = K["FB"].k
 
         def tustin(st, u0, u1_):
-            # y + FB (u - y) + FB (u_prev - y)
-            o0 = sat32(st[0] + sat32(mulhr(sat32(u0 - st[0]), fb_k) + mulhr(sat32(st[2] - st[0]), fb_k)))
-            o1 = sat32(st[1] + sat32(mulhr(sat32(u1_ - st[1]), fb_k) + mulhr(sat32(st[3] - st[1]), fb_k)))
+            # y + FB ((u - y) + (u_prev - y))
+            o0 = sat32(st[0] + mulhr(sat32(sat32(u0 - st[0]) + sat32(st[2] - st[0])), fb_k))
+            o1 = sat32(st[1] + mulhr(sat32(sat32(u1_ - st[1]) + sat32(st[3] - st[1])), fb_k))
             st[0], st[1], st[2], st[3] = o0, o1, u0, u1_
             return o0, o1
         fy1, fy2 = tustin(self.f_y, y1, y2)
@@ -684,10 +687,12 @@ class FixedController:
             x0 = mul_recip(num0, rs, es, fth - frhs + fr)
             rd, ed = recip(d)
             # (r1 - b x0) in Q(fr + fth), / d Q(fr) -> Q(fth)
-            n1 = sat64((r1 << (fr + fth - frhs)) - b * x0)
-            n2 = sat64((r2 << (fr + fth - frhs)) - cc * x0)
-            x1 = mul_recip(n1, rd, ed, 0)
-            x2 = mul_recip(n2, rd, ed, 0)
+            # (r1 - b x0) / d with the numerator in the rhs format Q(frhs), an int32
+            shx = fr + fth - frhs
+            n1 = sat32(r1 - mulq(b, x0, shx))
+            n2 = sat32(r2 - mulq(cc, x0, shx))
+            x1 = mul_recip(n1, rd, ed, fth - frhs + fr)
+            x2 = mul_recip(n2, rd, ed, fth - frhs + fr)
             th[0] = sat32(th[0] + x0)
             th[1] = sat32(th[1] + x1)
             th[2] = sat32(th[2] + x2)

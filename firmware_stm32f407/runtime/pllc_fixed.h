@@ -409,13 +409,15 @@ static const int32_t pllc_sin_table_q30_[256] = {
  * Same value for every input (shift composition); written this way so that GCC
  * emits one SMULL: through an int64 rshr64 followed by (int32_t), its range
  * analysis drops the truncation and multiplies the result as int64 later.
- * |a b| <= 2^62, so hi <= 2^30 and hi + 1 cannot overflow.
+ * |a b| <= 2^62, so |hi| <= 2^30 and hi + 2^(k-1) cannot overflow.
  */
 static inline int32_t pllc_mulhi_rshr_(int32_t a, int32_t b, unsigned k)
 {
-    const int64_t p = (int64_t)a * b;
-    const int32_t hi = (int32_t)(p >> 32);
-    return k == 0u ? hi + (int32_t)((uint32_t)p >> 31) : (hi >> k) + ((hi >> (k - 1u)) & 1);
+    if (k == 0u) {
+        return pllc_mulhr(a, b);                          /* one SMMULR */
+    }
+    const int32_t hi = (int32_t)(((int64_t)a * b) >> 32);
+    return (hi + (INT32_C(1) << (k - 1u))) >> k;          /* = rshr32(hi, k): hi + 2^30 fits */
 }
 
 /**

@@ -175,6 +175,17 @@ static inline int32_t mul_recip(int64_t num, uint32_t r, int e, int sh)
     return -tot > 62 ? 0 : rshr_sat32_var(p, (unsigned)-tot);
 }
 
+/* mul_recip for an int32 numerator (|num| < 2^31: no normalisation, kn = 0), the same value */
+static inline int32_t mul_recip32(int32_t num, uint32_t r, int e, int sh)
+{
+    int tot = sh - e;
+    int64_t p = (int64_t)num * (int64_t)r;                 /* |p| <= 2^62 */
+    if (tot >= 0) {
+        return sat_shl64(p, (unsigned)tot);
+    }
+    return -tot > 62 ? 0 : rshr_sat32_var(p, (unsigned)-tot);
+}
+
 /* sin/cos of one angle in Q31 (+1.0 saturates to INT32_MAX) and -cos */
 typedef struct {
     int32_t s, c, nc;
@@ -209,11 +220,11 @@ static inline void park(rot31_t r, int32_t al, int32_t be, int32_t *d, int32_t *
     } while (0)
 
 /* first-order low-pass lambda/(p + lambda) by Tustin, on a pair: st = {y0, y1, u0, u1};
- * y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, as y + FB (u - y) + FB (u_prev - y) with
- * FB in Q32 (one SMMULR each) */
+ * y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, as y + FB ((u - y) + (u_prev - y)) with
+ * FB in Q32 (one SMMULR) */
 static inline int32_t tustin1(int32_t y, int32_t u, int32_t up)
 {
-    return pllc_add_sat32(y, hp(pllc_sub_sat32(u, y), PLLC_K_FB, pllc_sub_sat32(up, y), PLLC_K_FB));
+    return pllc_add_sat32(y, pllc_mulhr(pllc_add_sat32(pllc_sub_sat32(u, y), pllc_sub_sat32(up, y)), PLLC_K_FB));
 }
 
 static inline void tustin(int32_t st[4], int32_t u0, int32_t u1)
@@ -368,11 +379,11 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, con
         recip(sden, &rs, &es);
         int32_t x0 = mul_recip(num0, rs, es, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
         recip((int64_t)r[3], &rd, &ed);
-        const int64_t up = (int64_t)1 << (PLLC_F_R + PLLC_F_TH - PLLC_F_RHS);
-        int64_t n1 = pllc_add_sat64((int64_t)r1 * up, -((int64_t)r[1] * x0));
-        int64_t n2 = pllc_add_sat64((int64_t)r2 * up, -((int64_t)r[2] * x0));
-        int32_t x1 = mul_recip(n1, rd, ed, 0);
-        int32_t x2 = mul_recip(n2, rd, ed, 0);
+        /* (r1 - b x0) / d with the numerator in the rhs format (an int32: no normalisation) */
+        int32_t n1 = pllc_sub_sat32(r1, pllc_mul_q(r[1], x0, PLLC_F_R + PLLC_F_TH - PLLC_F_RHS));
+        int32_t n2 = pllc_sub_sat32(r2, pllc_mul_q(r[2], x0, PLLC_F_R + PLLC_F_TH - PLLC_F_RHS));
+        int32_t x1 = mul_recip32(n1, rd, ed, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
+        int32_t x2 = mul_recip32(n2, rd, ed, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
         th[0] = pllc_add_sat32(th[0], x0);
         th[1] = pllc_add_sat32(th[1], x1);
         th[2] = pllc_add_sat32(th[2], x2);
@@ -551,6 +562,8 @@ static void modulate(rot31_t rot, int32_t ud, int32_t uq, uint16_t ccr[3])
     }
 }
 
+typedef char trip_window_[(PLLC_I_TRIP_LO >= 0 && PLLC_I_TRIP_LO <= PLLC_I_TRIP_HI) ? 1 : -1];
+
 void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
 {
     /* offset calibration in INIT: sum the raw codes */
@@ -580,7 +593,8 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     /* protection, in the same sample */
     uint32_t fault = 0u;
     for (int k = 0; k < 3; k++) {
-        if (in->i_abc[k] < PLLC_I_TRIP_LO || in->i_abc[k] > PLLC_I_TRIP_HI) {
+        /* code < LO || code > HI as one unsigned comparison (LO <= HI, checked below) */
+        if ((uint32_t)in->i_abc[k] - (uint32_t)PLLC_I_TRIP_LO > (uint32_t)(PLLC_I_TRIP_HI - PLLC_I_TRIP_LO)) {
             fault |= CTRL_FAULT_OVERCURRENT;
         }
     }
