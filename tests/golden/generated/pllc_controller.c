@@ -367,9 +367,12 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, con
     int32_t r2 = MULC(hp(o02, e1, o12, e2), GAM_RHS);
     /* structured solve R dth = rhs:
      *   dth0 = (d r0 - b r1 - c r2) / (a d - b^2 - c^2), dth1,2 = (r1,2 - b,c dth0) / d */
-    /* the first difference of two int32 products cannot overflow: it lies in
-     * [-(2^62 - 2^31) - 2^62, 2^62] (a d >= -(2^62 - 2^31) as d, a are int32, b^2 <= 2^62) */
-    int64_t sden = pllc_add_sat64((int64_t)r[0] * r[3] - (int64_t)r[1] * r[1], -((int64_t)r[2] * r[2]));
+    /* sden = a d - b^2 - c^2 (int64): the first difference of two int32 products cannot
+     * overflow (it lies in [-(2^62 - 2^31) - 2^62, 2^62]); it is used only when positive, and
+     * then t - c^2 with t in (0, 2^62] and c^2 in [0, 2^62] cannot overflow either: the
+     * saturating sum of the golden model is never needed (same values) */
+    const int64_t t_ad = (int64_t)r[0] * r[3] - (int64_t)r[1] * r[1];
+    const int64_t sden = t_ad > 0 ? t_ad - (int64_t)r[2] * r[2] : 0;
     if (sden > 0 && r[3] > 0) {
         /* d r0 - b r1: each product in [-(2^62 - 2^31), 2^62], so the difference is within
          * +-(2^63 - 2^31): no overflow */
