@@ -25,11 +25,11 @@ from host_sim.pil import pil_missing
 MISSING = pil_missing()
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"PIL not available: {MISSING}")
 
-ISR_HARD_LIMIT = 1500     # instructions per control ISR (issue 5): NOT MET yet, see the README
-ISR_TARGET = 800
-#: regression guard at the measured worst case (2317 instructions in this short run; 2208 in the bench): the
-#: control ISR must not grow while it is being brought under ISR_HARD_LIMIT
-ISR_MEASURED_MAX = 2390
+ISR_HARD_LIMIT = 1500     # instructions per control ISR (issue 5)
+ISR_TARGET = 800          # the issue's aim: not reached, see the README
+#: regression guard at the measured worst case (1249 instructions in this short run, a sample in which the
+#: voltage limit acts; 1162 in the bench) plus 4 %: the control ISR must not grow unnoticed
+ISR_MEASURED_MAX = 1300
 
 SCENARIO_TOML = """
 name = "pil_short"
@@ -339,13 +339,19 @@ def test_cost_figures(sil_closed_loop, pil_isr):
 
 
 def test_isr_instruction_budget(sil_closed_loop, pil_isr):
-    """The ISR's worst case must not grow beyond the measured 2317 instructions (+3 %).
-    The issue's hard limit (1500, target 800) is not met yet: the README says so."""
+    """The ISR's worst case is within the issue's hard limit of 1500 instructions, and within
+    4 % of the measured 1249 (a regression guard). The run covers INIT with the offset
+    calibration, SYNC, RUN with the voltage limit acting (the costliest path) and a phase jump."""
     if not hasattr(pil_isr, "_last_cost"):
         test_cost_figures(sil_closed_loop, pil_isr)
     c = pil_isr._last_cost
+    sil_res, _ = sil_closed_loop
+    assert (sil_res.data["saturated"] > 0).any(), "the run must exercise the voltage limit (the costliest path)"
     prof = pil_isr.profile()
     top = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["self"].items())[:8])
+    assert c["isr_instructions_max"] <= ISR_HARD_LIMIT, (
+        f"worst-case ISR {c['isr_instructions_max']} instructions > the issue's limit {ISR_HARD_LIMIT}; "
+        f"largest self costs: {top}")
     assert c["isr_instructions_max"] <= ISR_MEASURED_MAX, (
         f"worst-case ISR {c['isr_instructions_max']} instructions > {ISR_MEASURED_MAX} "
         f"(issue limit {ISR_HARD_LIMIT}) "
