@@ -221,8 +221,10 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
               [[r.name, r.unit, r.rule, f"{r.seen:.4g}", f"{r.bound:.4g}", f"Q{31 - r.frac}.{r.frac}",
                 f"{r.resolution:.3g}", f"{r.headroom_db:.1f} dB"] for r in formats.values()])
     params = params_for(cfg)
-    doc.table(["constant", "meaning", "real value", "integer", "shift", "rel. quantisation error"],
-              [[c.name, c.doc, f"{c.value:.8g}", c.k, c.n, f"{c.rel_error:.2e}"] for c in params.consts.values()])
+    doc.table(["constant", "meaning", "real value", "integer", "product", "rel. quantisation error"],
+              [[c.name, c.doc, f"{c.value:.8g}", c.k,
+                (f"high word, << {c.m}" if c.m else "high word") if c.hi else f"int64 >> {c.n}",
+                f"{c.rel_error:.2e}"] for c in params.consts.values()])
 
     # 4. sensors
     doc.h(2, SECTIONS[3])
