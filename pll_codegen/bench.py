@@ -26,6 +26,12 @@ Memory figures come from :func:`pll_codegen.elfcheck.firmware_report`:
 plus the extended exception frame); ``stack_bytes_isr_measured`` is the deepest stack
 the PIL run saw (painted stack, without the hardware frame).
 
+``paper_vg_step`` never limits the current controller's output, the costliest path of the
+ISR. A second, short PIL run (:data:`LIMIT_SCENARIO`: a cold start at 600 W and a phase
+jump, where the limit acts during the current ramp) gives ``isr_instructions_max_limit``,
+``isr_cycles_est_max_limit`` and ``limit_samples`` (samples with the output limited);
+``isr_instructions_max_all`` is the larger of the two worst cases.
+
 CLI: ``pll-codegen bench [--out FILE]`` calls ``run_bench(cfg, out=FILE)``.
 """
 from __future__ import annotations
@@ -40,11 +46,23 @@ from typing import Callable
 
 from .config import Config
 
-__all__ = ["run_bench", "format_bench", "BENCH_KEYS"]
+__all__ = ["run_bench", "format_bench", "BENCH_KEYS", "LIMIT_SCENARIO"]
 
 #: the keys every result has (values may be None when a part could not run)
 BENCH_KEYS = ("isr_instructions_max", "isr_instructions_mean", "isr_cycles_est_max", "cpu_load_est_pct",
               "stack_bytes_isr", "flash_bytes", "ram_bytes", "rtf_float", "rtf_fixed", "rtf_sil", "rtf_pil")
+
+
+#: a short run that drives the current controller into its voltage limit (the costliest ISR
+#: path): a cold start at 600 W, then a 20 deg grid phase jump (tests/test_pil.py runs it too)
+LIMIT_SCENARIO = {
+    "name": "pil_limit",
+    "description": "PIL: 600 W cold start (the voltage limit acts during the ramp), grid phase jump of 20 deg at 0.2 s",
+    "duration": 0.3,
+    "p_ref": 600.0,
+    "grid": {"frequency": 50.0, "amplitude": 310.2687},
+    "event": [{"t": 0.2, "grid_phase_jump": 20.0}],
+}
 
 
 @contextlib.contextmanager
@@ -169,6 +187,16 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         res["isr_profile_observer"] = {k: round(v, 1) for k, v in prof["observer_sections"].items()}
         res["cycle_model"] = dataclasses.asdict(step.model)
 
+        from .scenario import parse_scenario
+        made = []
+        with _pil_in_runner(made):
+            r = run_scenario(cfg, parse_scenario(LIMIT_SCENARIO), "pil-isr")
+        lim = pil_cost_summary(made[-1].impl)
+        res["isr_instructions_max_limit"] = lim["isr_instructions_max"]
+        res["isr_cycles_est_max_limit"] = lim["isr_cycles_est_max"]
+        res["limit_samples"] = int(sum(1 for v in r.data["saturated"] if v > 0))
+        res["isr_instructions_max_all"] = max(res["isr_instructions_max"], lim["isr_instructions_max"])
+
     if echo is not None:
         echo(format_bench(res))
     if out is not None:
@@ -193,6 +221,9 @@ def format_bench(res: dict) -> str:
         ("isr_instructions_max / mean", f"{f(g('isr_instructions_max'))} / {f(g('isr_instructions_mean'), '{:.0f}')}"),
         ("isr_cycles_est_max / mean", f"{f(g('isr_cycles_est_max'))} / {f(g('isr_cycles_est_mean'), '{:.0f}')}"
          + refill),
+        ("with the voltage limit acting", f"{f(g('isr_instructions_max_limit'))} instructions, "
+         f"{f(g('isr_cycles_est_max_limit'))} cycles ({f(g('limit_samples'))} limited samples of "
+         f"{LIMIT_SCENARIO['name']})"),
         ("cpu_load_est_pct", f(g("cpu_load_est_pct"), "{:.1f}") + budget),
         ("with ART model (prefetch / none)",
          f"{f(g('isr_cycles_art_prefetch_max'))} / {f(g('isr_cycles_art_noprefetch_max'))} cycles, "

@@ -31,20 +31,7 @@ ISR_TARGET = 800          # the issue's aim: not reached, see the README
 #: voltage limit acts; 1150 in the bench) plus 6 %: the control ISR must not grow unnoticed
 ISR_MEASURED_MAX = 1300
 
-SCENARIO_TOML = """
-name = "pil_short"
-description = "PIL test: 600 W cold start, grid phase jump of 20 deg at 0.2 s"
-duration = 0.3
-p_ref = 600.0
 
-[grid]
-frequency = 50.0
-amplitude = 310.2687
-
-[[event]]
-t = 0.2
-grid_phase_jump = 20.0
-"""
 
 
 # --- fixtures -------------------------------------------------------------------------------
@@ -109,11 +96,11 @@ def _run_with(cfg, scn, kind, make_impl):
 
 
 @pytest.fixture(scope="module")
-def short_scenario(tmp_path_factory):
-    from pll_codegen.scenario import load_scenario
-    p = tmp_path_factory.mktemp("pil") / "pil_short.toml"
-    p.write_text(SCENARIO_TOML)
-    return load_scenario(p)
+def short_scenario():
+    """The bench's LIMIT_SCENARIO: 600 W cold start (the voltage limit acts), a 20 deg phase jump."""
+    from pll_codegen.bench import LIMIT_SCENARIO
+    from pll_codegen.scenario import parse_scenario
+    return parse_scenario(LIMIT_SCENARIO)
 
 
 @pytest.fixture(scope="module")
@@ -394,3 +381,7 @@ def test_bench_keys(cfg, tmp_path):
               "flash_bytes", "ram_bytes", "stack_bytes_isr"):
         assert res[k] is not None and res[k] > 0, k
     assert res["rtf_float"] is None and res["pil_rtf_basis_s"] == pytest.approx(0.05)
+    # the second run drives the voltage limit, the costliest path; the 50 ms prefix does not reach RUN
+    assert res["limit_samples"] > 0
+    assert res["isr_instructions_max_all"] == res["isr_instructions_max_limit"] > res["isr_instructions_max"]
+    assert res["isr_instructions_max_limit"] <= ISR_HARD_LIMIT
