@@ -81,14 +81,18 @@ static uint32_t input_flags(void)
     return flags;
 }
 
+/* one phase: ADC1, ADC2, ADC3 carry phases a, b, c (written out: constant addresses, no table) */
+#define READ_PHASE(k, base) do { \
+        in->i_abc[k] = (uint16_t)ADC_JDR((base), ADC_RANK_I); \
+        in->ig_abc[k] = (uint16_t)ADC_JDR((base), ADC_RANK_IG); \
+        in->v_abc[k] = (uint16_t)ADC_JDR((base), ADC_RANK_V); \
+    } while (0)
+
 static void read_inputs(ctrl_input_t *in)
 {
-    static const uint32_t adc[3] = {ADC1_BASE, ADC2_BASE, ADC3_BASE};  /* phases a, b, c */
-    for (uint32_t k = 0u; k < 3u; k++) {
-        in->i_abc[k] = (uint16_t)ADC_JDR(adc[k], ADC_RANK_I);
-        in->ig_abc[k] = (uint16_t)ADC_JDR(adc[k], ADC_RANK_IG);
-        in->v_abc[k] = (uint16_t)ADC_JDR(adc[k], ADC_RANK_V);
-    }
+    READ_PHASE(0, ADC1_BASE);
+    READ_PHASE(1, ADC2_BASE);
+    READ_PHASE(2, ADC3_BASE);
     in->flags = input_flags();
 }
 
