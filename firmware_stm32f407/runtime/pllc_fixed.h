@@ -433,8 +433,8 @@ static inline int32_t pllc_mulhi_rshr_(int32_t a, int32_t b, unsigned k)
  * Error vs float64, exhaustive over all 2^32 angles: max 331.95 LSB = 3.09e-7
  * (documented bound 332 LSB), dominated by the truncated d^3/6 term; the output
  * range [-2^30, 2^30] was also checked exhaustively. Cost on Cortex-M4 -O2:
- * 25 instructions for one of them, 35 for both (pllc_sincos_q30); 3 or 5 SMULL,
- * no division, no branch.
+ * about 20 instructions for one of them, 28 for both (pllc_sincos_q30); 2 SMMULR and 2 or 4
+ * SMULL, no division, no branch.
  */
 static inline void pllc_sincos_q30(pllc_bam32_t a, pllc_q30_t *s_out, pllc_q30_t *c_out)
 {
