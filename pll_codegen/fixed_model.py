@@ -3,16 +3,18 @@
 :class:`FixedParams` quantises every constant of the controller for the Q
 formats of :mod:`pll_codegen.ranges`; :class:`FixedController` is the step,
 operation for operation what ``templates/pllc_controller.c.jinja`` does: int32
-storage, int64 products, rounding (half up) right shifts, saturation wherever
-the range analysis proves nothing. It takes raw ADC codes and returns TIM1
-compare values.
+storage; products as the rounded high word of the 32 x 32-bit product (the
+M4's SMMULR, which cannot overflow) with a saturating left shift where a format
+needs it; sums saturating in 32 bits (QADD/QSUB); int64 only where a value must
+be exact (the least-squares solve, the PLL clamp, squared magnitudes); rounding
+half up throughout. It takes raw ADC codes and returns TIM1 compare values.
 
 Conventions: ``F_X`` is the number of fraction bits of signal group ``X``;
 ``mulc(x, K)`` multiplies by a quantised constant ``K``: in its "hi" form as
 ``shl_ssat(mulhr(x, k), m)`` (the rounded high word of the product, one SMMULR),
 else as ``sat32(rshr64(x * k, n))``. The fast local helpers below are the same
 functions as in :mod:`pll_codegen.fixedpoint` without its argument checks
-(tested equal in ``tests/test_fixed_model.py``).
+(tested equal in ``tests/test_sil.py``).
 """
 from __future__ import annotations
 

@@ -56,6 +56,18 @@ def test_fast_conv_is_the_runtime(x, fa, fb):
     assert fm.neg(x) == fxp.neg_sat32(x)
 
 
+@given(I32, I32, st.integers(0, 30))
+def test_fast_high_word_helpers_are_the_runtime(a, b, m):
+    assert fm.mulhr(a, b) == fxp.mulhr(a, b)
+    assert fm.shl_ssat(a, m) == fxp.shl_ssat(a, m)
+    assert fm.sat_bits(a, 32 - m) == fxp.sat_bits(a, 32 - m)
+    assert fm.dbl(a) == fxp.add_sat32(a, a)
+    assert fm.conv_hi(a, 10, 10 + m) == fxp.shl_ssat(a, m)
+    assert fm.conv_hi(a, 10 + m, 10) == fxp.rshr32(a, m)
+    c = fm.Const("K", 0.0, b, 32, 32, "", True, m)
+    assert fm.mulc(a, c) == fxp.shl_ssat(fxp.mulhr(a, b), m)
+
+
 @given(st.integers(1, (1 << 63) - 1), I64, st.integers(-40, 40))
 def test_reciprocal_product_is_accurate(d, num, sh):
     r, e = fm.recip(d)
