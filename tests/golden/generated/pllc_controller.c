@@ -36,7 +36,7 @@ static inline int32_t mul_q_fits(int32_t a, int32_t k, unsigned n)
 
 /* Q(fa) -> Q(fb), saturating (fa, fb constants: the branch folds). A right shift by n >= 1
  * needs no saturation: |x| <= 2^31 gives a rounded result in [-2^(31-n), 2^(31-n)], and the
- * bounded rounding shift applies (the same value as pllc_rshr_sat32) */
+ * 32-bit rounding shift pllc_rshr32 gives it (the same value as pllc_rshr_sat32) */
 static inline int32_t conv_q(int32_t x, int fa, int fb)
 {
     return fb == fa ? x : (fb == fa + 1 ? pllc_add_sat32(x, x)          /* sat32(2 x) */
