@@ -74,7 +74,8 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=
             h.update(p.read_bytes())
     from host_sim.cbuild import compiler_id
     h.update(compiler_id("arm-none-eabi-gcc").encode())
-    root = Path(root) if root is not None else _default_root() / h.hexdigest()[:16]
+    # absolute: make runs in the firmware directory (-C), where a relative path would point elsewhere
+    root = Path(root).resolve() if root is not None else _default_root() / h.hexdigest()[:16]
     gen = root / "generated"
     generate(cfg, gen, params)
     build = root / "build"

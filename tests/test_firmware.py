@@ -264,6 +264,15 @@ def test_pwm_20khz_changes_arr_and_the_image(fw, default_cfg, tmp_path_factory):
     assert rep["flash_bytes"] < rep["flash_limit"] and rep["unknown"] == []
 
 
+def test_build_into_a_relative_directory(fw, default_cfg, tmp_path, monkeypatch):
+    """`pll-codegen firmware --out out/fw` and the demo pass a relative root; make runs in the
+    firmware directory, so the root must be made absolute first (it was not: the demo failed)."""
+    monkeypatch.chdir(tmp_path)
+    b = build_firmware(default_cfg, root=Path("out") / "fw")
+    assert b.root.is_absolute() and b.root == tmp_path / "out" / "fw"
+    assert b.elf.is_file() and b.bin.read_bytes() == fw.bin.read_bytes()
+
+
 def refused(field: str, fn, *args, **kwargs) -> str:
     with pytest.raises(ConfigError) as ei:
         fn(*args, **kwargs)
