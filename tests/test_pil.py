@@ -27,8 +27,8 @@ pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"PIL not available:
 
 ISR_HARD_LIMIT = 1500     # instructions per control ISR (issue 5)
 ISR_TARGET = 800          # the issue's aim: not reached, see the README
-#: regression guard at the measured worst case (1228 instructions in this short run, a sample in which the
-#: voltage limit acts; 1150 in the bench) plus 6 %: the control ISR must not grow unnoticed
+#: regression guard at the measured worst case (1216 instructions in this short run, a sample in which the
+#: voltage limit acts; 1138 in the bench, paper_vg_step) plus 7 %: the control ISR must not grow unnoticed
 ISR_MEASURED_MAX = 1300
 
 
@@ -327,7 +327,7 @@ def test_cost_figures(sil_closed_loop, pil_isr):
 
 def test_isr_instruction_budget(sil_closed_loop, pil_isr):
     """The ISR's worst case is within the issue's hard limit of 1500 instructions, and within
-    6 % of the measured 1228 (a regression guard). The run covers INIT with the offset
+    7 % of the measured 1216 (a regression guard). The run covers INIT with the offset
     calibration, SYNC, RUN with the voltage limit acting (the costliest path) and a phase jump."""
     if not hasattr(pil_isr, "_last_cost"):
         test_cost_figures(sil_closed_loop, pil_isr)
