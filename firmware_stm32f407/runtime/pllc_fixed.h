@@ -541,31 +541,11 @@ static const uint32_t pllc_atan_table_bam32_[257] = {
      531488619u,  532842087u,  534190278u,  535533213u,  536870912u,
 };
 
-/**
- * Four-quadrant arctangent: the bam32 angle of the vector (x, y), atan2(y, x)
- * mod 2 pi, in [0, 2^32). Any common scaling of x and y; any int32 values
- * (|INT32_MIN| is formed in uint32, so no overflow); (0, 0) gives 0.
- *
- * Method: r = min(|x|,|y|) / max(|x|,|y|) in Q31 (pllc_frac_q31, one UDIV);
- * atan(r) from the 257-entry table with linear interpolation (23-bit fraction,
- * rounded half up) gives the first-octant angle in [0, 2^29]; then exact
- * unsigned reflections: pi/2 - a if |y| > |x|, pi - a if x < 0, -a if y < 0.
- * Error vs float64: bound 850 LSB = 1.24e-6 rad = 7.1e-5 deg (measured 848.0 on a
- * dense sweep: the interpolation error h^2/8 max|atan''| = 1.24e-6 rad, plus
- * < 2 LSB from rounding and the ratio). Cortex-M4 -O2: 82 instructions
- * (static; about 55 on any one path), one UDIV, no library call.
- */
-static inline pllc_bam32_t pllc_atan2_bam32(int32_t y, int32_t x)
+/* The first-octant angle atan(r) for the ratio r = min/max in Q31 [0, 2^31 - 1] (table with
+ * linear interpolation, rounded half up: [0, 2^29]), then the exact unsigned reflections back
+ * to the quadrant of (x, y): pi/2 - a if swapped (|y| > |x|), pi - a if x < 0, -a if y < 0. */
+static inline pllc_bam32_t pllc_atan_from_ratio_(uint32_t r, int swap, int32_t y, int32_t x)
 {
-    const uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;  /* |x| in [0, 2^31] */
-    const uint32_t ay = y < 0 ? 0u - (uint32_t)y : (uint32_t)y;
-    const int swap = ay > ax;                                      /* second octant */
-    const uint32_t m = swap ? ay : ax;
-    const uint32_t n = swap ? ax : ay;
-    if (m == 0u) {
-        return 0u;
-    }
-    const uint32_t r = (uint32_t)pllc_frac_q31(n, m);              /* [0, 2^31 - 1] */
     const uint32_t i = r >> 23;                                    /* 0..255: i + 1 in range */
     const uint32_t f = r & UINT32_C(0x7FFFFF);
     const uint32_t t0 = pllc_atan_table_bam32_[i];
@@ -581,6 +561,33 @@ static inline pllc_bam32_t pllc_atan2_bam32(int32_t y, int32_t x)
         a = 0u - a;
     }
     return a;
+}
+
+/**
+ * Four-quadrant arctangent: the bam32 angle of the vector (x, y), atan2(y, x)
+ * mod 2 pi, in [0, 2^32). Any common scaling of x and y; any int32 values
+ * (|INT32_MIN| is formed in uint32, so no overflow); (0, 0) gives 0.
+ *
+ * Method: r = min(|x|,|y|) / max(|x|,|y|) in Q31 (pllc_frac_q31, one UDIV);
+ * atan(r) from the 257-entry table with linear interpolation (23-bit fraction,
+ * rounded half up) gives the first-octant angle in [0, 2^29]; then exact
+ * unsigned reflections: pi/2 - a if |y| > |x|, pi - a if x < 0, -a if y < 0.
+ * Error vs float64: bound 850 LSB = 1.24e-6 rad = 7.1e-5 deg (measured 848.0 on a
+ * dense sweep: the interpolation error h^2/8 max|atan''| = 1.24e-6 rad, plus
+ * < 2 LSB from rounding and the ratio). Cortex-M4 -O2: 85 instructions
+ * (static; about 55 on any one path), one UDIV, no library call.
+ */
+static inline pllc_bam32_t pllc_atan2_bam32(int32_t y, int32_t x)
+{
+    const uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;  /* |x| in [0, 2^31] */
+    const uint32_t ay = y < 0 ? 0u - (uint32_t)y : (uint32_t)y;
+    const int swap = ay > ax;                                      /* second octant */
+    const uint32_t m = swap ? ay : ax;
+    const uint32_t n = swap ? ax : ay;
+    if (m == 0u) {
+        return 0u;
+    }
+    return pllc_atan_from_ratio_((uint32_t)pllc_frac_q31(n, m), swap, y, x);
 }
 
 /** round(sqrt(1 + (k / 256)^2) * 2^30), k = 0..256 (Q30, [2^30, 1518500250]). Mirror: fixedpoint.HYP_TABLE_Q30. */
@@ -665,21 +672,7 @@ static inline pllc_bam32_t pllc_atan2_mag_bam32(int32_t y, int32_t x, uint32_t *
     }
     const uint32_t r = (uint32_t)pllc_frac_q31(n, m);
     *mag = pllc_mag_ratio_(m, r);
-    const uint32_t i = r >> 23;
-    const uint32_t f = r & UINT32_C(0x7FFFFF);
-    const uint32_t t0 = pllc_atan_table_bam32_[i];
-    const uint32_t dt = pllc_atan_table_bam32_[i + 1u] - t0;
-    uint32_t a = t0 + (uint32_t)(((uint64_t)dt * f + (UINT32_C(1) << 22)) >> 23);
-    if (swap) {
-        a = UINT32_C(0x40000000) - a;
-    }
-    if (x < 0) {
-        a = UINT32_C(0x80000000) - a;
-    }
-    if (y < 0) {
-        a = 0u - a;
-    }
-    return a;
+    return pllc_atan_from_ratio_(r, swap, y, x);
 }
 
 /** The magnitude of pllc_atan2_mag_bam32 alone: ~= sqrt(x^2 + y^2), within 2^-18 hypot + 1/2. */
