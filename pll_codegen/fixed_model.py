@@ -108,7 +108,7 @@ def park_hi(s31, c31, nc31, al, be):
 def mulc(x, c):
     """``x`` times the constant ``c`` (:class:`Const`), as the C's ``MULC``."""
     if c.hi:
-        return shl_ssat((x * c.k + (1 << 31)) >> 32, c.m)
+        return shl_ssat(mulhr(x, c.k), c.m)
     return sat32(rshr(x * c.k, c.n))
 
 
