@@ -90,4 +90,4 @@ class IntegerAdapter:
                 "state": np.array([o.state for o in outs], dtype=float),
                 "enable": np.array([o.enable for o in outs], dtype=float),
                 "fault": np.array([o.fault for o in outs], dtype=float),
-                "saturated": tel[:, 6].astype(float)}
+                "saturated": tel[:, 6].astype(float), "sync_tries": tel[:, 7].astype(float)}

@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pll_codegen.model import (FAULT_BREAK, FAULT_LOST_LOCK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE,
-                               FAULT_UNDERVOLTAGE, State)
+from pll_codegen.model import FAULT_NAMES, State
 
 from .runner import COLUMNS, RunResult
 
@@ -34,15 +33,14 @@ FINAL_WINDOW_S = 0.05
 #: the columns of waveforms.csv, in order (the interface), then extras
 WAVEFORM_COLUMNS = ["t_s", "phi_err_deg", "id_a", "iq_a", "id_ref_a", "iq_ref_a", "f_hat_hz",
                     "vg_hat_v", "ccr1", "ccr2", "ccr3", "phi_deg", "phi_ref_deg", "id_target_a", "iq_target_a", "f_true_hz",
-                    "vg_true_v", "e_phi_deg", "state", "enable", "fault", "saturated", "i_phase_peak_a"]
+                    "vg_true_v", "e_phi_deg", "state", "enable", "fault", "saturated", "i_phase_peak_a",
+                    "sync_tries"]
 
-_FAULTS = {FAULT_OVERCURRENT: "overcurrent", FAULT_BREAK: "break", FAULT_OVERVOLTAGE: "overvoltage",
-           FAULT_UNDERVOLTAGE: "undervoltage", FAULT_LOST_LOCK: "lost_lock"}
 
 
 def fault_names(word: int) -> list[str]:
     """The names of the bits set in a fault word."""
-    return [name for bit, name in _FAULTS.items() if word & bit]
+    return [name for bit, name in FAULT_NAMES.items() if word & bit]
 
 
 def settle_time(ok: np.ndarray, ts: float) -> float | None:
@@ -101,6 +99,8 @@ def compute_metrics(res: RunResult) -> dict:
         "trip_t_s": _round(float(trip_idx[0] * ts)) if len(trip_idx) else None,
         "faults": fault_names(fault_word),
         "run_t_s": _round(float(run_idx[0] * ts)) if len(run_idx) else None,
+        "final_state": State.NAMES[int(d["state"][-1])] if n else None,
+        "sync_tries": int(np.max(d["sync_tries"])) if n else 0,
         "saturated_s": _round(float(np.sum(d["saturated"]) * ts)),
         "i_rated_a": _round(res.i_rated_a),
         "i_peak_a": _round(res.i_peak_a),
@@ -124,7 +124,7 @@ def write_waveforms(res: RunResult, path: Path, decimate: int = 1) -> None:
     """Write ``waveforms.csv``: one row per control period (every ``decimate``-th)."""
     d = res.data
     assert set(WAVEFORM_COLUMNS) == set(COLUMNS)
-    ints = {"ccr1", "ccr2", "ccr3", "state", "enable", "fault", "saturated"}
+    ints = {"ccr1", "ccr2", "ccr3", "state", "enable", "fault", "saturated", "sync_tries"}
     n = len(d["t_s"])
     with path.open("w", newline="", encoding="utf-8") as fh:
         wr = csv.writer(fh)

@@ -43,6 +43,7 @@ COLUMNS = {
     "ccr1": "counts", "ccr2": "counts", "ccr3": "counts",
     "state": "", "enable": "", "fault": "", "saturated": "",
     "i_phase_peak_a": "A",     # largest |converter phase current| at the sample
+    "sync_tries": "",          # synchronisation attempts since the cold start or the last reset
 }
 
 
@@ -144,7 +145,8 @@ def _schedule(scn: Scenario, ts: float) -> tuple[dict[int, list], list[int]]:
 
 def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
                  progress: Callable[[float], None] | None = None,
-                 probe: Callable[[object], None] | None = None) -> RunResult:
+                 probe: Callable[[object], None] | None = None,
+                 on_step: Callable[[int, object], None] | None = None) -> RunResult:
     """Run ``scn`` in closed loop with the controller ``controller``.
 
     ``probe(ctrl)``, if given, is called after every step of a float controller
@@ -152,6 +154,8 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
     The hardware overcurrent trip (TLC372 -> BKIN) is modelled in the plant
     (:meth:`Plant.advance`); once it trips, the outputs stay off and the
     controller's input carries the break flag until a ``reset`` event.
+    ``on_step(k, ctrl)``, if given, is called before step ``k`` (tests use it to
+    put a controller into a chosen state).
     """
     ts = cfg.ts_s
     n = int(round(scn.duration / ts))
@@ -247,6 +251,8 @@ def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
             i_abc, ig_abc, v_abc = meas.apply(i_abc, ig_abc, v_abc)
         if hw_latched:
             flags |= FLAG_BREAK
+        if on_step is not None:
+            on_step(k, ctrl)
         out = step(i_abc, ig_abc, v_abc, flags)
         if probe is not None:
             probe(ctrl)
@@ -305,6 +311,7 @@ def _columns(ctrl, outs, truth, ts) -> dict[str, np.ndarray]:
         "ccr1": o["ccr"][:, 0], "ccr2": o["ccr"][:, 1], "ccr3": o["ccr"][:, 2],
         "state": o["state"], "enable": o["enable"], "fault": o["fault"], "saturated": o["saturated"],
         "i_phase_peak_a": i_phase_peak,
+        "sync_tries": o["sync_tries"],
     }
     assert set(cols) == set(COLUMNS)
     return cols

@@ -34,6 +34,7 @@ class Case:
     duration: float = 1.2
     plant: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    grid_f_pu: float = 1.0      #: grid frequency of the run, per unit of the nominal
 
 
 def _ev(kind, value, t=T_EVENT, **kw):
@@ -56,10 +57,20 @@ CASES: tuple[Case, ...] = (
          plant={"lg_scale": 1.3, "rg_scale": 1.3}),
     Case("mismatch_m30pct", "plant Lg and rg 30 % below the controller's, 600 W", (),
          plant={"lg_scale": 0.7, "rg_scale": 0.7}),
-    Case("offset_1V_va_calibrated", "1 V offset on v_a from the start, removed by the INIT calibration",
+    Case("offset_1V_va_calibrated", "1 V offset on v_a from the start, rejected by the DC-rejecting stage",
          (_ev("sensor_offset", {"channel": "va", "value": 1.0}, t=1e-4),)),
-    Case("offset_1V_va_uncalibrated", "1 V offset on v_a from the start, calibration off",
+    Case("offset_1V_va_uncalibrated", "1 V offset on v_a from the start, calibration off (the DC-rejecting "
+         "stage alone)",
          (_ev("sensor_offset", {"channel": "va", "value": 1.0}, t=1e-4),), config={"startup": {"calibrate": False}}),
+    Case("offset_1V_va_no_dc_block", "1 V offset on v_a from the start, DC-rejecting stage off (the paper's "
+         "observer)", (_ev("sensor_offset", {"channel": "va", "value": 1.0}, t=1e-4),),
+         config={"ls": {"dc_block_rad_s": 0.0}}),
+    Case("offset_2V_vb_49Hz", "2 V offset on v_b from the start, grid at 0.98 f_nom",
+         (_ev("sensor_offset", {"channel": "vb", "value": 2.0}, t=1e-4),), grid_f_pu=0.98),
+    Case("offset_50mA_ia_calibrated", "50 mA offset on i_a from the start, removed by the INIT calibration",
+         (_ev("sensor_offset", {"channel": "ia", "value": 0.05}, t=1e-4),)),
+    Case("offset_50mA_iga", "50 mA offset on i_ga from the start (rejected by the DC-rejecting stage)",
+         (_ev("sensor_offset", {"channel": "iga", "value": 0.05}, t=1e-4),)),
     Case("offset_1V_va_after_start", "1 V offset on v_a appearing at 0.5 s (after the calibration)",
          (_ev("sensor_offset", {"channel": "va", "value": 1.0}),)),
     Case("adc_noise_2lsb", "2 LSB rms noise on every ADC channel", (_ev("adc_noise_lsb", 2.0, t=1e-4),)),
@@ -72,7 +83,7 @@ CASES: tuple[Case, ...] = (
 def _scenario(case: Case, cfg: Config) -> dict:
     d = {"name": case.name, "description": case.what, "duration": case.duration,
          "p_ref": cfg.reference.p_ref_w,
-         "grid": {"frequency": cfg.grid.f_hz, "amplitude": cfg.grid.vg_v},
+         "grid": {"frequency": cfg.grid.f_hz * case.grid_f_pu, "amplitude": cfg.grid.vg_v},
          "event": [dict(e) for e in case.events]}
     if case.plant:
         d["plant"] = dict(case.plant)

@@ -174,9 +174,41 @@ def cmd_report(args) -> int:
     for c in ctls:
         if c not in ("float", "fixed", "sil", "pil"):
             raise ConfigError("--controllers", c, "must be float, fixed, sil or pil")
-    r = build_report(cfg, Path(args.out), controllers=ctls, battery=not args.no_battery)
+    r = build_report(cfg, Path(args.out), controllers=ctls, battery=not args.no_battery,
+                     envelope=not args.no_envelope)
     print(f"wrote {r['markdown']} and {r['html']}")
     return 0
+
+
+def cmd_envelope(args) -> int:
+    import time
+    from .envelope import envelope_points, run_envelope, write_envelope
+    cfg = _cfg(args)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", str(out), "exists and is not a folder")
+    n = len(envelope_points(cfg, args.points))          # refuses a bad --points before any work
+    tty = sys.stderr.isatty()
+    if tty:
+        sys.stderr.write(f"envelope: {n} points ({args.controller}); preparing the configurations...\n")
+
+    def progress(done, total):
+        if tty:
+            sys.stderr.write(f"\renvelope: {done}/{total} points")
+            sys.stderr.write("\n" if done == total else "")
+            sys.stderr.flush()
+    t0 = time.perf_counter()
+    rows = run_envelope(cfg, args.controller, args.points, args.workers, progress=progress)
+    wall = time.perf_counter() - t0
+    paths = write_envelope(rows, out, cfg, args.controller, wall)
+    failed = [r for r in rows if not r["passed"]]
+    locks = [r["lock_s"] for r in rows if r["lock_s"] is not None]
+    print(f"envelope: {len(rows)} points, {len(failed)} failed, worst lock "
+          f"{max(locks) if locks else float('nan'):.4f} s, {wall:.1f} s wall")
+    for r in failed:
+        print(f"  FAILED {r['name']}: {r['why']}")
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 1 if failed else 0
 
 
 def cmd_demo(args) -> int:
@@ -278,7 +310,21 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--controllers", default="float,fixed,sil,pil", metavar="LIST",
                     help="which controllers run the paper's scenarios (comma-separated)")
     rp.add_argument("--no-battery", action="store_true", help="leave the robustness battery out")
+    rp.add_argument("--no-envelope", action="store_true", help="leave the operating envelope out")
     rp.set_defaults(func=cmd_report)
+
+    en = sub.add_parser("envelope", help="cold starts, ramps and a trip over the grid's operating envelope; "
+                        "exit 1 when a point fails")
+    add_config(en)
+    en.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"),
+                    help="which controller runs the points (default: sil, the generated C)")
+    en.add_argument("--points", type=int, default=3, metavar="N",
+                    help="values per axis of frequency and amplitude (default: 3, min/nominal/max)")
+    en.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="worker processes (default: one per core)")
+    en.add_argument("--out", default="out/envelope", metavar="DIR",
+                    help="output folder for envelope.json/.csv/.md/.png (default: out/envelope)")
+    en.set_defaults(func=cmd_envelope)
 
     d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
     add_config(d)

@@ -38,6 +38,7 @@ __all__ = [
     "LsConfig",
     "CurrentConfig",
     "StartupConfig",
+    "EnvelopeConfig",
     "ProtectionConfig",
     "VoltageSensorConfig",
     "CurrentSensorConfig",
@@ -162,6 +163,8 @@ class LsConfig:
     beta: float = _f(500.0, "1/s", "forgetting rate beta", ge=0.0)
     m: float = _f(100.0, "", "bound M on the gain ||F||", gt=0.0)
     f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0)
+    dc_block_rad_s: float = _f(3.0, "rad/s", "corner of the DC-rejecting stage on the observer's voltage and "
+                               "grid-current inputs (0: off); its phase lead is compensated", ge=0.0, le=50.0)
 
 
 @dataclass(frozen=True)
@@ -181,13 +184,48 @@ class StartupConfig:
     """Start-up state machine: INIT (offset calibration) -> SYNC (outputs off) -> RUN (ramp)."""
     init_s: float = _f(0.02, "s", "time in INIT; with calibration, rounded to whole nominal grid periods",
                        ge=0.0, le=1.0)
-    calibrate: bool = _f(True, "", "in INIT, measure every channel's DC offset as its mean over whole "
-                         "nominal grid periods (outputs off) and subtract it afterwards")
+    calibrate: bool = _f(True, "", "in INIT (outputs off, so no converter current), measure the converter-"
+                         "current channels' zero codes and subtract them afterwards")
     lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0)
     lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0)
     ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0)
     lost_lock_deg: float = _f(45.0, "deg", "RUN: a phase-error estimate beyond this (or a frequency estimate 10 % off) ...", gt=0.0, le=180.0)
-    lost_lock_s: float = _f(0.04, "s", "... for this long is a loss of lock (FAULT)", gt=0.0)
+    lost_lock_s: float = _f(0.04, "s", "... for this long is a loss of lock (FAULT); in SYNC, estimates out of "
+                            "their bounds for this long restart the synchronisation", gt=0.0)
+    sync_timeout_s: float = _f(0.25, "s", "SYNC that has not locked after this long restarts (observer reset)",
+                               gt=0.0, le=10.0)
+    sync_tries: int = _f(3, "", "synchronisation attempts before FAULT sync_failed", ge=1, le=1000)
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """The grid's operating envelope the product guarantees (EN 50549-1 defaults for 50 Hz).
+
+    Frequencies are fractions of the nominal ``grid.f_hz`` (47.5-51.5 Hz at 50 Hz,
+    57-61.8 Hz at 60 Hz); amplitudes per unit of ``grid.vg_v``; grid strength as a
+    multiple of the configured ``plant.lg_h`` and ``plant.rg_ohm``. Outside the
+    envelope widened by the margins, an estimate is out of bounds: SYNC restarts,
+    RUN counts it as a loss of lock.
+    """
+    f_min_pu: float = _f(0.95, "pu", "lowest grid frequency (EN 50549-1: 47.5 Hz at 50 Hz)", gt=0.5, le=1.0)
+    f_max_pu: float = _f(1.03, "pu", "highest grid frequency (EN 50549-1: 51.5 Hz at 50 Hz)", ge=1.0, lt=1.5)
+    vg_min_pu: float = _f(0.85, "pu", "lowest grid amplitude", gt=0.2, le=1.0)
+    vg_max_pu: float = _f(1.10, "pu", "highest grid amplitude", ge=1.0, lt=2.0)
+    rocof_hz_s: float = _f(2.0, "Hz/s", "rate of change of frequency withstood (+-)", ge=0.0, le=20.0)
+    strength_min: float = _f(0.5, "x", "smallest Lg, rg the observer is told, times the configured one",
+                             gt=0.0, le=1.0)
+    strength_max: float = _f(1.5, "x", "largest Lg, rg the observer is told, times the configured one",
+                             ge=1.0, le=10.0)
+    p_min_w: float = _f(0.0, "W", "lowest active power", ge=0.0)
+    f_margin_pu: float = _f(0.02, "pu", "frequency estimates beyond the envelope by this are out of bounds",
+                            gt=0.0, le=0.2)
+    vg_hat_min_pu: float = _f(0.4, "pu", "amplitude estimates below this are out of bounds (a 50 % sag rides "
+                              "through; under-voltage is protection's)", gt=0.0, le=1.0)
+    vg_hat_max_pu: float = _f(1.5, "pu", "amplitude estimates above this are out of bounds", ge=1.0, le=5.0)
+
+    def f_bounds_hz(self, f_nom: float) -> tuple[float, float]:
+        """The band outside which a frequency estimate is out of bounds [Hz]."""
+        return ((self.f_min_pu - self.f_margin_pu) * f_nom, (self.f_max_pu + self.f_margin_pu) * f_nom)
 
 
 @dataclass(frozen=True)
@@ -262,6 +300,7 @@ _SECTIONS: dict[str, type] = {
     "ls": LsConfig,
     "current": CurrentConfig,
     "startup": StartupConfig,
+    "envelope": EnvelopeConfig,
     "protection": ProtectionConfig,
     "voltage_sensor": VoltageSensorConfig,
     "current_sensor": CurrentSensorConfig,
@@ -281,6 +320,7 @@ class Config:
     ls: LsConfig = field(default_factory=LsConfig)
     current: CurrentConfig = field(default_factory=CurrentConfig)
     startup: StartupConfig = field(default_factory=StartupConfig)
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     protection: ProtectionConfig = field(default_factory=ProtectionConfig)
     voltage_sensor: VoltageSensorConfig = field(default_factory=VoltageSensorConfig)
     current_sensor: CurrentSensorConfig = field(default_factory=CurrentSensorConfig)
@@ -369,6 +409,20 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError("reference.v_ref_v_ll_rms", cfg.reference.v_ref_v_ll_rms,
                           f"PCC peak {cfg.v_ref_peak_v:.1f} V is beyond the modulator's reach "
                           f"{reach:.1f} V at converter.vdc_v = {cfg.converter.vdc_v} V")
+    env = cfg.envelope
+    if env.p_min_w > cfg.reference.p_ref_w:
+        raise ConfigError("envelope.p_min_w", env.p_min_w,
+                          f"must be <= reference.p_ref_w = {cfg.reference.p_ref_w} [W] (the rated power)")
+    if env.vg_hat_min_pu >= env.vg_min_pu:
+        raise ConfigError("envelope.vg_hat_min_pu", env.vg_hat_min_pu,
+                          f"must be < envelope.vg_min_pu = {env.vg_min_pu} (an estimate inside the envelope "
+                          "must be in bounds)")
+    if env.vg_hat_max_pu <= env.vg_max_pu:
+        raise ConfigError("envelope.vg_hat_max_pu", env.vg_hat_max_pu,
+                          f"must be > envelope.vg_max_pu = {env.vg_max_pu}")
+    if cfg.startup.sync_timeout_s <= cfg.startup.lock_hold_s:
+        raise ConfigError("startup.sync_timeout_s", cfg.startup.sync_timeout_s,
+                          f"must be > startup.lock_hold_s = {cfg.startup.lock_hold_s} [s] (a lock must fit)")
     nyq = cfg.converter.f_pwm_hz / 2.0
     if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
         raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,

@@ -26,7 +26,7 @@ from . import __version__
 from .config import Config, config_to_toml
 from .fixed_model import FixedParams, TELEMETRY
 from .fixedpoint import FIXED_VERSION
-from .model import State
+from .model import FAULT_NAMES, State
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
            "generate", "GENERATED_FILES"]
@@ -62,12 +62,14 @@ STATE_FIELDS = (
     ("ref_id", "int32_t", 1, "d current reference [A, Q(F_I)]"),
     ("ref_iq", "int32_t", 1, "q current reference [A, Q(F_I)]"),
     ("ref_phi", "pllc_bam32_t", 1, "grid-voltage angle reference [binary angle]"),
-    ("cal_sum", "uint32_t", 9, "INIT: sums of the raw codes i, ig, v (a, b, c) [LSB]"),
-    ("off16", "int32_t", 9, "zero code of each channel x 16 (configured, or calibrated in INIT)"),
-    ("uv_count", "int32_t", 1, "samples under-voltage in RUN"),
+    ("cal_sum", "uint32_t", 3, "INIT: sums of the converter-current codes (a, b, c) [LSB]"),
+    ("off16", "int32_t", 3, "converter-current zero codes x 16 (configured, or calibrated in INIT)"),
+    ("uv_count", "int32_t", 1, "RUN: samples under-voltage; SYNC: samples with estimates out of bounds"),
+    ("dc", "int32_t", 4, "DC estimates of ig, v (alpha, beta) [A, V; Q(F_I), Q(F_V)]"),
+    ("sync_tries", "int32_t", 1, "synchronisation attempts since the cold start or the last reset"),
 )
 
-_FAULT_NAMES = ((0, "OVERCURRENT"), (1, "BREAK"), (2, "OVERVOLTAGE"), (3, "UNDERVOLTAGE"), (4, "LOST_LOCK"))
+_FAULT_NAMES = tuple((bit.bit_length() - 1, name.upper()) for bit, name in FAULT_NAMES.items())
 
 
 def template_environment() -> jinja2.Environment:

@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 
 from . import fixedpoint as fxp
 from .config import Config
-from .model import (FAULT_BREAK, FAULT_LOST_LOCK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE, FAULT_UNDERVOLTAGE, FLAG_BREAK,
-                    FLAG_RESET, State, modulator_reach)
+from .model import (FAULT_BREAK, FAULT_LOST_LOCK, FAULT_OVERCURRENT, FAULT_OVERVOLTAGE, FAULT_SYNC_FAILED,
+                    FAULT_UNDERVOLTAGE, FLAG_BREAK, FLAG_RESET, State, dc_block_constants, estimate_bounds,
+                    modulator_reach)
 from .powerflow import operating_point
 from .ranges import SignalRange
 
@@ -45,7 +46,7 @@ TELEMETRY = (
     (4, "id_ref", "A, Q16"),
     (5, "iq_ref", "A, Q16"),
     (6, "saturated", "1 when the voltage command was limited"),
-    (7, "cycles", "0 (the firmware reports its ISR cycles in fw_telemetry)"),
+    (7, "sync_tries", "synchronisation attempts since the cold start or the last reset"),
 )
 
 
@@ -257,6 +258,14 @@ class FixedParams:
         self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")
         # inverse Clarke: sqrt(3)/2 x = x - (1 - sqrt(3)/2) x (the complement fits a high-word product)
         self.q32("C_1M_SQRT3_2", 1.0 - math.sqrt(3.0) / 2.0, "inverse Clarke 1 - sqrt(3)/2")
+        # DC-rejecting stage on ig and v (alpha, beta): y = x - m, m+ = m + k y, m(0) from
+        # the first sample as the filter's steady state for a sinusoid (model.dc_block_constants)
+        k_dc, d0, d1, h_inv = dc_block_constants(cfg)
+        self.q32("DC_K", k_dc, "DC-rejecting stage: eps Ts")
+        self.q32("DC_R", k_dc / (w0 * ts), "DC-rejecting stage: initial estimate per quadrature input, eps/w0")
+        self.i("DC_BLOCK", float(k_dc > 0), int(k_dc > 0), "1: ig and v pass the DC-rejecting stage")
+        self.i("DC_D0", d0, round(d0 * bam) & U32, "phase compensation of the stage at w0 [binary angle]")
+        self.c("DC_D1", d1 * bam, F["th"], 0, "its slope [binary angle per rad/s]")
         # observer
         self.c("INV_LG", 1.0 / pl.lg_h, F["v"], F["fz"], "1/Lg [1/H]")
         self.c("RG_LG_FZ", pl.rg_ohm / pl.lg_h, F["i"], F["fz"], "rg/Lg [1/s] (into fz)")
@@ -291,8 +300,10 @@ class FixedParams:
         adaptive = cfg.pll.kind.startswith("adaptive")
         phi_ref = op.phi_ref_rad if adaptive else 0.0
         self.i("PHIREF", phi_ref, round(phi_ref * bam) & U32, "phi_ref [binary angle]")
-        self.i("SPHI", math.sin(phi_ref), round(math.sin(phi_ref) * 2 ** 30), "sin(phi_ref) Q30")
-        self.i("CPHI", math.cos(phi_ref), round(math.cos(phi_ref) * 2 ** 30), "cos(phi_ref) Q30")
+        self.i("SPHI", math.sin(phi_ref + d0), round(math.sin(phi_ref + d0) * 2 ** 30),
+               "sin(phi_ref + DC_D0) Q30")
+        self.i("CPHI", math.cos(phi_ref + d0), round(math.cos(phi_ref + d0) * 2 ** 30),
+               "cos(phi_ref + DC_D0) Q30")
         self.c("SRF_X", bam * pl.lg_h / cfg.grid.vg_v, F["x"], 0, "SRF: 1/(Vg/Lg) to binary angle")
         self.c("SRF_V", bam / cfg.v_ref_peak_v, F["v"], 0, "SRF: 1/V_ref to binary angle")
         self.c("KP", cfg.pll.kp / bam, 0, F["u1"], "PLL Kp [rad/s per rad]")
@@ -303,13 +314,15 @@ class FixedParams:
         self.c("DTH", ts * bam, F["u1"], 0, "Ts in binary angle per rad/s")
         self.c("FHAT_TH", 1.0 / (2 * math.pi), F["th"], 16, "theta_hat[0] to Hz Q16")
         self.c("FHAT_U1", 1.0 / (2 * math.pi), F["u1"], 16, "u1 to Hz Q16")
-        self.c("VG_X", pl.lg_h, F["x"] - 1, 16, "Lg |x_hat| to V Q16 (input: |x_hat| in Q(F_x - 1))")
+        self.c("VG_X", pl.lg_h * h_inv, F["x"] - 1, 16,
+               "Lg |x_hat| / |H_dc(w0)| to V Q16 (input: |x_hat| in Q(F_x - 1))")
         # state machine and protection
         st = cfg.startup
         n_period = round(1.0 / (cfg.grid.f_hz * ts))
         n_init = (n_period * max(1, round(st.init_s * cfg.grid.f_hz)) if st.calibrate else round(st.init_s / ts))
         self.i("N_INIT", n_init * ts, n_init, "samples in INIT (whole nominal periods when calibrating)")
-        self.i("CALIBRATE", float(st.calibrate), int(st.calibrate), "1: measure the channel offsets in INIT")
+        self.i("CALIBRATE", float(st.calibrate), int(st.calibrate),
+               "1: measure the converter-current zero codes in INIT")
         self.i("N_LOST", st.lost_lock_s, max(1, round(st.lost_lock_s / ts)), "samples out of lock before FAULT")
         self.i("LOST_TOL", st.lost_lock_deg, round(math.radians(st.lost_lock_deg) * bam),
                "loss of lock beyond [binary angle]")
@@ -317,9 +330,14 @@ class FixedParams:
         self.i("LOCK_TOL", st.lock_tol_deg, round(math.radians(st.lock_tol_deg) * bam),
                "lock tolerance [binary angle]")
         self.i("F_NOM_Q16", cfg.grid.f_hz, round(cfg.grid.f_hz * 65536), "nominal frequency [Hz Q16]")
-        self.i("F_TOL_Q16", 0.1 * cfg.grid.f_hz, round(0.1 * cfg.grid.f_hz * 65536), "lock: |f_hat - f| [Hz Q16]")
-        self.i("VG_LO_Q16", 0.5 * cfg.grid.vg_v, round(0.5 * cfg.grid.vg_v * 65536), "lock: Vg_hat above [V Q16]")
-        self.i("VG_HI_Q16", 1.5 * cfg.grid.vg_v, round(1.5 * cfg.grid.vg_v * 65536), "lock: Vg_hat below [V Q16]")
+        f_lo, f_hi, v_lo, v_hi = estimate_bounds(cfg)
+        self.i("F_LO_Q16", f_lo, round(f_lo * 65536), "estimates in bounds: f_hat above [Hz Q16]")
+        self.i("F_HI_Q16", f_hi, round(f_hi * 65536), "estimates in bounds: f_hat below [Hz Q16]")
+        self.i("VG_LO_Q16", v_lo, round(v_lo * 65536), "estimates in bounds: Vg_hat above [V Q16]")
+        self.i("VG_HI_Q16", v_hi, round(v_hi * 65536), "estimates in bounds: Vg_hat below [V Q16]")
+        self.i("N_SYNC", st.sync_timeout_s, max(1, round(st.sync_timeout_s / ts)),
+               "samples in SYNC before it restarts")
+        self.i("SYNC_TRIES", st.sync_tries, st.sync_tries, "synchronisation attempts before FAULT sync_failed")
         self.i("V_MAX", cfg.protection.v_max_v, round(cfg.protection.v_max_v * 2 ** F["v"]), "PCC over-voltage [V]")
         self.i("V_MIN", cfg.protection.v_min_v, round(cfg.protection.v_min_v * 2 ** F["v"]), "PCC under-voltage [V]")
         self.i("V_SHORT", cfg.protection.v_short_v, round(cfg.protection.v_short_v * 2 ** F["v"]),
@@ -460,7 +478,9 @@ class FixedController:
         self.lock_count = 0
         self.uv_count = 0
         self.ref = [p.k("ID_REF"), p.k("IQ_REF"), p.k("PHIREF")]
-        self.off16 = [p.k("I_OFF16")] * 6 + [p.k("V_OFF16")] * 3
+        self.off16 = [p.k("I_OFF16")] * 3
+        self.dc = [0, 0, 0, 0]
+        self.sync_tries = 0
         self.reset_observer()
 
     def reset_observer(self) -> None:
@@ -479,7 +499,7 @@ class FixedController:
         r0 = p.k("R0")
         self.r = [r0, 0, 0, r0]      # a, b, c, d
         self.th = [p.k("TH0_W"), 0, 0]
-        self.cal_sum = [0] * 9
+        self.cal_sum = [0] * 3
 
     def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
         self.ref = [id_q, iq_q, phi_bam]
@@ -488,7 +508,8 @@ class FixedController:
         """Every state field, flattened, in the order of ctrl_state_t."""
         return (self.theta, self.u1, self.xi_pll, *self.zs, *self.fz_prev, self.started, *self.f_y,
                 *self.f_g, *self.f_w, *self.f_phi, *self.r, *self.th, *self.xi, self.ramp, self.state,
-                self.fault, self.count, self.lock_count, *self.ref, *self.cal_sum, *self.off16, self.uv_count)
+                self.fault, self.count, self.lock_count, *self.ref, *self.cal_sum, *self.off16, self.uv_count,
+                *self.dc, self.sync_tries)
 
     def set_state_tuple(self, t) -> None:
         t = list(t)
@@ -502,9 +523,11 @@ class FixedController:
         self.xi = t[31:33]
         (self.ramp, self.state, self.fault, self.count, self.lock_count) = t[33:38]
         self.ref = t[38:41]
-        self.cal_sum = t[41:50]
-        self.off16 = t[50:59]
-        self.uv_count = t[59]
+        self.cal_sum = t[41:44]
+        self.off16 = t[44:47]
+        self.uv_count = t[47]
+        self.dc = t[48:52]
+        self.sync_tries = t[52]
 
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
         p = self.p
@@ -515,20 +538,19 @@ class FixedController:
         def mc(x, name):
             return mulc(x, K[name])
 
-        # --- offset calibration in INIT: sum the raw codes ---
-        codes = (*i_abc, *ig_abc, *v_abc)
+        # --- offset calibration in INIT: sum the converter-current codes (no current flows) ---
         if self.state == State.INIT and p.k("CALIBRATE"):
-            self.cal_sum = [(a + b) & U32 for a, b in zip(self.cal_sum, codes)]
+            self.cal_sum = [(a + b) & U32 for a, b in zip(self.cal_sum, i_abc)]
         # --- scaling fused with Clarke: d = sat21((code << 4) - off16), then
         # alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3) (integer sums exact) ---
-        o = self.off16
-
-        def clarke(codes, j0, kal, kbe):
-            d0, d1, d2 = (sat_bits(sat32((cd << 4) - o[j0 + j]), 21) for j, cd in enumerate(codes))
+        def clarke(codes, o, kal, kbe):
+            d0, d1, d2 = (sat_bits(sat32((cd << 4) - o[j]), 21) for j, cd in enumerate(codes))
             return mc((2 * d0 - d1 - d2) << 8, kal), mc((d1 - d2) << 9, kbe)
-        i_al, i_be = clarke(i_abc, 0, "I_AL", "I_BE")
-        g_al, g_be = clarke(ig_abc, 3, "I_AL", "I_BE")
-        v_al, v_be = clarke(v_abc, 6, "V_AL", "V_BE")
+        i_al, i_be = clarke(i_abc, self.off16, "I_AL", "I_BE")
+        g_al, g_be = clarke(ig_abc, (p.k("I_OFF16"),) * 3, "I_AL", "I_BE")
+        v_al, v_be = clarke(v_abc, (p.k("V_OFF16"),) * 3, "V_AL", "V_BE")
+        if p.k("DC_BLOCK"):
+            g_al, g_be, v_al, v_be = self._dc_block(g_al, g_be, v_al, v_be)
         theta = self.theta
         self.theta_k = theta
         s, c = _sincos(theta)
@@ -597,8 +619,21 @@ class FixedController:
             self.xi = [0, 0]
             ccr = (half, half, half)
             enable = 0
-        tel = (f_hat, vg_hat, e, fxp.bam_to_s32(theta), conv(ir1, fi, 16), conv(ir2, fi, 16), sat, 0)
+        tel = (f_hat, vg_hat, e, fxp.bam_to_s32(theta), conv(ir1, fi, 16), conv(ir2, fi, 16), sat, self.sync_tries)
         return FixedOutput(ccr=ccr, enable=enable, state=self.state & 0xFF, fault=self.fault & U32, telemetry=tel)
+
+    def _dc_block(self, g_al, g_be, v_al, v_be):
+        """y = sat32(x - m), m = sat32(m + hi(y DC_K)); m starts on entering INIT at
+        hi(DC_R x) of the quadrature input (ctrl_step's dc_block)."""
+        p = self.p
+        if self.state == State.INIT and self.count == 0:
+            r = p.consts["DC_R"].k
+            self.dc = [mulhr(g_be, r), -mulhr(g_al, r), mulhr(v_be, r), -mulhr(v_al, r)]
+        k = p.consts["DC_K"].k
+        m = self.dc
+        out = (sat32(g_al - m[0]), sat32(g_be - m[1]), sat32(v_al - m[2]), sat32(v_be - m[3]))
+        self.dc = [sat32(m[j] + mulhr(out[j], k)) for j in range(4)]
+        return out
 
     def _observer(self, s, c, sc31, y1, y2, y3, y4, v_al, v_be, g_al, g_be):
         p = self.p
@@ -706,7 +741,9 @@ class FixedController:
         # |x_hat| from the octant ratio of the arctangent (fixedpoint.mag32), to Q(F_x - 1)
         mag = (fxp.mag32(x2h, x1h) + 1) >> 1
         if p.k("ATAN"):
-            e = fxp.bam_diff(self.ref[2], atan2_bam(x2h, x1h))
+            # the reference turned by the DC-rejecting stage's phase at the estimated frequency
+            ref = (self.ref[2] + p.k("DC_D0") + mc(sat32(th[0] - p.k("TH0_W")), "DC_D1")) & U32
+            e = fxp.bam_diff(ref, atan2_bam(x2h, x1h))
         else:
             e = mc(rsat(p.k("SPHI") * x1h - p.k("CPHI") * x2h, 30), "SRF_X")
         f_hat = mc(th[0], "FHAT_TH")
@@ -720,6 +757,7 @@ class FixedController:
             if (flags & FLAG_RESET) and not fault:
                 self._enter(State.INIT)
                 self.fault = 0
+                self.sync_tries = 0
                 self.reset_observer()
             return
         if fault:
@@ -728,6 +766,7 @@ class FixedController:
             return
         if self.count < I32_MAX:
             self.count += 1
+        in_bounds = (p.k("F_LO_Q16") < f_hat < p.k("F_HI_Q16")) and (p.k("VG_LO_Q16") < vg_hat < p.k("VG_HI_Q16"))
         if self.state == State.INIT:
             if self.count >= p.k("N_INIT"):
                 if p.k("CALIBRATE"):
@@ -735,21 +774,35 @@ class FixedController:
                     # (16 sum + n/2) / n with 32-bit divisions only
                     self.off16 = [min(((cs // n) << 4) + (((cs % n) << 4) + (n >> 1)) // n, I32_MAX)
                                   for cs in self.cal_sum]
+                self.sync_tries = min(self.sync_tries + 1, I32_MAX)
                 self._enter(State.SYNC)
         elif self.state == State.SYNC:
-            f_ok = abs(f_hat - p.k("F_NOM_Q16")) < p.k("F_TOL_Q16")
-            v_ok = p.k("VG_LO_Q16") < vg_hat < p.k("VG_HI_Q16")
             tol = p.k("LOCK_TOL")
-            if -tol < e < tol and f_ok and v_ok:
+            if -tol < e < tol and in_bounds:
                 if self.lock_count < I32_MAX:
                     self.lock_count += 1
+                self.uv_count = 0
             else:
                 self.lock_count = 0
+                # in SYNC, uv_count counts the samples with an estimate out of bounds
+                if in_bounds:
+                    self.uv_count = 0
+                elif self.uv_count < I32_MAX:
+                    self.uv_count += 1
             if self.lock_count >= p.k("N_LOCK"):
                 self._enter(State.RUN)
+            elif self.count >= p.k("N_SYNC") or self.uv_count >= p.k("N_LOST"):
+                # time-out, or estimates out of their bounds: start the observer again
+                if self.sync_tries >= p.k("SYNC_TRIES"):
+                    self.fault = s32(self.fault | FAULT_SYNC_FAILED)
+                    self._enter(State.FAULT)
+                else:
+                    self.sync_tries += 1
+                    self._enter(State.SYNC)
+                    self.reset_observer()
         elif self.state == State.RUN:
             tol = p.k("LOST_TOL")
-            if e > tol or e < -tol or not abs(f_hat - p.k("F_NOM_Q16")) < p.k("F_TOL_Q16"):
+            if e > tol or e < -tol or not in_bounds:
                 if self.lock_count < I32_MAX:
                     self.lock_count += 1          # in RUN: samples out of lock
             else:

@@ -47,8 +47,8 @@ from .powerflow import OperatingPoint, operating_point
 
 __all__ = [
     "State", "FLAG_BREAK", "FLAG_RESET", "FAULT_OVERCURRENT", "FAULT_BREAK",
-    "FAULT_OVERVOLTAGE", "FAULT_UNDERVOLTAGE", "FAULT_LOST_LOCK",
-    "StepOutput", "FloatController", "modulator_reach",
+    "FAULT_OVERVOLTAGE", "FAULT_UNDERVOLTAGE", "FAULT_LOST_LOCK", "FAULT_SYNC_FAILED", "FAULT_NAMES",
+    "StepOutput", "FloatController", "modulator_reach", "dc_block_constants", "estimate_bounds",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -71,6 +71,57 @@ FAULT_BREAK = 1 << 1
 FAULT_OVERVOLTAGE = 1 << 2
 FAULT_UNDERVOLTAGE = 1 << 3
 FAULT_LOST_LOCK = 1 << 4
+FAULT_SYNC_FAILED = 1 << 5
+
+#: fault bit -> name (the names metrics.json and the C use)
+FAULT_NAMES = {FAULT_OVERCURRENT: "overcurrent", FAULT_BREAK: "break", FAULT_OVERVOLTAGE: "overvoltage",
+               FAULT_UNDERVOLTAGE: "undervoltage", FAULT_LOST_LOCK: "lost_lock",
+               FAULT_SYNC_FAILED: "sync_failed"}
+
+
+def dc_block_constants(cfg: Config) -> tuple[float, float, float, float]:
+    """The observer's DC-rejecting stage and its phase compensation.
+
+    Each stationary-frame input ``x`` (v and i_g, alpha and beta) passes
+    ``y = x - m``, ``m+ = m + k y``: a first-order high-pass ``(1 - z^-1)/(1 - (1 - k) z^-1)``
+    with ``k = eps Ts``. It rejects any DC offset exactly, and being linear and the
+    same on every input of the observer it keeps the observer's relations exact: the
+    observer then estimates the grid voltage through the same filter, a sinusoid
+    that leads by ``delta(w) = arg H(e^(j w Ts))`` (about ``eps/w``) with gain
+    ``|H| = 1 - (eps/w)^2/2``. The phase detector adds ``delta``, taken linear in the
+    frequency estimate about the nominal (the
+    neglected curvature is ``eps/w0 (dw/w0)^2``: 2e-5 rad at 5 % and eps = 3 rad/s).
+
+    Returns ``(k, d0 [rad], d1 [rad per rad/s], g)`` with ``d0 + d1 (w - w0) = -delta(w)``, the
+    term added to the detector's reference, and ``g = 1/|H(w0)|``, the amplitude estimate's
+    correction; ``k = 0`` when the stage is off (it is off for the conventional PLLs, which
+    use no observer).
+    """
+    import cmath
+    eps = cfg.ls.dc_block_rad_s
+    if eps <= 0.0 or not cfg.pll.kind.startswith("adaptive"):
+        return 0.0, 0.0, 0.0, 1.0
+    k = eps * cfg.ts_s
+    ts = cfg.ts_s
+
+    def h(w):
+        z1 = cmath.exp(-1j * w * ts)
+        return (1.0 - z1) / (1.0 - (1.0 - k) * z1)
+
+    def delta(w):
+        return cmath.phase(h(w))
+    w0 = cfg.omega_nom
+    dw = 0.01 * w0
+    # a lead in time is a smaller angle in the paper's dq frame (phi = theta - w t): the
+    # estimate's dq angle is phi - delta, so the detector's reference is phi_ref - delta
+    return k, -delta(w0), -(delta(w0 + dw) - delta(w0 - dw)) / (2.0 * dw), 1.0 / abs(h(w0))
+
+
+def estimate_bounds(cfg: Config) -> tuple[float, float, float, float]:
+    """(f_lo, f_hi [Hz], vg_lo, vg_hi [V]): estimates outside are out of bounds."""
+    env = cfg.envelope
+    f_lo, f_hi = env.f_bounds_hz(cfg.grid.f_hz)
+    return f_lo, f_hi, env.vg_hat_min_pu * cfg.grid.vg_v, env.vg_hat_max_pu * cfg.grid.vg_v
 
 
 def modulator_reach(cfg: Config) -> float:
@@ -93,6 +144,7 @@ class StepOutput:
     i_ref: tuple[float, float]      #: current reference given to the PI [A]
     u_dq: tuple[float, float]       #: voltage command [V]
     saturated: bool
+    sync_tries: int = 0             #: synchronisation attempts since the cold start or the last reset
 
 
 @dataclass
@@ -166,6 +218,9 @@ class FloatController:
                        else round(st.init_s / self.ts))
         self.n_lost = max(1, round(st.lost_lock_s / self.ts))
         self.n_uv = max(1, round(cfg.protection.v_min_s / self.ts))
+        self.n_sync = max(1, round(st.sync_timeout_s / self.ts))
+        self.bounds = estimate_bounds(cfg)
+        self.k_dc, self.d0, self.d1, self.h_inv = dc_block_constants(cfg)
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -190,7 +245,9 @@ class FloatController:
         self.lock_count = 0
         self.uv_count = 0           # samples under-voltage in RUN
         self.theta = 0.0
-        self.offset = [0.0] * 9     # calibrated DC offsets of i, ig, v (abc) [A, V]
+        self.offset = [0.0] * 3     # calibrated DC offsets of the converter current i (abc) [A]
+        self.sync_tries = 0         # synchronisation attempts since the cold start or the last reset
+        self.dc = None              # DC estimates of ig, v (alpha, beta), set at the first sample
         self.xi = [0.0, 0.0]
         self.ramp = 0.0
         self.e_phi = 0.0
@@ -213,7 +270,23 @@ class FloatController:
         self.R = [[f0, 0.0, 0.0], [0.0, f0, 0.0], [0.0, 0.0, f0]]
         self.th = [self.w0, 0.0, 0.0]
         self.x_hat = (0.0, 0.0)
-        self.cal_sum = [0.0] * 9
+        self.cal_sum = [0.0] * 3
+
+    def _dc_block(self, iga, igb, va, vb):
+        """The observer's inputs without their DC (see :func:`dc_block_constants`)."""
+        k = self.k_dc
+        if k == 0.0:
+            return iga, igb, va, vb
+        if self.dc is None:
+            # start from the filter's steady state for a positive-sequence sinusoid
+            # (m = -j (eps/w) x), so that no start transient looks like an offset
+            r = k / (self.w0 * self.ts)
+            self.dc = [r * igb, -r * iga, r * vb, -r * va]
+        m = self.dc
+        out = (iga - m[0], igb - m[1], va - m[2], vb - m[3])
+        for j in range(4):
+            m[j] += k * out[j]
+        return out
 
     @staticmethod
     def decode(outs: list) -> dict:
@@ -224,7 +297,8 @@ class FloatController:
         return {"theta": f("theta"), "e_phi": f("e_phi"), "f_hat": f("f_hat_hz"), "vg_hat": f("vg_hat_v"),
                 "id_ref": ir[:, 0], "iq_ref": ir[:, 1],
                 "ccr": np.array([o.ccr for o in outs], dtype=float).reshape(len(outs), 3),
-                "state": f("state"), "enable": f("enable"), "fault": f("fault"), "saturated": f("saturated")}
+                "state": f("state"), "enable": f("enable"), "fault": f("fault"), "saturated": f("saturated"),
+                "sync_tries": f("sync_tries")}
 
     # -- the step ---------------------------------------------------------------------
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> StepOutput:
@@ -234,15 +308,16 @@ class FloatController:
         theta = self.theta
         raw_i = i_abc
         if self.state == State.INIT and cfg.startup.calibrate:
-            for j, x in enumerate((*i_abc, *ig_abc, *v_abc)):
+            for j, x in enumerate(i_abc):
                 self.cal_sum[j] += x
         o = self.offset
         i_abc = (i_abc[0] - o[0], i_abc[1] - o[1], i_abc[2] - o[2])
-        ig_abc = (ig_abc[0] - o[3], ig_abc[1] - o[4], ig_abc[2] - o[5])
-        v_abc = (v_abc[0] - o[6], v_abc[1] - o[7], v_abc[2] - o[8])
         ia, ib = clarke(*i_abc)
         iga, igb = clarke(*ig_abc)
         va, vb = clarke(*v_abc)
+        # ig and v pass the DC-rejecting stage: the observer, the voltage feed-forward
+        # (no DC injected into the grid) and the voltage protection see them without offset
+        iga, igb, va, vb = self._dc_block(iga, igb, va, vb)
         y1, y2 = park(iga, igb, theta)
         y3, y4 = park(va, vb, theta)
         y5, y6 = park(ia, ib, theta)
@@ -317,7 +392,7 @@ class FloatController:
             enable = False
         return StepOutput(ccr=ccr, enable=enable, state=self.state, fault=self.fault,
                           theta=theta, e_phi=e, f_hat_hz=f_hat, vg_hat_v=vg_hat,
-                          i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat)
+                          i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat, sync_tries=self.sync_tries)
 
     def _observer(self, y1, y2, y3, y4, va, vb, iga, igb, theta):
         """GPEBO + least squares; returns (e_phi, f_hat [Hz], vg_hat [V])."""
@@ -389,11 +464,14 @@ class FloatController:
             sg["dth"] = tuple(dth)
             sg["th"] = tuple(th)
             sg["x"] = (x1, x2)
+        # the DC-rejecting stage's phase lead at the estimated frequency, compensated
+        # (ATAN: at the estimated frequency; SRF: at the nominal one)
         if self.atan:
-            e = wrap_pi(self.phi_ref - math.atan2(x2, x1))
+            e = wrap_pi(self.phi_ref + self.d0 + self.d1 * (th[0] - self.w0) - math.atan2(x2, x1))
         else:
-            e = (math.sin(self.phi_ref) * x1 - math.cos(self.phi_ref) * x2) / self.x_norm
-        return e, th[0] / TWO_PI, cfg.plant.lg_h * math.hypot(x1, x2)
+            phi = self.phi_ref + self.d0
+            e = (math.sin(phi) * x1 - math.cos(phi) * x2) / self.x_norm
+        return e, th[0] / TWO_PI, cfg.plant.lg_h * self.h_inv * math.hypot(x1, x2)
 
     def _state_machine(self, fault, flags, e, f_hat, vg_hat, v_amp):
         cfg = self.cfg
@@ -403,6 +481,8 @@ class FloatController:
             if flags & FLAG_RESET and not fault:
                 self._enter(State.INIT)
                 self.fault = 0
+                self.sync_tries = 0
+                self.dc = None              # the DC estimator starts again with INIT
                 self._reset_observer()
             return
         if fault:
@@ -410,24 +490,37 @@ class FloatController:
             self._enter(State.FAULT)
             return
         self.count += 1
+        f_lo, f_hi, v_lo, v_hi = self.bounds
+        in_bounds = f_lo < f_hat < f_hi and v_lo < vg_hat < v_hi
         if self.state == State.INIT:
             if self.count >= self.n_init:
                 if cfg.startup.calibrate:
                     self.offset = [x / self.n_init for x in self.cal_sum]
+                self.sync_tries += 1
                 self._enter(State.SYNC)
         elif self.state == State.SYNC:
-            f_ok = abs(f_hat - cfg.grid.f_hz) < 0.1 * cfg.grid.f_hz
-            v_ok = 0.5 * cfg.grid.vg_v < vg_hat < 1.5 * cfg.grid.vg_v
-            if abs(e) < math.radians(st.lock_tol_deg) and f_ok and v_ok:
+            if abs(e) < math.radians(st.lock_tol_deg) and in_bounds:
                 self.lock_count += 1
+                self.uv_count = 0
             else:
                 self.lock_count = 0
+                # in SYNC, uv_count counts the samples with an estimate out of bounds
+                self.uv_count = 0 if in_bounds else self.uv_count + 1
             if self.lock_count >= round(st.lock_hold_s / ts):
                 self._enter(State.RUN)
+            elif self.count >= self.n_sync or self.uv_count >= self.n_lost:
+                # time-out, or estimates out of their bounds: start the observer again
+                if self.sync_tries >= st.sync_tries:
+                    self.fault |= FAULT_SYNC_FAILED
+                    self._enter(State.FAULT)
+                else:
+                    self.sync_tries += 1
+                    self._enter(State.SYNC)
+                    self._reset_observer()
         elif self.state == State.RUN:
-            # out of lock: the phase error beyond the limit, or the frequency estimate
-            # outside the band that SYNC accepts (a PLL spinning through every angle)
-            if abs(e) > math.radians(st.lost_lock_deg) or abs(f_hat - cfg.grid.f_hz) >= 0.1 * cfg.grid.f_hz:
+            # out of lock: the phase error beyond the limit, or an estimate out of its
+            # bounds (a PLL spinning through every angle, an estimator run away)
+            if abs(e) > math.radians(st.lost_lock_deg) or not in_bounds:
                 self.lock_count += 1              # in RUN: samples out of lock
             else:
                 self.lock_count = 0

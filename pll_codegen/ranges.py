@@ -9,10 +9,14 @@ range ``+-2**(31 - n)``. The bound comes from one of two rules:
   (``|alpha| + |beta| <= (4/3 + 2/sqrt 3) max``), so the format holds 4 x the
   ADC full scale and those transforms need no saturation.
 * ``simulated``: the largest ``|x|`` the float64 reference shows over the
-  paper's scenarios and a widening set (cold start at 0 W and at rated power,
-  grid frequency -5/+5 %, amplitude -20/+20 %, phase jumps of -40/+40 deg),
-  times the margin ``MARGIN`` (= 2: one bit of headroom). Every operation
-  producing such a signal saturates, since the bound is not a proof.
+  paper's scenarios, a widening set (cold start at 0 W and at rated power,
+  grid frequency -5/+5 %, amplitude -20/+20 %, phase jumps of -40/+40 deg) and
+  the operating envelope's share (:func:`pll_codegen.envelope.range_scenarios`:
+  its corners, random interior points, starts during a ramp, a trip and reset
+  off nominal, a start with a voltage offset), times the margin ``MARGIN``
+  (= 2: one bit of headroom). Every operation producing such a signal
+  saturates, since the bound is not a proof; an estimate that saturates leaves
+  its bounds, which the state machine detects (SYNC restarts, RUN loses lock).
 
 The trigonometric values (Q30) and the binary angles are fixed formats.
 """
@@ -78,7 +82,8 @@ class SignalRange:
 
 
 def range_scenarios(cfg: Config) -> list[Scenario]:
-    """The paper's scenarios plus the widening set."""
+    """The paper's scenarios, the widening set and the envelope's share."""
+    from .envelope import range_scenarios as envelope_share
     out = [load_scenario(n) for n in ("paper_p_step", "paper_f_step", "paper_vg_step")]
     f0, v0, p0 = cfg.grid.f_hz, cfg.grid.vg_v, cfg.reference.p_ref_w
 
@@ -94,7 +99,7 @@ def range_scenarios(cfg: Config) -> list[Scenario]:
         scn("range_jump_plus40", "grid_phase_jump", 40.0),
         scn("range_jump_minus40", "grid_phase_jump", -40.0),
     ]
-    return out
+    return out + envelope_share(cfg)
 
 
 def simulate_ranges(cfg: Config) -> dict[str, float]:
@@ -129,13 +134,22 @@ def _derived_bounds(cfg: Config) -> dict[str, float]:
     return out
 
 
+def _floors(cfg: Config) -> dict[str, float]:
+    """Least bounds of simulated groups: the constants each must hold, whatever the runs
+    showed (a configuration whose runs never reach RUN shows no voltage command)."""
+    from .model import modulator_reach
+    w0 = cfg.omega_nom
+    return {"u": modulator_reach(cfg), "u1": 2.0 * w0, "th": w0}
+
+
 def choose_formats(cfg: Config, seen: dict[str, float]) -> dict[str, SignalRange]:
     """Fraction bits of every group from its bound."""
     derived = _derived_bounds(cfg)
+    floors = _floors(cfg)
     out = {}
     for name, (unit, rule, _) in GROUPS.items():
         s = seen.get(name, 0.0)
-        bound = derived[name] if rule == "derived" else max(s * MARGIN, 1e-3)
+        bound = derived[name] if rule == "derived" else max(s * MARGIN, floors.get(name, 1e-3))
         int_bits = max(0, math.ceil(math.log2(bound)))
         out[name] = SignalRange(name=name, unit=unit, rule=rule, seen=s, bound=bound, frac=31 - int_bits)
     return out
@@ -147,7 +161,7 @@ def _cache_key(cfg: Config) -> str:
     h = hashlib.sha256()
     h.update(config_to_toml(cfg).split("\n", 1)[1].encode())
     here = Path(__file__).resolve().parent
-    for name in ("model.py", "ranges.py", "powerflow.py"):
+    for name in ("model.py", "ranges.py", "powerflow.py", "envelope.py", "scenario.py"):
         h.update((here / name).read_bytes())
     h.update((here.parent / "host_sim" / "plant.py").read_bytes() if (here.parent / "host_sim" / "plant.py").exists()
              else b"")

@@ -26,7 +26,7 @@ __all__ = ["SECTIONS", "build_report"]
 
 SECTIONS = ("Configuration and operating point", "Discrete stability", "Fixed point",
             "Sensor chains", "ISR cost and memory", "Paper scenarios", "Adaptive versus conventional PLL",
-            "Robustness battery")
+            "Robustness battery", "Operating envelope")
 PAPER = ("paper_p_step", "paper_f_step", "paper_vg_step")
 
 
@@ -151,7 +151,8 @@ def _plot_compare(runs: dict, title: str, path: Path, labels: dict, by_run: bool
 
 
 def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "pil"), battery: bool = True,
-                 scenarios=PAPER, echo=print, battery_cases=None) -> dict:
+                 scenarios=PAPER, echo=print, battery_cases=None, envelope: bool = True,
+                 envelope_points: int = 2) -> dict:
     """Run what the report needs and write ``report.md``, ``report.html`` and
     ``runs/*/metrics.json`` into ``out``. Returns the paths and the figures."""
     from .battery import battery_markdown, run_battery
@@ -326,8 +327,38 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
     else:
         doc.p("Not run (--no-battery).")
 
+    # 9. the operating envelope
+    doc.h(2, SECTIONS[8])
+    env = None
+    if envelope:
+        import time
+        from .envelope import CRITERIA, run_envelope, write_envelope
+        say(f"report: operating envelope ({envelope_points} values per axis, sil)")
+        t0 = time.perf_counter()
+        env = run_envelope(cfg, "sil", envelope_points)
+        paths = write_envelope(env, out / "runs" / "envelope", cfg, "sil", time.perf_counter() - t0)
+        failed = [r for r in env if not r["passed"]]
+        locks = [r["lock_s"] for r in env if r["lock_s"] is not None]
+        e = cfg.envelope
+        doc.p(f"Cold starts of the generated C (SIL) over frequency {e.f_min_pu * cfg.grid.f_hz:g}-"
+              f"{e.f_max_pu * cfg.grid.f_hz:g} Hz x amplitude {e.vg_min_pu:g}-{e.vg_max_pu:g} pu x grid strength "
+              f"{e.strength_min:g}-{e.strength_max:g} x power {e.p_min_w:g}-{cfg.reference.p_ref_w:g} W "
+              f"({envelope_points} values per axis), starts during a +-{e.rocof_hz_s:g} Hz/s ramp and a trip and "
+              f"reset off nominal: {len(env)} points, {len(failed)} failed, worst lock "
+              f"{_ms(max(locks) if locks else None)}. Criteria: in RUN within {CRITERIA['lock_s'] * 1e3:g} ms, "
+              f"final |f error| <= {CRITERIA['f_err_hz']} Hz, |Vg error| <= {CRITERIA['vg_err_pct']} %, current "
+              f"error <= {CRITERIA['i_err_pct']} %. `pll-codegen envelope` runs the full grid.")
+        fig = out / "fig" / "envelope.png"
+        fig.parent.mkdir(parents=True, exist_ok=True)
+        fig.write_bytes(paths[3].read_bytes())
+        doc.img(fig, "Time to RUN over the envelope, one panel per grid strength (x: a failed point)")
+        if failed:
+            doc.table(["point", "why"], [[r["name"], r["why"]] for r in failed])
+    else:
+        doc.p("Not run (--no-envelope).")
+
     md = out / "report.md"
     md.write_text(doc.markdown(out), encoding="utf-8")
     ht = out / "report.html"
     ht.write_text(doc.html(), encoding="utf-8")
-    return {"markdown": md, "html": ht, "runs": runs, "bench": bench, "battery": bat}
+    return {"markdown": md, "html": ht, "runs": runs, "bench": bench, "battery": bat, "envelope": env}

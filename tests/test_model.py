@@ -1,9 +1,11 @@
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, strategies as st
 
 from host_sim.plant import Plant
+from pll_codegen.config import with_overrides
 from pll_codegen.model import FloatController, State, _solve3_spd
 
 
@@ -38,13 +40,17 @@ def test_information_matrix_stays_bounded_below_by_I_over_M(cfg):
     assert c.state == State.RUN or c.state == State.SYNC
 
 
-def test_regression_is_exact_in_steady_state(cfg):
-    # with the true theta = [w, c], Y = Omega theta; theta_hat converges to it
+@pytest.mark.parametrize("dc_block, tol_w, tol_v", [(0.0, 1e-6, 1e-7), (3.0, 2e-4, 1e-5)])
+def test_regression_is_exact_in_steady_state(cfg, dc_block, tol_w, tol_v):
+    # with the true theta = [w, c], Y = Omega theta; theta_hat converges to it. With the
+    # DC-rejecting stage the observer sees the grid voltage through it, a sinusoid of the
+    # same frequency; what is left after 1 s is its start transient (time constant 1/eps)
+    cfg = with_overrides(cfg, ls={"dc_block_rad_s": dc_block})
     c = FloatController(cfg)
     pl = Plant(cfg.plant, cfg.ts_s, 50.0, cfg.grid.vg_v)
     for _ in range(30000):
         c.step(*pl.measure())
         pl.advance(None)
-    assert abs(c.th[0] - cfg.omega_nom) < 1e-6
-    vg_hat = cfg.plant.lg_h * math.hypot(*c.x_hat)
-    assert abs(vg_hat / cfg.grid.vg_v - 1) < 1e-7
+    assert abs(c.th[0] - cfg.omega_nom) < tol_w
+    vg_hat = cfg.plant.lg_h * c.h_inv * math.hypot(*c.x_hat)
+    assert abs(vg_hat / cfg.grid.vg_v - 1) < tol_v

@@ -18,7 +18,7 @@ def _strip_wall_time(text: str) -> str:
 def quick(cfg, tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
     r = build_report(cfg, out, controllers=("float", "sil"), battery=False, scenarios=("paper_p_step",),
-                     echo=None)
+                     echo=None, envelope=False)
     return out, r
 
 
@@ -54,15 +54,16 @@ def test_html_is_self_contained(quick):
 def test_report_is_reproducible(cfg, quick, tmp_path):
     out, r = quick
     again = build_report(cfg, tmp_path, controllers=("float", "sil"), battery=False, scenarios=("paper_p_step",),
-                         echo=None)
+                         echo=None, envelope=False)
     assert _strip_wall_time(again["markdown"].read_text()) == _strip_wall_time(r["markdown"].read_text())
 
 
 @pytest.mark.slow
 def test_full_report_with_pil_fixed_and_battery(cfg, tmp_path):
     r = build_report(cfg, tmp_path, controllers=("float", "fixed", "sil", "pil"), scenarios=("paper_vg_step",),
-                     battery_cases=("phase_jump_p40", "pcc_short_1ohm"), echo=None)
+                     battery_cases=("phase_jump_p40", "pcc_short_1ohm"), echo=None, envelope_points=1)
     md = r["markdown"].read_text()
+    assert "envelope.png" in md and f"{len(r['envelope'])} points, 0 failed" in md
     assert "worst-case ISR instructions" in md and f"{r['bench']['isr_instructions_max']} (" in md
     assert "paper_vg_step: fixed, sil, pil give identical compare values and estimates: yes." in md
     for row in r["battery"]:

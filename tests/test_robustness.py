@@ -139,11 +139,24 @@ def test_parameter_mismatch_bias(name, sign):
     assert 3.0 < sign * r["phi_err_deg"] < 10.0
 
 
-def test_offset_without_calibration_is_worse():
+def test_voltage_offset_is_rejected_by_the_dc_stage_not_by_the_calibration():
     cal = battery("offset_1V_va_calibrated")
-    raw = battery("offset_1V_va_uncalibrated")
-    assert raw["ripple_pp_deg"] > 10 * cal["ripple_pp_deg"]
-    assert abs(raw["f_err_hz"]) > 10 * abs(cal["f_err_hz"])
+    uncal = battery("offset_1V_va_uncalibrated")
+    raw = battery("offset_1V_va_no_dc_block")
+    # the DC-rejecting stage alone removes it: calibration or not, the same figures
+    for r in (cal, uncal):
+        assert r["ripple_pp_deg"] < 0.05 and abs(r["f_err_hz"]) < 1e-3
+    # without it, the paper's observer drifts (its z is an open integrator)
+    assert raw["ripple_pp_deg"] > 5 * cal["ripple_pp_deg"]
+    assert abs(raw["f_err_hz"]) > 5 * abs(cal["f_err_hz"])
+
+
+@pytest.mark.parametrize("name", ["offset_2V_vb_49Hz", "offset_50mA_ia_calibrated", "offset_50mA_iga"])
+def test_offsets_off_nominal_meet_the_envelope_targets(name):
+    # 2 V on a voltage channel, 50 mA on a current channel: <= 0.1 deg p-p, <= 1 mHz
+    r = battery(name)
+    assert not r["tripped"]
+    assert r["ripple_pp_deg"] <= 0.1 and abs(r["f_err_hz"]) <= 1e-3
 
 
 def test_pcc_short_trips_within_one_period_and_latches(cfg):

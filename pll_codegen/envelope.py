@@ -1,0 +1,311 @@
+"""The grid's operating envelope: the points the product is designed and tested for.
+
+The envelope (``[envelope]`` of the configuration, defaults from EN 50549-1) spans
+the grid frequency, the grid amplitude, the grid strength (the Lg, rg the observer
+is told: a grid-strength point is a configuration of its own, with its own range
+analysis and its own generated C) and the active power. A point is a cold start
+on such a grid, a start during a frequency ramp at the rate of change of frequency
+the envelope withstands, or a trip (a PCC short) and an operator reset off nominal.
+
+:func:`envelope_points` lays the grid of points out; :func:`range_scenarios` gives
+the range analysis its share of them (corners, random interior points, ramps, a
+trip and reset); :func:`run_envelope` runs every point in closed loop through the
+sweep engine (:mod:`pll_codegen.sweep`) and judges it against :data:`CRITERIA`;
+:func:`write_envelope` writes ``envelope.json``, ``envelope.csv``, ``envelope.md``
+and the map ``envelope.png``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from .config import Config, ConfigError, with_overrides
+from .scenario import Scenario, parse_scenario
+
+__all__ = ["EnvelopePoint", "CRITERIA", "envelope_points", "point_config", "point_scenario", "range_scenarios",
+           "run_point", "run_envelope", "write_envelope", "CSV_COLUMNS"]
+
+#: duration of a start point [s]: lock (<= 0.3 s), current ramp, settling, the final window
+START_S = 0.6
+#: the trip-and-reset point: short at T_SHORT for 50 ms, reset at T_RESET (after the LC ringing that
+#: the short's end starts, which trips over-voltage for about 100 ms), end at TRIP_S [s]
+T_SHORT, T_RESET, TRIP_S = 0.35, 0.6, 1.2
+
+#: pass criteria of a point (the envelope's guarantees)
+CRITERIA = {
+    "lock_s": 0.3,          #: in RUN within this of the start (of the reset, for a trip point) [s]
+    "f_err_hz": 0.01,       #: final |f_hat - f| [Hz]
+    "vg_err_pct": 0.3,      #: final |Vg_hat / Vg - 1| [%]
+    "i_err_pct": 5.0,       #: final current error, % of the rated reference
+}
+
+
+@dataclass(frozen=True)
+class EnvelopePoint:
+    """One point: a grid, a grid strength, a power and what happens."""
+    kind: str               #: "start", "ramp" or "trip_reset"
+    f_hz: float             #: grid frequency at the start [Hz]
+    vg_pu: float            #: grid amplitude [pu of grid.vg_v]
+    strength: float         #: Lg, rg of the configuration (observer and plant) times this
+    p_w: float              #: active-power reference [W]
+    rocof_hz_s: float = 0.0  #: frequency ramp over the whole run [Hz/s] (kind "ramp")
+
+    @property
+    def name(self) -> str:
+        tag = f"_{self.rocof_hz_s:+g}Hzps" if self.kind == "ramp" else ""
+        return (f"env_{self.kind}_{self.f_hz:g}Hz_{self.vg_pu:g}pu_x{self.strength:g}_{self.p_w:g}W{tag}"
+                .replace("+", "p").replace("-", "m"))
+
+
+def _axis(lo: float, hi: float, nominal: float, n: int) -> list[float]:
+    """``n`` values from ``lo`` to ``hi`` (the nominal among them when ``n`` is odd)."""
+    if n == 1:
+        return [nominal]
+    vals = [lo + (hi - lo) * j / (n - 1) for j in range(n)]
+    if n % 2 == 1 and lo <= nominal <= hi:
+        vals[n // 2] = nominal
+    return [round(v, 6) for v in vals]
+
+
+def envelope_points(cfg: Config, points: int = 3) -> list[EnvelopePoint]:
+    """The grid of the envelope: ``points`` frequencies x ``points`` amplitudes x three
+    grid strengths (min, 1, max) x two powers (min, rated), cold starts; plus starts
+    during a frequency ramp (+ and - the envelope's ROCOF, nominal strength, rated
+    power) and a trip and reset at the envelope's low corner."""
+    if not isinstance(points, int) or isinstance(points, bool) or not 1 <= points <= 15:
+        raise ConfigError("--points", points, "must be an integer from 1 to 15 (values per axis)")
+    env, f0, p_rated = cfg.envelope, cfg.grid.f_hz, cfg.reference.p_ref_w
+    freqs = _axis(env.f_min_pu * f0, env.f_max_pu * f0, f0, points)
+    amps = _axis(env.vg_min_pu, env.vg_max_pu, 1.0, points)
+    strengths = sorted({env.strength_min, 1.0, env.strength_max})
+    powers = sorted({env.p_min_w, p_rated})
+    out = [EnvelopePoint("start", f, a, s, p) for s in strengths for p in powers for a in amps for f in freqs]
+    # a ramp that starts inside the envelope and stays inside it for the whole run
+    span = env.rocof_hz_s * START_S
+    if env.rocof_hz_s > 0:
+        out.append(EnvelopePoint("ramp", round(max(env.f_min_pu * f0, f0 - span), 6), 1.0, 1.0, p_rated,
+                                 env.rocof_hz_s))
+        out.append(EnvelopePoint("ramp", round(min(env.f_max_pu * f0, f0 + span), 6), 1.0, 1.0, p_rated,
+                                 -env.rocof_hz_s))
+    out.append(EnvelopePoint("trip_reset", round(env.f_min_pu * f0, 6), env.vg_min_pu, 1.0, p_rated))
+    return out
+
+
+def point_config(cfg: Config, pt: EnvelopePoint) -> Config:
+    """The configuration of a point's grid strength (the observer is told the grid it runs on)."""
+    if pt.strength == 1.0:
+        return cfg
+    return with_overrides(cfg, plant={"lg_h": cfg.plant.lg_h * pt.strength,
+                                      "rg_ohm": cfg.plant.rg_ohm * pt.strength})
+
+
+def point_scenario(cfg: Config, pt: EnvelopePoint) -> Scenario:
+    """The closed-loop scenario of a point."""
+    events: list[dict] = []
+    duration = START_S
+    if pt.kind == "ramp":
+        events.append({"t": 1e-4, "grid_frequency_ramp": pt.rocof_hz_s, "duration": START_S - 2e-4})
+    elif pt.kind == "trip_reset":
+        duration = TRIP_S
+        events += [{"t": T_SHORT, "pcc_short_ohm": 1.0, "duration": 0.05}, {"t": T_RESET, "reset": True}]
+    d = {"name": pt.name, "description": f"envelope point: {pt.kind}", "duration": duration, "p_ref": pt.p_w,
+         "grid": {"frequency": pt.f_hz, "amplitude": pt.vg_pu * cfg.grid.vg_v}, "event": events}
+    return parse_scenario(d, f"<envelope {pt.name}>")
+
+
+def range_scenarios(cfg: Config, n_random: int = 3, seed: int = 1) -> list[Scenario]:
+    """The envelope's share of the range analysis, at the configuration's own grid
+    strength: the four frequency x amplitude corners at rated power, two at the lowest
+    power, ``n_random`` random interior points, the two ramps, the trip and reset, and a
+    start with a 2 V offset on a voltage channel at the lowest frequency."""
+    env, f0 = cfg.envelope, cfg.grid.f_hz
+    fl, fh = env.f_min_pu * f0, env.f_max_pu * f0
+    p_r, p_l = cfg.reference.p_ref_w, env.p_min_w
+    pts = [EnvelopePoint("start", f, a, 1.0, p_r) for f in (fl, fh) for a in (env.vg_min_pu, env.vg_max_pu)]
+    pts += [EnvelopePoint("start", fl, env.vg_max_pu, 1.0, p_l), EnvelopePoint("start", fh, env.vg_min_pu, 1.0, p_l)]
+    rng = random.Random(seed)
+    pts += [EnvelopePoint("start", round(rng.uniform(fl, fh), 4), round(rng.uniform(env.vg_min_pu, env.vg_max_pu), 4),
+                          1.0, round(rng.uniform(p_l, p_r), 1)) for _ in range(n_random)]
+    pts += [p for p in envelope_points(cfg, 1) if p.kind != "start"]
+    out = [point_scenario(cfg, p) for p in pts]
+    d = {"name": "env_offset_2V_va", "duration": START_S, "p_ref": p_r, "grid": {"frequency": fl, "amplitude": cfg.grid.vg_v},
+         "event": [{"t": 1e-4, "sensor_offset": {"channel": "va", "value": 2.0}}]}
+    out.append(parse_scenario(d, "<envelope offset>"))
+    return out
+
+
+#: the columns of envelope.csv
+CSV_COLUMNS = ["name", "kind", "f_hz", "vg_pu", "vg_v", "strength", "p_w", "rocof_hz_s", "lock_s",
+               "current_settle_s", "phi_err_deg", "f_err_hz", "vg_err_pct", "i_err_pct", "tripped", "faults",
+               "final_state", "sync_tries", "passed", "why", "wall_s"]
+
+
+def run_point(cfg: Config, pt: EnvelopePoint, controller: str) -> dict:
+    """Run one point; returns its row (parameters, figures, verdict)."""
+    import numpy as np
+    from host_sim.metrics import compute_metrics, settle_time
+    from host_sim.runner import run_scenario
+    from .model import State
+    c = point_config(cfg, pt)
+    scn = point_scenario(c, pt)
+    res = run_scenario(c, scn, controller)
+    m = compute_metrics(res)
+    d, ts = res.data, c.ts_s
+    k0 = int(round(T_RESET / ts)) if pt.kind == "trip_reset" else 0
+    run = np.nonzero(d["state"][k0:] == State.RUN)[0]
+    lock = float(run[0] * ts) if len(run) else None
+    i_err = np.hypot(d["id_target_a"] - d["id_a"], d["iq_target_a"] - d["iq_a"])[k0:] / res.i_rated_a
+    cur = settle_time(i_err < 0.05, ts)
+    f = m["final"]
+    row = {"name": pt.name, "kind": pt.kind, "f_hz": pt.f_hz, "vg_pu": pt.vg_pu, "vg_v": round(pt.vg_pu * cfg.grid.vg_v, 4),
+           "strength": pt.strength, "p_w": pt.p_w, "rocof_hz_s": pt.rocof_hz_s,
+           "lock_s": None if lock is None else round(lock, 6), "current_settle_s": None if cur is None else round(cur, 6),
+           "phi_err_deg": f["phi_err_deg"], "f_err_hz": f["f_err_hz"], "vg_err_pct": f["vg_err_pct"],
+           "i_err_pct": f["i_err_pct"], "tripped": m["tripped"], "faults": m["faults"],
+           "final_state": m["final_state"], "sync_tries": m["sync_tries"], "wall_s": m["wall_s"]}
+    why = judge(row)
+    row["passed"] = not why
+    row["why"] = "; ".join(why)
+    return row
+
+
+def judge(row: dict) -> list[str]:
+    """The criteria a row misses (empty: it passes)."""
+    why = []
+    if row["final_state"] != "RUN":
+        why.append(f"ends in {row['final_state']}")
+    if row["lock_s"] is None or row["lock_s"] > CRITERIA["lock_s"]:
+        why.append(f"lock {row['lock_s']} s > {CRITERIA['lock_s']} s")
+    for key in ("f_err_hz", "vg_err_pct", "i_err_pct"):
+        v = row[key]
+        if v is None or not abs(v) <= CRITERIA[key]:
+            why.append(f"{key} {v} beyond {CRITERIA[key]}")
+    expect_trip = row["kind"] == "trip_reset"
+    if bool(row["tripped"]) != expect_trip:
+        why.append("tripped" if row["tripped"] else "did not trip")
+    return why
+
+
+def run_envelope(cfg: Config, controller: str = "sil", points: int = 3, workers: int | None = None,
+                 progress=None) -> list[dict]:
+    """Every point of :func:`envelope_points`, through the sweep engine; rows in point order."""
+    from .sweep import run_tasks
+    pts = envelope_points(cfg, points)
+    # what every worker needs is made once here: the range analysis (cached on disk) and,
+    # for the C, the build (cached by its source's digest) of each grid strength
+    for s in sorted({p.strength for p in pts}):
+        c = point_config(cfg, EnvelopePoint("start", cfg.grid.f_hz, 1.0, s, cfg.reference.p_ref_w))
+        from .stability import check_gains
+        check_gains(c)
+        if controller in ("fixed", "sil"):
+            from .fixed_model import params_for
+            params_for(c)
+        if controller == "sil":
+            from host_sim.sil import CStep
+            CStep(c)
+    rows = run_tasks(run_point, [(cfg, p, controller) for p in pts], workers=workers, progress=progress)
+    from .sweep import TaskError
+    for j, (p, r) in enumerate(zip(pts, rows)):
+        if isinstance(r, TaskError):       # a run that raised is a failed point, named
+            rows[j] = {**{c: None for c in CSV_COLUMNS}, "name": p.name, "kind": p.kind, "f_hz": p.f_hz,
+                       "vg_pu": p.vg_pu, "vg_v": round(p.vg_pu * cfg.grid.vg_v, 4), "strength": p.strength,
+                       "p_w": p.p_w, "rocof_hz_s": p.rocof_hz_s, "tripped": False, "faults": [],
+                       "final_state": None, "sync_tries": 0, "passed": False, "why": f"error: {r}"}
+    return rows
+
+
+def write_envelope(rows: list[dict], out: Path, cfg: Config, controller: str, wall_s: float) -> list[Path]:
+    """``envelope.json``, ``envelope.csv``, ``envelope.md`` and the map ``envelope.png`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    failed = [r for r in rows if not r["passed"]]
+    locks = [r["lock_s"] for r in rows if r["lock_s"] is not None]
+    summary = {"controller": controller, "points": len(rows), "failed": len(failed),
+               "worst_lock_s": max(locks) if locks else None, "wall_s": round(wall_s, 3), "criteria": CRITERIA,
+               "envelope": asdict(cfg.envelope), "f_nom_hz": cfg.grid.f_hz, "vg_nom_v": cfg.grid.vg_v}
+    paths = [out / "envelope.json", out / "envelope.csv", out / "envelope.md", out / "envelope.png"]
+    paths[0].write_text(json.dumps({"summary": summary, "points": rows}, indent=2) + "\n", encoding="utf-8")
+    with paths[1].open("w", newline="", encoding="utf-8") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(CSV_COLUMNS)
+        for r in rows:
+            wr.writerow(["" if r[c] is None else (" ".join(r[c]) if isinstance(r[c], list) else r[c])
+                         for c in CSV_COLUMNS])
+    paths[2].write_text(envelope_markdown(rows, summary), encoding="utf-8")
+    plot_envelope(rows, paths[3])
+    return paths
+
+
+def _fmt(x, nd=3):
+    return "never" if x is None else (f"{x:.{nd}g}" if isinstance(x, float) else str(x))
+
+
+def envelope_markdown(rows: list[dict], summary: dict) -> str:
+    """The envelope's table: one row per point."""
+    s = summary
+    lines = ["# Operating envelope", "",
+             f"{s['points']} points, {s['failed']} failed, worst lock {_fmt(s['worst_lock_s'])} s, "
+             f"controller {s['controller']}, wall time {s['wall_s']:.1f} s.", "",
+             "Criteria: in RUN within {lock_s} s of the start (of the reset for the trip point), final "
+             "|f error| <= {f_err_hz} Hz, |Vg error| <= {vg_err_pct} %, current error <= {i_err_pct} % of the "
+             "rated reference; final values are means over the last 50 ms.".format(**CRITERIA), "",
+             "| point | f [Hz] | Vg [pu] | strength | P [W] | lock [s] | current settle [s] | phi err [deg] "
+             "| f err [Hz] | Vg err [%] | i err [%] | state | tries | pass |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        kind = r["kind"] + (f" {r['rocof_hz_s']:+g} Hz/s" if r["kind"] == "ramp" else "")
+        verdict = "yes" if r["passed"] else f"**no**: {r['why']}"
+        lines.append(f"| {kind} | {r['f_hz']:g} | {r['vg_pu']:g} | {r['strength']:g} | {r['p_w']:g} "
+                     f"| {_fmt(r['lock_s'])} | {_fmt(r['current_settle_s'])} | {_fmt(r['phi_err_deg'])} "
+                     f"| {_fmt(r['f_err_hz'])} | {_fmt(r['vg_err_pct'])} | {_fmt(r['i_err_pct'])} "
+                     f"| {r['final_state']} | {r['sync_tries']} | {verdict} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_envelope(rows: list[dict], path: Path) -> None:
+    """Lock time as a heat map over frequency x amplitude, one panel per grid strength
+    (the worst over the powers); failed points crossed out."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    starts = [r for r in rows if r["kind"] == "start"]
+    strengths = sorted({r["strength"] for r in starts})
+    freqs = sorted({r["f_hz"] for r in starts})
+    amps = sorted({r["vg_pu"] for r in starts})
+    fig, axes = plt.subplots(1, max(1, len(strengths)), figsize=(4.2 * max(1, len(strengths)), 3.6),
+                             squeeze=False, sharey=True)
+    vmax = max([r["lock_s"] for r in starts if r["lock_s"] is not None] + [CRITERIA["lock_s"]])
+    im = None
+    for ax, s in zip(axes[0], strengths):
+        grid = np.full((len(amps), len(freqs)), np.nan)
+        bad = np.zeros_like(grid, dtype=bool)
+        for r in starts:
+            if r["strength"] != s:
+                continue
+            i, j = amps.index(r["vg_pu"]), freqs.index(r["f_hz"])
+            lk = r["lock_s"] if r["lock_s"] is not None else vmax
+            grid[i, j] = lk if np.isnan(grid[i, j]) else max(grid[i, j], lk)
+            bad[i, j] |= not r["passed"]
+        im = ax.imshow(grid * 1e3, origin="lower", aspect="auto", cmap="viridis", vmin=0.0, vmax=vmax * 1e3,
+                       extent=(-0.5, len(freqs) - 0.5, -0.5, len(amps) - 0.5))
+        for i in range(len(amps)):
+            for j in range(len(freqs)):
+                if bad[i, j]:
+                    ax.plot(j, i, "rx", markersize=14, markeredgewidth=3)
+                elif not np.isnan(grid[i, j]):
+                    ax.text(j, i, f"{grid[i, j] * 1e3:.0f}", ha="center", va="center", color="w", fontsize=8)
+        ax.set_xticks(range(len(freqs)), [f"{f:g}" for f in freqs], rotation=45)
+        ax.set_yticks(range(len(amps)), [f"{a:g}" for a in amps])
+        ax.set_xlabel("grid frequency [Hz]")
+        ax.set_title(f"grid strength x{s:g} (Lg, rg)")
+    axes[0][0].set_ylabel("grid amplitude [pu]")
+    if im is not None:
+        fig.colorbar(im, ax=axes[0].tolist(), label="lock time [ms] (worst over power)")
+    fig.suptitle("Operating envelope: time to RUN from a cold start (x: point failed)", fontsize=10)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
