@@ -163,7 +163,7 @@ class LsConfig:
     beta: float = _f(500.0, "1/s", "forgetting rate beta", ge=0.0)
     m: float = _f(100.0, "", "bound M on the gain ||F||", gt=0.0)
     f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0)
-    dc_block_rad_s: float = _f(3.0, "rad/s", "corner of the DC-rejecting stage on the observer's voltage and "
+    dc_block_rad_s: float = _f(10.0, "rad/s", "corner of the DC-rejecting stage on the observer's voltage and "
                                "grid-current inputs (0: off); its phase lead is compensated", ge=0.0, le=50.0)
 
 

@@ -90,7 +90,7 @@ def dc_block_constants(cfg: Config) -> tuple[float, float, float, float]:
     that leads by ``delta(w) = arg H(e^(j w Ts))`` (about ``eps/w``) with gain
     ``|H| = 1 - (eps/w)^2/2``. The phase detector adds ``delta``, taken linear in the
     frequency estimate about the nominal (the
-    neglected curvature is ``eps/w0 (dw/w0)^2``: 2e-5 rad at 5 % and eps = 3 rad/s).
+    neglected curvature is ``eps/w0 (dw/w0)^2``: 8e-5 rad at 5 % and eps = 10 rad/s).
 
     Returns ``(k, d0 [rad], d1 [rad per rad/s], g)`` with ``d0 + d1 (w - w0) = -delta(w)``, the
     term added to the detector's reference, and ``g = 1/|H(w0)|``, the amplitude estimate's

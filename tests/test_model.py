@@ -40,7 +40,7 @@ def test_information_matrix_stays_bounded_below_by_I_over_M(cfg):
     assert c.state == State.RUN or c.state == State.SYNC
 
 
-@pytest.mark.parametrize("dc_block, tol_w, tol_v", [(0.0, 1e-6, 1e-7), (3.0, 2e-4, 1e-5)])
+@pytest.mark.parametrize("dc_block, tol_w, tol_v", [(0.0, 1e-6, 1e-7), (10.0, 2e-4, 1e-5)])
 def test_regression_is_exact_in_steady_state(cfg, dc_block, tol_w, tol_v):
     # with the true theta = [w, c], Y = Omega theta; theta_hat converges to it. With the
     # DC-rejecting stage the observer sees the grid voltage through it, a sinusoid of the
