@@ -728,7 +728,7 @@ def render_board_config_h(cfg: Config, **kwargs) -> str:
     bc = board_constants(cfg, **kwargs)
     sections = _sections(bc)
     width = max(len(name) for _, defs in sections for name, _, _ in defs)
-    from .emit import template_environment
+    from .emit import comment_safe_name, template_environment
     return template_environment().get_template(TEMPLATE).render(
-        template=f"templates/{TEMPLATE}", source=bc.source, config_sha256=bc.config_sha256,
+        template=f"templates/{TEMPLATE}", source=comment_safe_name(bc.source), config_sha256=bc.config_sha256,
         sections=sections, width=width, vwidth=max(len(v) for _, defs in sections for _, v, _ in defs))

@@ -421,7 +421,8 @@ def _toml_value(v: Any) -> str:
 
 def config_to_toml(cfg: Config) -> str:
     """The effective configuration as TOML, each field commented with unit and meaning."""
-    lines = [f"# effective configuration (source: {cfg.source})"]
+    src = "".join(c if c.isprintable() else "?" for c in cfg.source)   # a file name cannot add lines
+    lines = [f"# effective configuration (source: {src})"]
     for name, cls in _SECTIONS.items():
         sec = getattr(cfg, name)
         lines.append("")

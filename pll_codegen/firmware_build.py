@@ -19,7 +19,7 @@ from .config import Config, ConfigError
 from .emit import firmware_dir, generate, render_sources
 from .fixed_model import params_for
 
-__all__ = ["FirmwareBuild", "build_firmware", "toolchain_missing"]
+__all__ = ["FirmwareBuild", "build_firmware", "toolchain_missing", "check_make_path"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,21 @@ def toolchain_missing() -> str | None:
             "binutils-arm-none-eabi")
 
 
+#: characters a path handed to make may contain: make expands ``$`` (``$(shell ...)``)
+#: in command-line variables, splits words at blanks, and its recipes pass the path to
+#: the shell; a path with any other character is refused, not quoted
+_MAKE_SAFE = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-+/")
+
+
+def check_make_path(path: Path, what: str = "--out") -> Path:
+    """``path`` if make can take it literally, else a :class:`ConfigError` naming ``what``."""
+    bad = sorted({c for c in str(path) if c not in _MAKE_SAFE})
+    if bad:
+        raise ConfigError(what, str(path), "make cannot take this path literally (it contains "
+                          + " ".join(repr(c) for c in bad) + "); use letters, digits and . _ - + /")
+    return path
+
+
 def _default_root() -> Path:
     base = os.environ.get("PLLC_BUILD_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "pll-codegen")
@@ -57,6 +72,9 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=
         If the toolchain is missing or the build fails (the message has the tail of the log).
     """
     from .board import board_constants
+    root_given = root is not None
+    if root_given:
+        check_make_path(Path(root).resolve())   # before any work
     board_constants(cfg)                 # refuse an impossible board before the range analysis
     missing = toolchain_missing()
     if missing:
@@ -76,6 +94,7 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=
     h.update(compiler_id("arm-none-eabi-gcc").encode())
     # absolute: make runs in the firmware directory (-C), where a relative path would point elsewhere
     root = Path(root).resolve() if root is not None else _default_root() / h.hexdigest()[:16]
+    check_make_path(root, "--out" if root_given else "firmware build folder (PLLC_BUILD_DIR, XDG_CACHE_HOME or HOME)")
     gen = root / "generated"
     generate(cfg, gen, params)
     build = root / "build"
