@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -49,6 +50,7 @@ __all__ = [
     "config_from_dict",
     "config_to_toml",
     "with_overrides",
+    "read_toml",
 ]
 
 PLL_KINDS = ("adaptive_atan", "adaptive_srf", "conventional_atan", "conventional_srf")
@@ -64,7 +66,14 @@ class ConfigError(ValueError):
         self.field = field_name
         self.value = value
         self.reason = reason
-        super().__init__(f"{field_name} = {value!r}: {reason}")
+        # one line whatever the input holds: keys and reasons escaped, long values cut
+        one = lambda t: t if t.isprintable() else t.encode("unicode_escape").decode("ascii")  # noqa: E731
+        try:
+            v = repr(value)
+        except RecursionError:
+            v = "<nested too deeply>"
+        v = v if len(v) <= 200 else v[:197] + "..."
+        super().__init__(f"{one(str(field_name))} = {one(v)}: {one(str(reason))}")
 
 
 # --- field helpers -----------------------------------------------------------------
@@ -113,24 +122,24 @@ def _check_field(name: str, value: Any, f: dataclasses.Field) -> Any:
 @dataclass(frozen=True)
 class PlantConfig:
     """LC filter and Thevenin grid impedance (paper, Tables I and II)."""
-    l_h: float = _f(9.5e-3, "H", "converter-side filter inductance L", gt=0.0)
-    r_ohm: float = _f(0.64, "ohm", "resistance of L", ge=0.0)
-    c_f: float = _f(4.6e-6, "F", "filter capacitance C (per phase, star)", gt=0.0)
-    lg_h: float = _f(0.282, "H", "grid inductance Lg (known to the observer)", gt=0.0)
-    rg_ohm: float = _f(12.8, "ohm", "grid resistance rg (known to the observer)", ge=0.0)
+    l_h: float = _f(9.5e-3, "H", "converter-side filter inductance L", gt=0.0, ge=1e-5, le=1.0)  # bounds: 10 uH..1 H, filter chokes of 100 W..1 MW converters; beyond, the 30 kHz loop has no stable gain and expm under/overflows
+    r_ohm: float = _f(0.64, "ohm", "resistance of L", ge=0.0, le=100.0)  # bounds: a choke of more than 100 ohm is no filter
+    c_f: float = _f(4.6e-6, "F", "filter capacitance C (per phase, star)", gt=0.0, ge=1e-9, le=1e-2)  # bounds: 1 nF..10 mF (film/electrolytic range)
+    lg_h: float = _f(0.282, "H", "grid inductance Lg (known to the observer)", gt=0.0, ge=1e-6, le=10.0)  # bounds: stiff grid (1 uH) to 35 x this weak grid
+    rg_ohm: float = _f(12.8, "ohm", "grid resistance rg (known to the observer)", ge=0.0, le=1000.0)  # bounds: 78 x the paper's weak grid; more carries no power
 
 
 @dataclass(frozen=True)
 class GridConfig:
     """Nominal grid, used for the power-flow references."""
-    f_hz: float = _f(50.0, "Hz", "nominal grid frequency", gt=1.0, lt=1000.0)
-    vg_v: float = _f(310.2687, "V", "nominal grid voltage amplitude (phase peak)", gt=0.0)
+    f_hz: float = _f(50.0, "Hz", "nominal grid frequency", gt=1.0, lt=1000.0, ge=10.0, le=400.0)  # bounds: 16.7 Hz rail to 400 Hz aircraft grids
+    vg_v: float = _f(310.2687, "V", "nominal grid voltage amplitude (phase peak)", gt=0.0, ge=1.0, le=1e5)  # bounds: 1 V..100 kV; the sensors set the real limit (cross checks)
 
 
 @dataclass(frozen=True)
 class ConverterConfig:
     """DC link and switching."""
-    vdc_v: float = _f(700.0, "V", "DC-link voltage (not given by the paper)", gt=0.0)
+    vdc_v: float = _f(700.0, "V", "DC-link voltage (not given by the paper)", gt=0.0, le=2000.0)  # bounds: 2 kV, above the 1700 V device class of two-level converters
     f_pwm_hz: float = _f(30000.0, "Hz", "PWM frequency = control (ISR) rate", ge=1000.0, le=200000.0)
     modulation: str = _f("minmax", "", "zero-sequence injection: 'minmax' (reach Vdc/sqrt3) or 'sine' (Vdc/2)",
                          choices=("minmax", "sine"))
@@ -140,8 +149,8 @@ class ConverterConfig:
 @dataclass(frozen=True)
 class ReferenceConfig:
     """Power-flow references, computed once at nominal parameters."""
-    p_ref_w: float = _f(600.0, "W", "active power delivered at the PCC", ge=0.0)
-    v_ref_v_ll_rms: float = _f(380.0, "V", "PCC voltage, line-to-line RMS (380 V = 310.27 V phase peak)", gt=0.0)
+    p_ref_w: float = _f(600.0, "W", "active power delivered at the PCC", ge=0.0, le=1e6)  # bounds: 1 MW; the current sensor and the trip set the real limit
+    v_ref_v_ll_rms: float = _f(380.0, "V", "PCC voltage, line-to-line RMS (380 V = 310.27 V phase peak)", gt=0.0, le=1e5)  # bounds: as grid.vg_v
 
 
 @dataclass(frozen=True)
@@ -149,19 +158,19 @@ class PllConfig:
     """PLL kind and PI gains (paper: Kp = 200, Ki = 5000)."""
     kind: str = _f("adaptive_atan", "", "adaptive_atan, adaptive_srf, conventional_atan or conventional_srf",
                    choices=PLL_KINDS)
-    kp: float = _f(200.0, "rad/s per rad", "proportional gain", gt=0.0)
-    ki: float = _f(5000.0, "rad/s^2 per rad", "integral gain", gt=0.0)
+    kp: float = _f(200.0, "rad/s per rad", "proportional gain", gt=0.0, ge=1e-3, le=1e6)  # bounds: below 1e-3 it never locks; above, the loop check refuses
+    ki: float = _f(5000.0, "rad/s^2 per rad", "integral gain", gt=0.0, ge=1e-3, le=1e9)  # bounds: as kp
     feedforward: bool = _f(True, "", "add the nominal grid frequency to u1 (cuts cold-start lock ~165 -> ~16 ms)")
 
 
 @dataclass(frozen=True)
 class LsConfig:
     """GPEBO filter and least squares with forgetting (paper: 1000, 600, 500, 100, 1)."""
-    lambda_rad_s: float = _f(1000.0, "rad/s", "pole of F(p) = lambda/(p + lambda)", gt=0.0)
-    alpha: float = _f(600.0, "1/s", "adaptation gain alpha", gt=0.0)
-    beta: float = _f(500.0, "1/s", "forgetting rate beta", ge=0.0)
-    m: float = _f(100.0, "", "bound M on the gain ||F||", gt=0.0)
-    f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0)
+    lambda_rad_s: float = _f(1000.0, "rad/s", "pole of F(p) = lambda/(p + lambda)", gt=0.0, ge=1.0)  # bounds: below 1 rad/s F(p) forgets nothing in a run; above: Nyquist (cross check)
+    alpha: float = _f(600.0, "1/s", "adaptation gain alpha", gt=0.0, le=1e6)  # bounds: numerics of the Q formats of R
+    beta: float = _f(500.0, "1/s", "forgetting rate beta", ge=0.0, le=1e5)  # bounds: lam = exp(-beta Ts) must stay a Q32 factor
+    m: float = _f(100.0, "", "bound M on the gain ||F||", gt=0.0, ge=1e-3, le=1e6)  # bounds: numerics of I/M in the information form
+    f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0, ge=1e-6, le=1e6)  # bounds: numerics of R(0) = f0 I
 
 
 @dataclass(frozen=True)
@@ -172,8 +181,8 @@ class CurrentConfig:
     sampled at 30 kHz with one period of delay (see ``pll_codegen.stability``);
     the default is a bandwidth of about fs/20.
     """
-    kp_v_per_a: float = _f(89.5, "V/A", "proportional gain", gt=0.0)
-    ki_v_per_as: float = _f(3580.0, "V/(A s)", "integral gain", ge=0.0)
+    kp_v_per_a: float = _f(89.5, "V/A", "proportional gain", gt=0.0, le=1e4)  # bounds: the stable-range search goes to 1e4 V/A
+    ki_v_per_as: float = _f(3580.0, "V/(A s)", "integral gain", ge=0.0, le=1e8)  # bounds: numerics; the loop check refuses unstable gains
 
 
 @dataclass(frozen=True)
@@ -183,52 +192,52 @@ class StartupConfig:
                        ge=0.0, le=1.0)
     calibrate: bool = _f(True, "", "in INIT, measure every channel's DC offset as its mean over whole "
                          "nominal grid periods (outputs off) and subtract it afterwards")
-    lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0)
-    lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0)
-    ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0)
+    lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0, le=180.0)  # bounds: a phase error cannot exceed 180 deg
+    lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0, le=10.0)  # bounds: 10 s, a sample counter of int32 at any f_pwm
+    ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0, le=10.0)  # bounds: as lock_hold_s
     lost_lock_deg: float = _f(45.0, "deg", "RUN: a phase-error estimate beyond this (or a frequency estimate 10 % off) ...", gt=0.0, le=180.0)
-    lost_lock_s: float = _f(0.04, "s", "... for this long is a loss of lock (FAULT)", gt=0.0)
+    lost_lock_s: float = _f(0.04, "s", "... for this long is a loss of lock (FAULT)", gt=0.0, le=10.0)  # bounds: as lock_hold_s (1e9 s would never trip)
 
 
 @dataclass(frozen=True)
 class ProtectionConfig:
     """Trip limits. A trip latches until an explicit reset."""
-    i_trip_a: float = _f(4.0, "A", "software overcurrent limit, any phase current (instantaneous)", gt=0.0)
-    i_hw_trip_a: float = _f(5.0, "A", "hardware (TLC372 -> BKIN) overcurrent threshold", gt=0.0)
-    v_max_v: float = _f(480.0, "V", "PCC over-voltage limit (amplitude)", gt=0.0)
+    i_trip_a: float = _f(4.0, "A", "software overcurrent limit, any phase current (instantaneous)", gt=0.0, le=1e4)  # bounds: numerics; the current channel's range is checked
+    i_hw_trip_a: float = _f(5.0, "A", "hardware (TLC372 -> BKIN) overcurrent threshold", gt=0.0, le=1e4)  # bounds: as i_trip_a (sensors.hardware_trip)
+    v_max_v: float = _f(480.0, "V", "PCC over-voltage limit (amplitude)", gt=0.0, le=1e5)  # bounds: as grid.vg_v; the voltage channel's range is checked
     v_min_v: float = _f(100.0, "V", "PCC under-voltage limit (amplitude) in RUN ...", ge=0.0)
-    v_min_s: float = _f(0.01, "s", "... when it lasts this long (rides through the LC ringing of a sag)", ge=0.0)
+    v_min_s: float = _f(0.01, "s", "... when it lasts this long (rides through the LC ringing of a sag)", ge=0.0, le=10.0)  # bounds: as startup.lock_hold_s
     v_short_v: float = _f(40.0, "V", "PCC collapse (short circuit) in RUN: trips in the same sample", ge=0.0)
 
 
 @dataclass(frozen=True)
 class VoltageSensorConfig:
     """Divider -> AMC1301 -> difference amplifier -> ADC (same chain on every phase)."""
-    r_top_ohm: float = _f(2.0e6, "ohm", "divider top resistor (linear to 523 V with the defaults)", gt=0.0)
-    r_bottom_ohm: float = _f(1.0e3, "ohm", "divider bottom resistor (across the AMC1301 input)", gt=0.0)
-    amc_input_ohm: float = _f(22e3, "ohm", "AMC1301 differential input impedance", gt=0.0)
-    amc_gain: float = _f(8.2, "V/V", "AMC1301 gain", gt=0.0)
-    amc_linear_v: float = _f(0.250, "V", "AMC1301 linear input range (+-)", gt=0.0)
-    amc_clip_v: float = _f(0.302, "V", "AMC1301 input where the output clips (+-)", gt=0.0)
-    diffamp_gain: float = _f(0.667, "V/V", "difference amplifier gain", gt=0.0)
-    offset_v: float = _f(1.65, "V", "difference amplifier output offset", gt=0.0)
+    r_top_ohm: float = _f(2.0e6, "ohm", "divider top resistor (linear to 523 V with the defaults)", gt=0.0, ge=1.0, le=1e10)  # bounds: resistors from 1 ohm to 10 Gohm
+    r_bottom_ohm: float = _f(1.0e3, "ohm", "divider bottom resistor (across the AMC1301 input)", gt=0.0, ge=1.0, le=1e10)  # bounds: as r_top_ohm
+    amc_input_ohm: float = _f(22e3, "ohm", "AMC1301 differential input impedance", gt=0.0, ge=1.0, le=1e16)  # bounds: 1e15 and up: an ideal (unloading) input
+    amc_gain: float = _f(8.2, "V/V", "AMC1301 gain", gt=0.0, le=1000.0)  # bounds: isolation amplifiers have gains of 1..100
+    amc_linear_v: float = _f(0.250, "V", "AMC1301 linear input range (+-)", gt=0.0, le=100.0)  # bounds: an input range of volts, not kV
+    amc_clip_v: float = _f(0.302, "V", "AMC1301 input where the output clips (+-)", gt=0.0, le=100.0)  # bounds: as amc_linear_v
+    diffamp_gain: float = _f(0.667, "V/V", "difference amplifier gain", gt=0.0, le=1000.0)  # bounds: as amc_gain
+    offset_v: float = _f(1.65, "V", "difference amplifier output offset", gt=0.0, le=3.6)  # bounds: inside the ADC's 3.6 V maximum reference
 
 
 @dataclass(frozen=True)
 class CurrentSensorConfig:
     """LEM LA 100-P -> burden -> level shift -> ADC (same chain on every phase)."""
-    ratio: float = _f(2000.0, "", "conversion ratio (1:2000)", gt=0.0)
-    primary_turns: int = _f(10, "", "primary turns through the sensor", ge=1)
-    burden_ohm: float = _f(47.0, "ohm", "measuring (burden) resistor", gt=0.0)
-    gain: float = _f(1.0, "V/V", "level-shifter gain", gt=0.0)
-    offset_v: float = _f(1.65, "V", "level-shifter output offset", gt=0.0)
+    ratio: float = _f(2000.0, "", "conversion ratio (1:2000)", gt=0.0, ge=1.0, le=1e5)  # bounds: transducer turns ratios 1:1..1:100000
+    primary_turns: int = _f(10, "", "primary turns through the sensor", ge=1, le=150)  # bounds: the LA 100-P measures 150 A-turns: more turns leave < 1 A
+    burden_ohm: float = _f(47.0, "ohm", "measuring (burden) resistor", gt=0.0, le=1e5)  # bounds: the LA 100-P drives at most a few hundred ohm
+    gain: float = _f(1.0, "V/V", "level-shifter gain", gt=0.0, le=1000.0)  # bounds: as voltage_sensor.amc_gain
+    offset_v: float = _f(1.65, "V", "level-shifter output offset", gt=0.0, le=3.6)  # bounds: as voltage_sensor.offset_v
 
 
 @dataclass(frozen=True)
 class AdcConfig:
     """ADC and channel map (triple simultaneous: phase a on ADC1, b on ADC2, c on ADC3)."""
-    vref_v: float = _f(3.3, "V", "ADC reference voltage", gt=0.0)
-    bits: int = _f(12, "bit", "ADC resolution", ge=6, le=16)
+    vref_v: float = _f(3.3, "V", "ADC reference voltage", gt=0.0, ge=1.8, le=3.6)  # bounds: VREF+ of the F407, 1.8 V..VDDA (DS8626 table 66)
+    bits: int = _f(12, "bit", "ADC resolution", choices=(12,))  # the F407 converts 12 bits; adc.c sets RES = 12 bit
     sample_cycles: int = _f(15, "ADC cycles", "sample time", choices=(3, 15, 28, 56, 84, 112, 144, 480))
     ch_ia: int = _f(8, "", "ADC1 channel of converter current a (IN8 = PB0)", ge=0, le=15)
     ch_ib: int = _f(9, "", "ADC2 channel of converter current b (IN9 = PB1)", ge=0, le=15)
@@ -245,10 +254,10 @@ class AdcConfig:
 class BoardConfig:
     """STM32F407 board: clock, timer, pins, watchdog."""
     hse_hz: float = _f(8e6, "Hz", "external crystal frequency", ge=4e6, le=26e6)
-    sysclk_hz: float = _f(168e6, "Hz", "system clock (TIM1 runs at this rate)", gt=0.0, le=168e6)
-    dead_time_ns: float = _f(1500.0, "ns", "dead time of each complementary pair", ge=0.0)
+    sysclk_hz: float = _f(168e6, "Hz", "system clock (TIM1 runs at this rate)", gt=0.0, ge=12.5e6, le=168e6)  # bounds: VCO >= 100 MHz / PLLP 8 (RM0090)
+    dead_time_ns: float = _f(1500.0, "ns", "dead time of each complementary pair", ge=0.0, le=1e6)  # bounds: numerics; board.dead_time encodes up to 6 us
     bkin_active_high: bool = _f(False, "", "BKIN polarity (TLC372 open drain pulls low on a fault)")
-    iwdg_timeout_ms: float = _f(10.0, "ms", "independent watchdog timeout", gt=0.0)
+    iwdg_timeout_ms: float = _f(10.0, "ms", "independent watchdog timeout", gt=0.0, le=32768.0)  # bounds: the IWDG's longest, 4095 x 256 / 32 kHz
     pwm_pins: str = _f("PE9,PE11,PE13,PE8,PE10,PE12", "", "TIM1 CH1,CH2,CH3,CH1N,CH2N,CH3N pins (AF1)")
     bkin_pin: str = _f("PE15", "", "TIM1 BKIN pin (AF1)")
 
@@ -314,7 +323,9 @@ def _merge(base: dict, over: Mapping, prefix: str = "") -> dict:
     for key, val in over.items():
         name = f"{prefix}{key}"
         if key not in out:
-            raise ConfigError(name, val, "unknown field")
+            near = difflib.get_close_matches(str(key), [str(k) for k in out], n=1, cutoff=0.6)
+            raise ConfigError(name, val, f"unknown field (did you mean {prefix}{near[0]}?)" if near else
+                              "unknown field (expected one of " + ", ".join(out) + ")")
         if isinstance(out[key], dict):
             if not isinstance(val, Mapping):
                 raise ConfigError(name, val, "must be a table")
@@ -386,17 +397,31 @@ def load_config(path: str | Path | None = None) -> Config:
     default = tomllib.loads(default_config_text())
     if path is None:
         return config_from_dict(default, "<default>")
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("--config", str(path), f"cannot read: {exc.strerror}") from None
-    try:
-        user = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("--config", str(path), f"TOML syntax error: {exc}") from None
+    user = read_toml(path, "--config")
     base = {name: _section_dict(cls) for name, cls in _SECTIONS.items()}
     return config_from_dict(_merge(_merge(base, default), user), str(path))
+
+
+def read_toml(path: str | Path, flag: str) -> dict:
+    """The TOML file ``path`` as a dict; every failure is a :class:`ConfigError` naming ``flag``:
+    unreadable, not UTF-8 (a UTF-8 byte-order mark is accepted), nested too deeply, bad syntax."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(flag, str(path), f"cannot read: {exc.strerror or exc}") from None
+    except ValueError as exc:                       # e.g. an embedded NUL in the path
+        raise ConfigError(flag, str(path), f"cannot read: {exc}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(flag, str(path), f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                          f"{exc.start}); save the file as UTF-8") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(flag, str(path), f"TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise ConfigError(flag, str(path), "TOML nested too deeply") from None
 
 
 def with_overrides(cfg: Config, **sections: Mapping[str, Any]) -> Config:

@@ -29,6 +29,7 @@ them); ``--scenario`` takes a built-in name or a path.
 """
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .config import ConfigError
+from .config import ConfigError, read_toml
 
 __all__ = ["Event", "Scenario", "EVENT_KINDS", "STRUCT_KINDS", "CHANNELS", "builtin_names", "load_scenario",
            "parse_scenario"]
@@ -48,7 +49,7 @@ CHANNELS = ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc")
 EVENT_KINDS: dict[str, tuple[str, float, float, str]] = {
     "p_ref": ("W", 0.0, 1e6, "no"),
     "grid_frequency": ("Hz", 1.0, 1000.0, "no"),
-    "grid_amplitude": ("V", 0.0, 1e5, "no"),
+    "grid_amplitude": ("V", 1.0, 1e5, "no"),     # >= 1 V: the metrics divide by the final amplitude
     "grid_phase_jump": ("deg", -360.0, 360.0, "no"),
     "grid_sag_pct": ("%", 0.0, 100.0, "required"),
     "grid_swell_pct": ("%", 0.0, 100.0, "required"),
@@ -120,7 +121,9 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     known = {"name", "description", "duration", "p_ref", "grid", "event", "plant"}
     for key in data:
         if key not in known:
-            raise ConfigError(key, data[key], "unknown field (expected one of " + ", ".join(sorted(known)) + ")")
+            near = difflib.get_close_matches(str(key), sorted(known), n=1)
+            raise ConfigError(key, data[key], (f"unknown field (did you mean {near[0]}?)" if near else
+                                               "unknown field (expected one of " + ", ".join(sorted(known)) + ")"))
     for key in ("name", "duration", "p_ref", "grid"):
         if key not in data:
             raise ConfigError(key, None, "missing")
@@ -142,7 +145,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         if key not in grid:
             raise ConfigError(f"grid.{key}", None, "missing")
     f = _num("grid.frequency", grid["frequency"], 1.0, 1000.0, "Hz")
-    amp = _num("grid.amplitude", grid["amplitude"], 0.0, 1e5, "V", lo_open=True)
+    amp = _num("grid.amplitude", grid["amplitude"], 1.0, 1e5, "V")   # >= 1 V, as grid_amplitude
     lg_scale = rg_scale = 1.0
     if "plant" in data:
         pl = data["plant"]
@@ -253,15 +256,14 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     else:
         p = Path(s)
         if not p.is_file():
+            near = difflib.get_close_matches(s, builtin_names(), n=1)
             raise ConfigError("--scenario", s, "neither a built-in scenario ("
-                              + ", ".join(builtin_names()) + ") nor a readable file")
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError("--scenario", s, f"cannot read: {exc.strerror}") from None
-        source = str(p)
+                              + ", ".join(builtin_names()) + ") nor a readable file"
+                              + (f"; did you mean {near[0]}?" if near else ""))
+        # not UTF-8, a byte-order mark, too deep, bad syntax: config.read_toml says which
+        return parse_scenario(read_toml(p, "--scenario"), str(p))
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except tomllib.TOMLDecodeError as exc:                 # pragma: no cover - the shipped files parse
         raise ConfigError("--scenario", s, f"TOML syntax error: {exc}") from None
     return parse_scenario(data, source)
