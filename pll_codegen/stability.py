@@ -30,7 +30,7 @@ from scipy.linalg import expm
 from .config import Config, ConfigError, with_overrides
 
 __all__ = ["LoopReport", "current_loop_matrix", "current_loop_radius", "current_stable_range",
-           "propose_current_gains", "pll_loop_radius", "check_gains", "stability_report",
+           "propose_current_gains", "propose_pll_gains", "pll_loop_radius", "check_gains", "stability_report",
            "conventional_pll_radius"]
 
 
@@ -122,7 +122,14 @@ def propose_current_gains(cfg: Config) -> tuple[float, float]:
     lo, hi = rng
     if not (lo * 1.5 < kp < hi / 1.5):
         kp = math.sqrt(lo * hi)
-    return round(kp, 1), round(40.0 * kp, 0)
+    # three significant digits (a fixed number of decimals rounded a small Kp to 0), and the
+    # rounded pair itself must be stable and inside the schema's bounds
+    for cand in (kp, math.sqrt(lo * hi)):
+        pkp, pki = float(f"{cand:.3g}"), float(f"{40.0 * cand:.3g}")
+        if 0.0 < pkp <= 1e4 and pki <= 1e8 and current_loop_radius(cfg, pkp, pki) < 1.0:
+            return pkp, pki
+    raise ConfigError("current.kp_v_per_a", cfg.current.kp_v_per_a,
+                      f"the stable range of Kp [{lo:.3g}, {hi:.3g}] V/A (Ki = 40 Kp) is too narrow to propose gains")
 
 
 def pll_loop_radius(cfg: Config, kp: float | None = None, ki: float | None = None) -> float:
@@ -261,5 +268,19 @@ def check_gains(cfg: Config) -> None:
                           f"with Ki = 40 Kp; try kp_v_per_a = {pkp:g}, ki_v_per_as = {pki:g}")
     rho = pll_loop_radius(cfg)
     if rho >= 1.0:
+        pkp, pki = propose_pll_gains(cfg)
         raise ConfigError("pll.kp", cfg.pll.kp, f"with pll.ki = {cfg.pll.ki:g} the sampled PLL loop is "
-                          f"unstable (spectral radius {rho:.4f})")
+                          f"unstable (spectral radius {rho:.4f}); try kp = {pkp:g}, ki = {pki:g} "
+                          "(the same ratio, scaled down to a stable loop)")
+
+
+def propose_pll_gains(cfg: Config) -> tuple[float, float]:
+    """Stable PLL gains with the configured ratio ki/kp: scaled down by halves until the
+    sampled loop's spectral radius is below 0.99, then rounded to three digits."""
+    kp, ki = cfg.pll.kp, cfg.pll.ki
+    for _ in range(200):
+        pkp, pki = float(f"{kp:.3g}"), float(f"{ki:.3g}")
+        if pkp > 0.0 and pki > 0.0 and pll_loop_radius(cfg, pkp, pki) < 0.99:
+            return pkp, pki
+        kp, ki = kp / 2.0, ki / 2.0
+    raise ConfigError("pll.kp", cfg.pll.kp, "no stable PLL gains with this ratio pll.ki / pll.kp")
