@@ -144,8 +144,9 @@ def write_battery(rows: list[dict], out: Path) -> tuple[Path, Path]:
     """``battery.md`` and ``battery.json`` in ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from .emit import write_text_atomic
     md = out / "battery.md"
-    md.write_text("# Robustness battery\n\n" + battery_markdown(rows), encoding="utf-8")
+    write_text_atomic(md, "# Robustness battery\n\n" + battery_markdown(rows))
     js = out / "battery.json"
-    js.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    write_text_atomic(js, json.dumps(rows, indent=2) + "\n")
     return md, js

@@ -96,7 +96,8 @@ def _prefix(scn, seconds: float | None):
 def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "paper_vg_step",
               fixed_seconds: float | None = None, pil_seconds: float | None = None,
               controllers: tuple[str, ...] = ("float", "fixed", "sil", "pil"),
-              echo: Callable[[str], None] | None = print) -> dict:
+              echo: Callable[[str], None] | None = print,
+              progress: Callable[[str], None] | None = None) -> dict:
     """Measure the real-time factors and the ISR cost; print a table, write JSON to ``out``.
 
     Parameters
@@ -113,6 +114,8 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         Which of ``float``, ``fixed``, ``sil``, ``pil`` to run (the others report None).
     echo : callable or None
         Where the table goes (default ``print``; None: silent).
+    progress : callable or None
+        Called with a line before each stage (the CLI passes one that writes on a terminal only).
 
     Returns
     -------
@@ -124,6 +127,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
     from .firmware_build import build_firmware
     from .scenario import load_scenario
 
+    say = progress or (lambda _msg: None)
     scn = load_scenario(scenario)
     res: dict = {"scenario": scn.name, "scenario_duration_s": scn.duration, "f_pwm_hz": 1.0 / cfg.ts_s}
     res.update({k: None for k in BENCH_KEYS})
@@ -132,6 +136,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         if kind not in controllers:
             continue
         s = _prefix(scn, basis[kind])
+        say(f"bench: {kind} controller, {s.duration:g} s of {scn.name}...")
         if kind == "sil":
             from host_sim.sil import build_controller
             build_controller(cfg)                       # compile outside the timed run
@@ -143,6 +148,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         res[f"{kind}_wall_s"] = wall
         res[f"{kind}_tripped"] = r.tripped
 
+    say("bench: firmware build...")
     build = build_firmware(cfg)
     try:
         from .elfcheck import firmware_report
@@ -159,6 +165,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         from host_sim.pil import load_image
         load_image(build.elf)                           # parse the ELF outside the timed run
         s = _prefix(scn, pil_seconds)
+        say(f"bench: PIL (the firmware's ISR on an emulated Cortex-M4), {s.duration:g} s of {scn.name}...")
         made: list = []
         with _pil_in_runner(made):
             t0 = time.perf_counter()
@@ -188,6 +195,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         res["cycle_model"] = dataclasses.asdict(step.model)
 
         from .scenario import parse_scenario
+        say(f"bench: PIL, {LIMIT_SCENARIO['name']} (the voltage limit acting)...")
         made = []
         with _pil_in_runner(made):
             r = run_scenario(cfg, parse_scenario(LIMIT_SCENARIO), "pil-isr")
@@ -200,7 +208,8 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
     if echo is not None:
         echo(format_bench(res))
     if out is not None:
-        Path(out).write_text(json.dumps(res, indent=2, sort_keys=False) + "\n")
+        from .emit import write_text_atomic
+        write_text_atomic(Path(out), json.dumps(res, indent=2, sort_keys=False) + "\n")
     return res
 
 

@@ -7,29 +7,104 @@ reason.
 from __future__ import annotations
 
 import argparse
-import json
+import math
+import os
 import sys
 from pathlib import Path
 
 from . import __version__
 from .config import ConfigError, config_to_toml, load_config, with_overrides
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
 
 PLL_FAMILIES = ("adaptive", "conventional")
 
+DESCRIPTION = ("Code generator for an adaptive PLL on a grid-following converter: a TOML configuration -> "
+               "float64 model -> fixed-point model -> C for the STM32F407, with software- and "
+               "processor-in-the-loop simulation. A bad configuration, scenario or argument exits with "
+               "status 2 and one line naming the field, the value and the reason.")
 
-def _cfg(args) -> "Config":  # noqa: F821
+
+def _cfg(args, build: bool = False) -> "Config":  # noqa: F821
+    """The configuration of ``--config`` with ``--pll`` and ``--pll-gain-scale`` applied;
+    ``build``: also the checks of everything that emits or runs a controller (board,
+    sensors, operating point, stability of the sampled loops), all before any work."""
     cfg = load_config(args.config)
     if getattr(args, "pll", None):
         detector = cfg.pll.kind.split("_", 1)[1]
         cfg = with_overrides(cfg, pll={"kind": f"{args.pll}_{detector}"})
     scale = getattr(args, "pll_gain_scale", None)
     if scale is not None:
-        if not scale > 0:
-            raise ConfigError("--pll-gain-scale", scale, "must be > 0")
-        cfg = with_overrides(cfg, pll={"kp": cfg.pll.kp * scale, "ki": cfg.pll.ki * scale})
+        if not (math.isfinite(scale) and scale > 0):
+            raise ConfigError("--pll-gain-scale", scale, "must be a finite number > 0")
+        try:
+            cfg = with_overrides(cfg, pll={"kp": cfg.pll.kp * scale, "ki": cfg.pll.ki * scale})
+        except ConfigError as exc:
+            raise ConfigError("--pll-gain-scale", scale, f"scaled gains refused: {exc}") from None
+    if build:
+        from .validate import check_buildable
+        check_buildable(cfg)
     return cfg
+
+
+def _tty() -> bool:
+    return sys.stderr.isatty()
+
+
+def _note(msg: str) -> None:
+    """Progress for a person at a terminal; nothing in a CI log (stderr not a tty)."""
+    if _tty():
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _note_ranges(cfg) -> None:
+    """Say so before the range analysis simulates (about 20 s, once per configuration)."""
+    if not _tty():
+        return
+    try:
+        from . import ranges
+        cached = (ranges._cache_dir() / f"ranges-{ranges._cache_key(cfg)}.json").is_file()
+    except Exception:                       # only a hint: never fail on it  # noqa: BLE001
+        cached = False
+    if not cached:
+        _note("computing the signal ranges for this configuration (about 20 s, cached afterwards)...")
+
+
+def _writable_dir(value, flag: str) -> Path:
+    """``value`` as an output folder that exists or can be created, checked before any work."""
+    s = str(value)
+    if "\x00" in s:
+        raise ConfigError(flag, s, "contains a NUL byte")
+    p = Path(s)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(flag, s, "exists and is not a folder")
+    anc = p
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ConfigError(flag, s, f"{anc} is a file, not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise ConfigError(flag, s, f"{anc} is not writable")
+    return p
+
+
+def _writable_file(value, flag: str) -> Path:
+    """``value`` as an output file whose folder exists or can be created."""
+    s = str(value)
+    p = Path(s)
+    if "\x00" not in s and p.is_dir():
+        raise ConfigError(flag, s, "is a folder, not a file")
+    _writable_dir(p.parent, flag)
+    if "\x00" not in s and p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(flag, s, "is not writable")
+    return p
+
+
+def _need_pil(flag: str, value: str) -> None:
+    from host_sim.pil import pil_missing
+    missing = pil_missing()
+    if missing:
+        raise ConfigError(flag, value, missing)
 
 
 def cmd_config_show(args) -> int:
@@ -67,6 +142,9 @@ def run_one(cfg, scenario: str, controller: str, out: Path, decimate: int = 1, p
     from .stability import check_gains
     scn = load_scenario(scenario)
     check_gains(cfg)
+    _writable_dir(out, "--out")
+    if controller in ("fixed", "sil"):
+        _note_ranges(cfg)
     out.mkdir(parents=True, exist_ok=True)
     label = f"{scn.name} ({cfg.pll.kind}, {controller})"
     progress = None if quiet else terminal_progress(label)
@@ -81,10 +159,15 @@ def run_one(cfg, scenario: str, controller: str, out: Path, decimate: int = 1, p
 
 
 def cmd_sim(args) -> int:
+    from .scenario import load_scenario
     if args.decimate < 1:
         raise ConfigError("--decimate", args.decimate, "must be >= 1")
-    cfg = _cfg(args)
+    cfg = _cfg(args, build=True)
+    load_scenario(args.scenario)
+    if args.controller in ("pil", "pil-isr"):
+        _need_pil("--controller", args.controller)
     out = Path(args.out) if args.out else Path("out") / "sim" / f"{Path(args.scenario).stem}_{cfg.pll.kind}_{args.controller}"
+    _writable_dir(out, "--out")
     m = run_one(cfg, args.scenario, args.controller, out, args.decimate, not args.no_plots)
     _print_metrics(m)
     print(f"wrote {out}/metrics.json, waveforms.csv" + ("" if args.no_plots else ", *.png"))
@@ -95,12 +178,21 @@ def _fmt(x, unit="", nd=4):
     return "-" if x is None else f"{x:.{nd}g}{unit}"
 
 
+def _event_value(v) -> str:
+    """An event's value for the console: a number, a channel, (channel, value), harmonics."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        if isinstance(v, (tuple, list)):
+            return "(" + ", ".join(_event_value(x) for x in v) + ")"
+        return str(v)
+    return f"{v:g}"
+
+
 def _print_metrics(m: dict) -> None:
     print(f"{m['scenario']}: pll {m['pll']}, controller {m['controller']}, {m['duration_s']} s simulated "
           f"in {m['wall_s']} s (x{m['real_time_factor']} real time), tripped: {m['tripped']}"
           + (f" at {m['trip_t_s']} s ({', '.join(m['faults'])})" if m["tripped"] else ""))
     for ev in m["events"]:
-        val = f" = {ev['value']:g}" if "value" in ev else ""
+        val = f" = {_event_value(ev['value'])}" if "value" in ev else ""
         print(f"  t = {ev['t_s']:g} s {ev['kind']}{val}: phase settles in {_fmt(ev['phase_settle_s'], ' s')}, "
               f"current in {_fmt(ev['current_settle_s'], ' s')}")
     f = m["final"]
@@ -111,8 +203,9 @@ def _print_metrics(m: dict) -> None:
 def cmd_generate(args) -> int:
     from .emit import generate
     from .sensors import format_sensor_report, hardware_trip, sensor_report, software_trip
-    cfg = _cfg(args)
-    out = Path(args.out) if args.out else Path("firmware_stm32f407") / "generated"
+    cfg = _cfg(args, build=True)
+    out = _writable_dir(args.out if args.out else Path("firmware_stm32f407") / "generated", "--out")
+    _note_ranges(cfg)
     paths = generate(cfg, out)
     for p in paths:
         print(f"wrote {p}")
@@ -123,14 +216,25 @@ def cmd_generate(args) -> int:
 def cmd_ranges(args) -> int:
     from .ranges import analyse, format_table
     cfg = _cfg(args)
+    if args.no_cache:
+        _note("computing the signal ranges for this configuration (about 20 s)...")
+    else:
+        _note_ranges(cfg)
     print(format_table(analyse(cfg, use_cache=not args.no_cache)))
     return 0
 
 
 def cmd_firmware(args) -> int:
-    from .firmware_build import build_firmware
-    cfg = _cfg(args)
-    b = build_firmware(cfg, Path(args.out) if args.out else None)
+    from .firmware_build import build_firmware, check_make_path, toolchain_missing
+    out = None
+    if args.out:
+        out = _writable_dir(check_make_path(Path(args.out).resolve()), "--out")
+    cfg = _cfg(args, build=True)
+    if toolchain_missing():
+        raise ConfigError("toolchain", "arm-none-eabi-gcc", toolchain_missing())
+    _note_ranges(cfg)
+    _note("building the firmware (arm-none-eabi-gcc)...")
+    b = build_firmware(cfg, out)
     size = [ln for ln in b.log.splitlines() if "firmware.elf" in ln and ln.strip()[:1].isdigit()]
     print("\n".join(size))
     print(f"wrote {b.elf}, {b.bin}, {b.hex}, {b.map}")
@@ -139,17 +243,24 @@ def cmd_firmware(args) -> int:
 
 def cmd_battery(args) -> int:
     from .battery import CASES, battery_markdown, run_battery, write_battery
-    cfg = _cfg(args)
+    cfg = _cfg(args, build=True)
+    _writable_dir(args.out, "--out")
     cases = CASES if not args.case else tuple(c for c in CASES if c.name in args.case)
     unknown = set(args.case or ()) - {c.name for c in CASES}
     if unknown:
         raise ConfigError("--case", sorted(unknown)[0], "unknown case (expected one of "
                           + ", ".join(c.name for c in CASES) + ")")
-    tty = sys.stderr.isatty()
+    tty = _tty()
+    total = 2 * len(cases)
+    done = []
+    if args.controller in ("fixed", "sil"):
+        _note_ranges(cfg)
+    _note(f"running {total} battery runs (about 2.5 s each with sil)...")
 
     def progress(row):
+        done.append(row)
         if tty:
-            sys.stderr.write(f"\r{row['case']:32s} {row['pll']:18s}")
+            sys.stderr.write(f"\r[{len(done):2d}/{total}] {row['case']:32s} {row['pll']:18s}")
             sys.stderr.flush()
     rows = run_battery(cfg, args.controller, cases=cases, progress=progress)
     if tty:
@@ -162,18 +273,27 @@ def cmd_battery(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
-    cfg = _cfg(args)
-    run_bench(cfg, Path(args.out) if args.out else None)
+    cfg = _cfg(args, build=True)
+    out = _writable_file(args.out, "--out") if args.out else None
+    _need_pil("bench", "pil")
+    _note_ranges(cfg)
+    run_bench(cfg, out, progress=_note)
     return 0
 
 
 def cmd_report(args) -> int:
     from .report import build_report
-    cfg = _cfg(args)
     ctls = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
     for c in ctls:
         if c not in ("float", "fixed", "sil", "pil"):
             raise ConfigError("--controllers", c, "must be float, fixed, sil or pil")
+    if not ctls:
+        raise ConfigError("--controllers", args.controllers, "names no controller")
+    cfg = _cfg(args, build=True)
+    _writable_dir(args.out, "--out")
+    if "pil" in ctls:
+        _need_pil("--controllers", "pil")
+    _note_ranges(cfg)
     r = build_report(cfg, Path(args.out), controllers=ctls, battery=not args.no_battery)
     print(f"wrote {r['markdown']} and {r['html']}")
     return 0
@@ -182,8 +302,9 @@ def cmd_report(args) -> int:
 def cmd_demo(args) -> int:
     from .summary import DEMO_RUNS, write_summary
     from .firmware_build import build_firmware, toolchain_missing
-    base = _cfg(args)
-    out = Path(args.out)
+    base = _cfg(args, build=True)
+    out = _writable_dir(args.out, "--out")
+    _note_ranges(base)
     out.mkdir(parents=True, exist_ok=True)
     firmware = None
     if toolchain_missing():
@@ -209,87 +330,127 @@ def cmd_demo(args) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows every flag's default; a default of None or False is said in the help text itself."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the program's own error format: one line, exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"pll-codegen: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pll-codegen", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version=f"pll-codegen {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    fmt = _HelpFormatter
+    p = _Parser(prog="pll-codegen", description=DESCRIPTION, formatter_class=fmt)
+    p.add_argument("--version", action="version", version=f"pll-codegen {__version__}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser,
+                           help="one of the commands below; `pll-codegen COMMAND --help` for its flags")
+
+    def cmd(name, help_text, func):
+        sp = sub.add_parser(name, help=help_text, description=help_text, formatter_class=fmt)
+        sp.set_defaults(func=func)
+        return sp
 
     def add_config(sp):
-        sp.add_argument("--config", metavar="F", help="converter TOML merged onto the embedded default")
+        sp.add_argument("--config", metavar="F", default=None,
+                        help="converter TOML merged onto the embedded default (default: "
+                             "the embedded one, the paper's converter; see `pll-codegen config show`)")
 
-    c = sub.add_parser("config", help="configuration commands")
-    csub = c.add_subparsers(dest="config_command", required=True)
-    cs = csub.add_parser("show", help="print the effective configuration")
+    def add_pll(sp):
+        sp.add_argument("--pll", choices=PLL_FAMILIES, default=None,
+                        help="PLL family; the detector (ATAN or SRF) stays the config's (default: pll.kind)")
+        sp.add_argument("--pll-gain-scale", type=float, metavar="X", default=None,
+                        help="multiply pll.kp and pll.ki by X > 0 (default: the configured gains)")
+
+    c = sub.add_parser("config", help="configuration commands (config show)",
+                       description="configuration commands", formatter_class=fmt)
+    csub = c.add_subparsers(dest="config_command", required=True, metavar="show", parser_class=_Parser,
+                            help="show: the effective configuration")
+    cs = csub.add_parser("show", help="print the effective configuration, every field with unit and meaning",
+                         description="print the effective configuration as TOML, every field with unit "
+                                     "and meaning", formatter_class=fmt)
     add_config(cs)
     cs.set_defaults(func=cmd_config_show)
 
-    s = sub.add_parser("scenarios", help="list the built-in scenarios")
-    s.set_defaults(func=cmd_scenarios)
+    cmd("scenarios", "list the built-in scenarios with duration and description", cmd_scenarios)
 
-    st = sub.add_parser("stability", help="spectral radius of the sampled loops for the configured gains")
+    st = cmd("stability", "spectral radius of every sampled loop for the configured gains, and the "
+             "current loop's stable range", cmd_stability)
     add_config(st)
-    st.add_argument("--pll", choices=PLL_FAMILIES)
-    st.add_argument("--pll-gain-scale", type=float, metavar="X", help="scale the PLL gains by X")
-    st.set_defaults(func=cmd_stability)
+    add_pll(st)
 
-    sm = sub.add_parser("sim", help="run a scenario in closed loop")
-    sm.add_argument("--scenario", required=True, metavar="S", help="built-in name or path of a scenario TOML")
+    sm = cmd("sim", "run a scenario in closed loop; write metrics.json, waveforms.csv and plots", cmd_sim)
+    sm.add_argument("--scenario", required=True, metavar="S",
+                    help="built-in name (see `pll-codegen scenarios`) or path of a scenario TOML (required)")
     add_config(sm)
     sm.add_argument("--controller", default="float", choices=("float", "fixed", "sil", "pil", "pil-isr"),
                     help="float: float64 reference; fixed: Python integer model; sil: the generated C on the "
                          "host; pil: the firmware's ctrl_step on an emulated Cortex-M4; pil-isr: its control ISR")
-    sm.add_argument("--pll", choices=PLL_FAMILIES, help="PLL family (the detector, ATAN or SRF, from the config)")
-    sm.add_argument("--pll-gain-scale", type=float, metavar="X", help="scale the PLL gains by X")
-    sm.add_argument("--out", metavar="DIR", help="output folder (default out/sim/<scenario>_<pll>_<controller>)")
+    add_pll(sm)
+    sm.add_argument("--out", metavar="DIR", default=None,
+                    help="output folder (default: out/sim/<scenario>_<pll>_<controller>)")
     sm.add_argument("--decimate", type=int, default=1, metavar="N", help="write every N-th row of waveforms.csv")
     sm.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    sm.set_defaults(func=cmd_sim)
 
-    g = sub.add_parser("generate", help="write the generated C sources (controller, parameters, board)")
+    g = cmd("generate", "write the generated C sources (controller, parameters, board) after the checks "
+            "of the board, the sensors and the loops' stability", cmd_generate)
     add_config(g)
-    g.add_argument("--out", metavar="DIR", help="output folder (default firmware_stm32f407/generated)")
-    g.set_defaults(func=cmd_generate)
+    g.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default: firmware_stm32f407/generated)")
 
-    r = sub.add_parser("ranges", help="range analysis and Q formats of the controller's signals")
+    r = cmd("ranges", "range analysis: the Q format of every signal group", cmd_ranges)
     add_config(r)
     r.add_argument("--no-cache", action="store_true", help="simulate again instead of using the cache")
-    r.set_defaults(func=cmd_ranges)
 
-    fw = sub.add_parser("firmware", help="generate and build the firmware image (arm-none-eabi-gcc)")
+    fw = cmd("firmware", "generate and build the firmware image with arm-none-eabi-gcc (ELF, BIN, HEX, map)",
+             cmd_firmware)
     add_config(fw)
-    fw.add_argument("--out", metavar="DIR", help="build folder (default: a cache folder per configuration)")
-    fw.set_defaults(func=cmd_firmware)
+    fw.add_argument("--out", metavar="DIR", default=None,
+                    help="build folder; letters, digits and . _ - + / only, as make takes it literally "
+                         "(default: a cache folder per configuration under ~/.cache/pll-codegen/firmware)")
 
-    b = sub.add_parser("battery", help="robustness battery: disturbances, faults, sensor errors")
+    b = cmd("battery", "robustness battery: disturbances, faults, sensor errors, adaptive against "
+            "conventional PLL", cmd_battery)
     add_config(b)
-    b.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"))
-    b.add_argument("--case", action="append", metavar="NAME", help="run only this case (repeatable)")
-    b.add_argument("--out", default="out/battery", metavar="DIR")
-    b.set_defaults(func=cmd_battery)
+    b.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"),
+                   help="which controller runs the cases (sil: the generated C)")
+    b.add_argument("--case", action="append", metavar="NAME", default=None,
+                   help="run only this case (repeatable, default: every case)")
+    b.add_argument("--out", default="out/battery", metavar="DIR", help="folder for battery.md and battery.json")
 
-    be = sub.add_parser("bench", help="ISR cost in PIL, memory, and the real-time factor of every controller")
+    be = cmd("bench", "ISR cost in PIL, memory, and the real-time factor of every controller", cmd_bench)
     add_config(be)
-    be.add_argument("--out", metavar="FILE", help="write the figures as JSON")
-    be.set_defaults(func=cmd_bench)
+    be.add_argument("--out", metavar="FILE", default=None, help="also write the figures as JSON to FILE")
 
-    rp = sub.add_parser("report", help="the report: stability, formats, sensors, ISR cost, scenarios, battery")
+    rp = cmd("report", "the report: stability, formats, sensors, ISR cost, scenarios, battery "
+             "(report.md, report.html)", cmd_report)
     add_config(rp)
-    rp.add_argument("--out", default="out/report", metavar="DIR")
+    rp.add_argument("--out", default="out/report", metavar="DIR", help="folder of the report and its runs")
     rp.add_argument("--controllers", default="float,fixed,sil,pil", metavar="LIST",
-                    help="which controllers run the paper's scenarios (comma-separated)")
+                    help="which controllers run the paper's scenarios (comma-separated: float, fixed, sil, pil)")
     rp.add_argument("--no-battery", action="store_true", help="leave the robustness battery out")
-    rp.set_defaults(func=cmd_report)
 
-    d = sub.add_parser("demo", help="the paper's scenarios, adaptive and conventional PLL, with a summary")
+    d = cmd("demo", "what `make demo` runs: firmware, the paper's scenarios with both PLLs, summary and report",
+            cmd_demo)
     add_config(d)
-    d.add_argument("--out", default="out", metavar="DIR")
-    d.add_argument("--no-report", action="store_true", help="skip the report (out/report/)")
-    d.set_defaults(func=cmd_demo)
+    d.add_argument("--out", default="out", metavar="DIR", help="folder for summary.md, the runs and the report")
+    d.add_argument("--no-report", action="store_true", help="skip the report (DIR/report/)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:            # --help, --version, or a usage error (one line, status 2)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return args.func(args)
     except ConfigError as exc:

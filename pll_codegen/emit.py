@@ -17,6 +17,7 @@ Files (``pll-codegen generate --out DIR``, default ``firmware_stm32f407/generate
 from __future__ import annotations
 
 import hashlib
+import os
 from importlib import resources
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from .fixedpoint import FIXED_VERSION
 from .model import State
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
-           "generate", "GENERATED_FILES", "comment_safe_name"]
+           "generate", "GENERATED_FILES", "comment_safe_name", "write_text_atomic"]
 
 #: (template, output file)
 TEMPLATES = (
@@ -146,6 +147,20 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
     return out
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``path`` through a temporary file in its folder and a rename: a reader (or an
+    interrupted run) sees the old file or the new one, never half of one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
 def generate(cfg: Config, out_dir: Path, params: FixedParams | None = None) -> list[Path]:
     """Write the generated sources into ``out_dir``; returns the paths written.
     Files whose content is unchanged are not rewritten (their times stay)."""
@@ -158,6 +173,6 @@ def generate(cfg: Config, out_dir: Path, params: FixedParams | None = None) -> l
     for name, text in render_sources(cfg, params).items():
         p = out_dir / name
         if not p.is_file() or p.read_text(encoding="utf-8") != text:
-            p.write_text(text, encoding="utf-8")
+            write_text_atomic(p, text)
         paths.append(p)
     return paths
