@@ -206,7 +206,10 @@ def cmd_generate(args) -> int:
     cfg = _cfg(args, build=True)
     out = _writable_dir(args.out if args.out else Path("firmware_stm32f407") / "generated", "--out")
     _note_ranges(cfg)
-    paths = generate(cfg, out)
+    try:
+        paths = generate(cfg, out)
+    except ValueError as exc:           # the constant packer, after the range analysis
+        raise ConfigError("--config", cfg.source, f"no fixed-point build of this configuration: {exc}") from None
     for p in paths:
         print(f"wrote {p}")
     print(format_sensor_report(sensor_report(cfg), hardware_trip(cfg), software_trip(cfg)))
@@ -234,7 +237,10 @@ def cmd_firmware(args) -> int:
         raise ConfigError("toolchain", "arm-none-eabi-gcc", toolchain_missing())
     _note_ranges(cfg)
     _note("building the firmware (arm-none-eabi-gcc)...")
-    b = build_firmware(cfg, out)
+    try:
+        b = build_firmware(cfg, out)
+    except ValueError as exc:           # the constant packer, after the range analysis
+        raise ConfigError("--config", cfg.source, f"no fixed-point build of this configuration: {exc}") from None
     size = [ln for ln in b.log.splitlines() if "firmware.elf" in ln and ln.strip()[:1].isdigit()]
     print("\n".join(size))
     print(f"wrote {b.elf}, {b.bin}, {b.hex}, {b.map}")

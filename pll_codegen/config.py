@@ -133,7 +133,7 @@ class PlantConfig:
 class GridConfig:
     """Nominal grid, used for the power-flow references."""
     f_hz: float = _f(50.0, "Hz", "nominal grid frequency", gt=1.0, lt=1000.0, ge=10.0, le=400.0)  # bounds: 16.7 Hz rail to 400 Hz aircraft grids
-    vg_v: float = _f(310.2687, "V", "nominal grid voltage amplitude (phase peak)", gt=0.0, ge=1.0, le=1e5)  # bounds: 1 V..100 kV; the sensors set the real limit (cross checks)
+    vg_v: float = _f(310.2687, "V", "nominal grid voltage amplitude (phase peak)", gt=0.0, ge=1.0, le=2e4)  # bounds: 1.5 vg in Q16 must fit an int32 (VG_HI_Q16: 21845 V)
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ class ConverterConfig:
 class ReferenceConfig:
     """Power-flow references, computed once at nominal parameters."""
     p_ref_w: float = _f(600.0, "W", "active power delivered at the PCC", ge=0.0, le=1e6)  # bounds: 1 MW; the current sensor and the trip set the real limit
-    v_ref_v_ll_rms: float = _f(380.0, "V", "PCC voltage, line-to-line RMS (380 V = 310.27 V phase peak)", gt=0.0, le=1e5)  # bounds: as grid.vg_v
+    v_ref_v_ll_rms: float = _f(380.0, "V", "PCC voltage, line-to-line RMS (380 V = 310.27 V phase peak)", gt=0.0, le=2.4e4)  # bounds: a phase peak within grid.vg_v's
 
 
 @dataclass(frozen=True)
@@ -380,6 +380,9 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError("reference.v_ref_v_ll_rms", cfg.reference.v_ref_v_ll_rms,
                           f"PCC peak {cfg.v_ref_peak_v:.1f} V is beyond the modulator's reach "
                           f"{reach:.1f} V at converter.vdc_v = {cfg.converter.vdc_v} V")
+    if cfg.ls.beta * cfg.ts_s >= math.log(2.0):   # 1 - exp(-beta Ts) is a Q32 factor below 1/2
+        raise ConfigError("ls.beta", cfg.ls.beta, f"must be < ln 2 x converter.f_pwm_hz = "
+                          f"{math.log(2.0) * cfg.converter.f_pwm_hz:.0f} [1/s] (forgetting within one period)")
     nyq = cfg.converter.f_pwm_hz / 2.0
     if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
         raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,

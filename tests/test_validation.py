@@ -91,6 +91,8 @@ def test_scenario_files_get_the_same_treatment(tmp_path, capsys):
     ("[current_sensor]\nprimary_turns = 1000000\n", "current_sensor.primary_turns"),
     ("[pll]\nkp = nan\n", "pll.kp"),
     ("[ls]\nbeta = inf\n", "ls.beta"),
+    ("[ls]\nbeta = 90000.0\n", "ls.beta"),          # 1 - exp(-beta Ts) must be a Q32 factor below 1/2
+    ("[grid]\nvg_v = 3e4\n", "grid.vg_v"),          # 1.5 vg in Q16 must fit an int32
 ])
 def test_absurd_values_name_their_field(tmp_path, capsys, text, field):
     refused(capsys, ["config", "show", "--config", conf(tmp_path, text)], field)
