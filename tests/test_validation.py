@@ -252,3 +252,41 @@ def test_sim_with_a_sensor_offset_event_prints_its_summary(tmp_path, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert [e["kind"] for e in m["events"]] == ["start", "sensor_offset", "harmonics", "sensor_stuck"]
     assert math.isfinite(m["final"]["phi_err_deg"])
+
+
+# --- progress: on a terminal, not in a log -------------------------------------------------
+
+def test_range_analysis_is_announced_on_a_terminal_only(tmp_path, capsys, monkeypatch):
+    import pll_codegen.emit
+
+    class Stop(Exception):
+        pass
+
+    def stop(*_a, **_k):
+        raise Stop()
+    monkeypatch.setattr(pll_codegen.emit, "generate", stop)
+    c = conf(tmp_path, "[reference]\np_ref_w = 612.345\n")          # a configuration never analysed
+    argv = ["generate", "--config", c, "--out", str(tmp_path / "g")]
+    with pytest.raises(Stop):
+        cli.main(argv)
+    assert capsys.readouterr().err == ""                           # not a terminal: quiet
+    monkeypatch.setattr(cli, "_tty", lambda: True)
+    with pytest.raises(Stop):
+        cli.main(argv)
+    assert "computing the signal ranges for this configuration (about 20 s" in capsys.readouterr().err
+
+
+def test_bench_reports_its_stages(monkeypatch):
+    import pll_codegen.bench as bench
+    import host_sim.runner
+
+    class Stop(Exception):
+        pass
+    said = []
+
+    def stop(*_a, **_k):
+        raise Stop()
+    monkeypatch.setattr(host_sim.runner, "run_scenario", stop)
+    with pytest.raises(Stop):
+        bench.run_bench(load_config(), progress=said.append, echo=None)
+    assert said == ["bench: float controller, 2.5 s of paper_vg_step..."]
