@@ -330,7 +330,11 @@ def cmd_demo(args) -> int:
     print(f"wrote {path}")
     if not args.no_report:
         from .report import build_report
-        ctls = ("float", "fixed", "sil") + (("pil",) if firmware is not None else ())
+        from host_sim.pil import pil_missing
+        pil = firmware is not None and pil_missing() is None
+        if firmware is not None and not pil:
+            print(f"report without the PIL: {pil_missing()}")
+        ctls = ("float", "fixed", "sil") + (("pil",) if pil else ())
         r = build_report(base, out / "report", controllers=ctls)
         print(f"wrote {r['markdown']} and {r['html']}")
     return 0
