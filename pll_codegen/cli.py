@@ -91,11 +91,13 @@ def _writable_dir(value, flag: str) -> Path:
 def _writable_file(value, flag: str) -> Path:
     """``value`` as an output file whose folder exists or can be created."""
     s = str(value)
+    if "\x00" in s:
+        raise ConfigError(flag, s, "contains a NUL byte")
     p = Path(s)
-    if "\x00" not in s and p.is_dir():
+    if p.is_dir():
         raise ConfigError(flag, s, "is a folder, not a file")
     _writable_dir(p.parent, flag)
-    if "\x00" not in s and p.exists() and not os.access(p, os.W_OK):
+    if p.exists() and not os.access(p, os.W_OK):
         raise ConfigError(flag, s, "is not writable")
     return p
 
@@ -231,7 +233,7 @@ def cmd_firmware(args) -> int:
     from .firmware_build import build_firmware, check_make_path, toolchain_missing
     out = None
     if args.out:
-        out = _writable_dir(check_make_path(Path(args.out).resolve()), "--out")
+        out = check_make_path(_writable_dir(args.out, "--out").resolve())   # NUL checked before resolve
     cfg = _cfg(args, build=True)
     if toolchain_missing():
         raise ConfigError("toolchain", "arm-none-eabi-gcc", toolchain_missing())

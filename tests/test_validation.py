@@ -174,6 +174,13 @@ def test_out_that_is_a_file(tmp_path, capsys, cmd):
     assert f.read_text() == "keep"
 
 
+@pytest.mark.parametrize("cmd", [["sim", "--scenario", "paper_p_step"], ["generate"], ["firmware"], ["battery"],
+                                 ["report"], ["demo"], ["bench"]])
+def test_out_with_a_nul_byte(tmp_path, capsys, cmd):
+    """Found by the long fuzz run: Path.resolve raised ValueError for firmware --out."""
+    refused(capsys, [*cmd, "--out", "x\x00y"], "--out", "NUL")
+
+
 def test_bench_out_that_is_a_folder_or_under_a_file(tmp_path, capsys):
     refused(capsys, ["bench", "--out", str(tmp_path)], "--out", "is a folder")
     f = tmp_path / "file"
