@@ -408,8 +408,12 @@ def load_config(path: str | Path | None = None) -> Config:
 def read_toml(path: str | Path, flag: str) -> dict:
     """The TOML file ``path`` as a dict; every failure is a :class:`ConfigError` naming ``flag``:
     unreadable, not UTF-8 (a UTF-8 byte-order mark is accepted), nested too deeply, bad syntax."""
+    limit = 1 << 20                                 # 1 MiB: /dev/zero or a log is not a configuration
     try:
-        raw = Path(path).read_bytes()
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)
+        if len(raw) > limit:
+            raise ConfigError(flag, str(path), "larger than 1 MiB: not a configuration or scenario file")
     except OSError as exc:
         raise ConfigError(flag, str(path), f"cannot read: {exc.strerror or exc}") from None
     except ValueError as exc:                       # e.g. an embedded NUL in the path

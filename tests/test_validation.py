@@ -53,6 +53,12 @@ def test_unreadable_config_names_the_file(tmp_path, capsys, data, fragment):
     refused(capsys, ["config", "show", "--config", conf(tmp_path, data)], "--config", fragment)
 
 
+def test_endless_or_huge_files_are_refused(tmp_path, capsys):
+    refused(capsys, ["config", "show", "--config", "/dev/zero"], "--config", "larger than 1 MiB")
+    big = conf(tmp_path, b"# " + b"x" * (1 << 20) + b"\n")
+    refused(capsys, ["sim", "--scenario", big], "--scenario", "larger than 1 MiB")
+
+
 def test_utf8_bom_is_accepted(tmp_path, capsys):
     p = conf(tmp_path, b"\xef\xbb\xbf[plant]\nlg_h = 0.3\n")
     assert load_config(p).plant.lg_h == 0.3
