@@ -85,6 +85,10 @@ def _writable_dir(value, flag: str) -> Path:
         raise ConfigError(flag, s, f"{anc} is a file, not a folder")
     if not os.access(anc, os.W_OK | os.X_OK):
         raise ConfigError(flag, s, f"{anc} is not writable")
+    try:                                  # the surest test (root passes os.access everywhere, /proc)
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(flag, s, f"cannot create the folder: {exc.strerror or exc}") from None
     return p
 
 
@@ -233,10 +237,14 @@ def cmd_firmware(args) -> int:
     from .firmware_build import build_firmware, check_make_path, toolchain_missing
     out = None
     if args.out:
-        out = check_make_path(_writable_dir(args.out, "--out").resolve())   # NUL checked before resolve
+        if "\x00" in args.out:
+            raise ConfigError("--out", args.out, "contains a NUL byte")
+        out = check_make_path(Path(args.out).resolve())
     cfg = _cfg(args, build=True)
     if toolchain_missing():
         raise ConfigError("toolchain", "arm-none-eabi-gcc", toolchain_missing())
+    if out is not None:
+        _writable_dir(out, "--out")
     _note_ranges(cfg)
     _note("building the firmware (arm-none-eabi-gcc)...")
     try:
@@ -282,8 +290,8 @@ def cmd_battery(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
     cfg = _cfg(args, build=True)
-    out = _writable_file(args.out, "--out") if args.out else None
     _need_pil("bench", "pil")
+    out = _writable_file(args.out, "--out") if args.out else None
     _note_ranges(cfg)
     run_bench(cfg, out, progress=_note)
     return 0
@@ -298,9 +306,9 @@ def cmd_report(args) -> int:
     if not ctls:
         raise ConfigError("--controllers", args.controllers, "names no controller")
     cfg = _cfg(args, build=True)
-    _writable_dir(args.out, "--out")
     if "pil" in ctls:
         _need_pil("--controllers", "pil")
+    _writable_dir(args.out, "--out")
     _note_ranges(cfg)
     r = build_report(cfg, Path(args.out), controllers=ctls, battery=not args.no_battery)
     print(f"wrote {r['markdown']} and {r['html']}")
@@ -355,6 +363,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse with the program's own error format: one line, exit status 2."""
 
     def error(self, message):
+        if not message.isprintable():          # an argument with a newline stays on the one line
+            message = message.encode("unicode_escape").decode("ascii")
         self.exit(2, f"pll-codegen: error: {message} (see {self.prog} --help)\n")
 
 

@@ -187,6 +187,18 @@ def test_out_with_a_nul_byte(tmp_path, capsys, cmd):
     refused(capsys, [*cmd, "--out", "x\x00y"], "--out", "NUL")
 
 
+def test_out_that_cannot_be_created(capsys):
+    """Found by the long fuzz run: /proc passes os.access for root, mkdir then failed in demo."""
+    for cmd in (["demo"], ["generate"], ["sim", "--scenario", "paper_p_step"], ["battery"]):
+        refused(capsys, [*cmd, "--out", "/proc/pllc/x"], "--out", "cannot create the folder")
+
+
+def test_usage_error_with_a_newline_in_an_argument_is_one_line(capsys):
+    assert cli.main(["scenarios", "--out", "dir\nname"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "dir\\nname" in err
+
+
 def test_bench_out_that_is_a_folder_or_under_a_file(tmp_path, capsys):
     refused(capsys, ["bench", "--out", str(tmp_path)], "--out", "is a folder")
     f = tmp_path / "file"
