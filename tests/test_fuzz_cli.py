@@ -117,7 +117,13 @@ def run(argv: list[str], generator: str, where: Path) -> int:
 
 # --- TOML text from Python values (enough of TOML to say anything wrong) ----------------------
 
+class Raw(str):
+    """TOML text written as it is (date-times and the like, which Python values do not give)."""
+
+
 def toml_value(v) -> str:
+    if isinstance(v, Raw):
+        return str(v)
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -155,7 +161,10 @@ def toml_doc(doc: dict) -> str:
 
 EXTREMES = [0.0, -0.0, 1e308, -1e308, 1e-300, -1e-300, 5e-324, 2.0 ** 63, -1.0, 1.0]
 wrong = st.one_of(st.text(max_size=6), st.booleans(), st.lists(st.integers(-3, 3), max_size=3),
-                  st.dictionaries(st.text(max_size=3), st.integers(0, 3), max_size=2))
+                  st.dictionaries(st.text(max_size=3), st.integers(0, 3), max_size=2),
+                  st.sampled_from([Raw("1979-05-27T07:32:00Z"), Raw("07:32:00"), Raw("1979-05-27"),
+                                   Raw("0x7fffffffffffffff"), Raw("-0o17"), Raw("1_000.5e-3"), Raw("+inf"),
+                                   Raw("[[1, 2], [\"a\"]]"), Raw("{}"), Raw("[]")]))
 
 
 def value_for(f: dataclasses.Field):
