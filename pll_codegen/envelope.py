@@ -199,8 +199,11 @@ def run_envelope(cfg: Config, controller: str = "sil", points: int = 3, workers:
     # for the C, the build (cached by its source's digest) of each grid strength
     for s in sorted({p.strength for p in pts}):
         c = point_config(cfg, EnvelopePoint("start", cfg.grid.f_hz, 1.0, s, cfg.reference.p_ref_w))
-        from .stability import check_gains
-        check_gains(c)
+        from .validate import check_buildable
+        try:
+            check_buildable(c)
+        except ConfigError as exc:      # name the strength: the user's configuration itself passed
+            raise ConfigError(f"envelope.strength x{s:g}: {exc.field}", exc.value, exc.reason) from None
         if controller in ("fixed", "sil"):
             from .fixed_model import params_for
             params_for(c)
