@@ -41,6 +41,7 @@ CRITERIA = {
     "f_err_hz": 0.01,       #: final |f_hat - f| [Hz]
     "vg_err_pct": 0.3,      #: final |Vg_hat / Vg - 1| [%]
     "i_err_pct": 5.0,       #: final current error, % of the rated reference
+    "phi_err_deg": 0.5,     #: final |phase error| of the true grid-voltage angle [deg]
 }
 
 
@@ -180,13 +181,15 @@ def judge(row: dict) -> list[str]:
         why.append(f"ends in {row['final_state']}")
     if row["lock_s"] is None or row["lock_s"] > CRITERIA["lock_s"]:
         why.append(f"lock {row['lock_s']} s > {CRITERIA['lock_s']} s")
-    for key in ("f_err_hz", "vg_err_pct", "i_err_pct"):
+    for key in ("f_err_hz", "vg_err_pct", "i_err_pct", "phi_err_deg"):
         v = row[key]
         if v is None or not abs(v) <= CRITERIA[key]:
             why.append(f"{key} {v} beyond {CRITERIA[key]}")
     expect_trip = row["kind"] == "trip_reset"
     if bool(row["tripped"]) != expect_trip:
         why.append("tripped" if row["tripped"] else "did not trip")
+    elif expect_trip and "undervoltage" not in (row["faults"] or []):
+        why.append(f"the short tripped {row['faults']}, not undervoltage")
     return why
 
 
@@ -217,7 +220,8 @@ def run_envelope(cfg: Config, controller: str = "sil", points: int = 3, workers:
             rows[j] = {**{c: None for c in CSV_COLUMNS}, "name": p.name, "kind": p.kind, "f_hz": p.f_hz,
                        "vg_pu": p.vg_pu, "vg_v": round(p.vg_pu * cfg.grid.vg_v, 4), "strength": p.strength,
                        "p_w": p.p_w, "rocof_hz_s": p.rocof_hz_s, "tripped": False, "faults": [],
-                       "final_state": None, "sync_tries": 0, "passed": False, "why": f"error: {r}"}
+                       "final_state": None, "sync_tries": 0, "passed": False,
+                       "why": f"error: {r} ({r.where})"}
     return rows
 
 
@@ -255,7 +259,8 @@ def envelope_markdown(rows: list[dict], summary: dict) -> str:
              f"controller {s['controller']}, wall time {s['wall_s']:.1f} s.", "",
              "Criteria: in RUN within {lock_s} s of the start (of the reset for the trip point), final "
              "|f error| <= {f_err_hz} Hz, |Vg error| <= {vg_err_pct} %, current error <= {i_err_pct} % of the "
-             "rated reference; final values are means over the last 50 ms.".format(**CRITERIA), "",
+             "rated reference, |phase error| <= {phi_err_deg} deg; final values are means over the last "
+             "50 ms.".format(**CRITERIA), "",
              "| point | f [Hz] | Vg [pu] | strength | P [W] | lock [s] | current settle [s] | phi err [deg] "
              "| f err [Hz] | Vg err [%] | i err [%] | state | tries | pass |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

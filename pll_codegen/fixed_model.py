@@ -260,9 +260,11 @@ class FixedParams:
         self.q32("C_1M_SQRT3_2", 1.0 - math.sqrt(3.0) / 2.0, "inverse Clarke 1 - sqrt(3)/2")
         # DC-rejecting stage on ig and v (alpha, beta): y = x - m, m+ = m + k y, m(0) from
         # the first sample as the filter's steady state for a sinusoid (model.dc_block_constants)
-        k_dc, d0, d1, h_inv = dc_block_constants(cfg)
+        dcb = dc_block_constants(cfg)
+        k_dc, d0, d1, h_inv = dcb.k, dcb.d0, dcb.d1, dcb.h_inv
         self.q32("DC_K", k_dc, "DC-rejecting stage: eps Ts")
-        self.q32("DC_R", k_dc / (w0 * ts), "DC-rejecting stage: initial estimate per quadrature input, eps/w0")
+        self.q32("DC_R", -dcb.c_im, "DC-rejecting stage: start state m = (RR - j R) x, R")
+        self.q32("DC_RR", dcb.c_re, "DC-rejecting stage: start state, RR")
         self.i("DC_BLOCK", float(k_dc > 0), int(k_dc > 0), "1: ig and v pass the DC-rejecting stage")
         self.i("DC_D0", d0, round(d0 * bam) & U32, "phase compensation of the stage at w0 [binary angle]")
         self.c("DC_D1", d1 * bam, F["th"], 0, "its slope [binary angle per rad/s]")
@@ -313,7 +315,7 @@ class FixedParams:
         self.i("U1_MAX", 2 * w0, round(2 * w0 * 2 ** F["u1"]), "u1 upper clamp [rad/s]")
         self.c("DTH", ts * bam, F["u1"], 0, "Ts in binary angle per rad/s")
         self.c("FHAT_TH", 1.0 / (2 * math.pi), F["th"], 16, "theta_hat[0] to Hz Q16")
-        self.c("FHAT_U1", 1.0 / (2 * math.pi), F["u1"], 16, "u1 to Hz Q16")
+        self.c("FHAT_U1", 1.0 / (2 * math.pi), F["u1"], 16, "PLL frequency (feed-forward + integrator) to Hz Q16")
         self.c("VG_X", pl.lg_h * h_inv, F["x"] - 1, 16,
                "Lg |x_hat| / |H_dc(w0)| to V Q16 (input: |x_hat| in Q(F_x - 1))")
         # state machine and protection
@@ -583,7 +585,7 @@ class FixedController:
                 e = fxp.bam_to_s32((-atan2_bam(y4, y3)) & U32)
             else:
                 e = mc(neg(y4), "SRF_V")
-            f_hat = mc(self.u1, "FHAT_U1")
+            f_hat = mc(sat32(p.k("U1_FF") + self.xi_pll), "FHAT_U1")
             vg_hat = conv(sat32(isqrt(v_sq)), fv, 16)
 
         # --- PLL ---
@@ -624,11 +626,12 @@ class FixedController:
 
     def _dc_block(self, g_al, g_be, v_al, v_be):
         """y = sat32(x - m), m = sat32(m + hi(y DC_K)); m starts on entering INIT at
-        hi(DC_R x) of the quadrature input (ctrl_step's dc_block)."""
+        (DC_RR - j DC_R) x (ctrl_step's dc_block)."""
         p = self.p
         if self.state == State.INIT and self.count == 0:
-            r = p.consts["DC_R"].k
-            self.dc = [mulhr(g_be, r), -mulhr(g_al, r), mulhr(v_be, r), -mulhr(v_al, r)]
+            r, rr = p.consts["DC_R"].k, p.consts["DC_RR"].k
+            self.dc = [sat32(mulhr(g_al, rr) + mulhr(g_be, r)), sat32(mulhr(g_be, rr) - mulhr(g_al, r)),
+                       sat32(mulhr(v_al, rr) + mulhr(v_be, r)), sat32(mulhr(v_be, rr) - mulhr(v_al, r))]
         k = p.consts["DC_K"].k
         m = self.dc
         out = (sat32(g_al - m[0]), sat32(g_be - m[1]), sat32(v_al - m[2]), sat32(v_be - m[3]))
@@ -791,7 +794,7 @@ class FixedController:
                     self.uv_count += 1
             if self.lock_count >= p.k("N_LOCK"):
                 self._enter(State.RUN)
-            elif self.count >= p.k("N_SYNC") or self.uv_count >= p.k("N_LOST"):
+            elif (self.count >= p.k("N_SYNC") and self.lock_count == 0) or self.uv_count >= p.k("N_LOST"):
                 # time-out, or estimates out of their bounds: start the observer again
                 if self.sync_tries >= p.k("SYNC_TRIES"):
                     self.fault = s32(self.fault | FAULT_SYNC_FAILED)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from .config import Config
 from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
@@ -79,7 +80,17 @@ FAULT_NAMES = {FAULT_OVERCURRENT: "overcurrent", FAULT_BREAK: "break", FAULT_OVE
                FAULT_SYNC_FAILED: "sync_failed"}
 
 
-def dc_block_constants(cfg: Config) -> tuple[float, float, float, float]:
+class DcBlock(NamedTuple):
+    """The DC-rejecting stage's constants (:func:`dc_block_constants`)."""
+    k: float        #: eps Ts (0: the stage is off)
+    d0: float       #: detector reference turn at w0 [rad]
+    d1: float       #: its slope [rad per rad/s]
+    h_inv: float    #: 1/|H(w0)|, the amplitude estimate's correction
+    c_re: float     #: start state m = c x (complex, alpha + j beta): real part of c
+    c_im: float     #: imaginary part of c
+
+
+def dc_block_constants(cfg: Config) -> DcBlock:
     """The observer's DC-rejecting stage and its phase compensation.
 
     Each stationary-frame input ``x`` (v and i_g, alpha and beta) passes
@@ -92,15 +103,17 @@ def dc_block_constants(cfg: Config) -> tuple[float, float, float, float]:
     frequency estimate about the nominal (the
     neglected curvature is ``eps/w0 (dw/w0)^2``: 8e-5 rad at 5 % and eps = 10 rad/s).
 
-    Returns ``(k, d0 [rad], d1 [rad per rad/s], g)`` with ``d0 + d1 (w - w0) = -delta(w)``, the
-    term added to the detector's reference, and ``g = 1/|H(w0)|``, the amplitude estimate's
-    correction; ``k = 0`` when the stage is off (it is off for the conventional PLLs, which
-    use no observer).
+    Returns a :class:`DcBlock` with ``k``, ``d0 + d1 (w - w0) = -delta(w)`` (the term added
+    to the detector's reference), ``h_inv = 1/|H(w0)|`` (the amplitude estimate's correction)
+    and ``c``: the stage starts at ``m = c x`` with ``c = k/(e^(j w0 Ts) - 1 + k)``, its exact
+    steady state for a positive-sequence sinusoid at w0 (``x = alpha + j beta``), so that no
+    start transient looks like an offset. ``k = 0`` when the stage is off (it is off for the
+    conventional PLLs, which use no observer).
     """
     import cmath
     eps = cfg.ls.dc_block_rad_s
     if eps <= 0.0 or not cfg.pll.kind.startswith("adaptive"):
-        return 0.0, 0.0, 0.0, 1.0
+        return DcBlock(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
     k = eps * cfg.ts_s
     ts = cfg.ts_s
 
@@ -114,7 +127,9 @@ def dc_block_constants(cfg: Config) -> tuple[float, float, float, float]:
     dw = 0.01 * w0
     # a lead in time is a smaller angle in the paper's dq frame (phi = theta - w t): the
     # estimate's dq angle is phi - delta, so the detector's reference is phi_ref - delta
-    return k, -delta(w0), -(delta(w0 + dw) - delta(w0 - dw)) / (2.0 * dw), 1.0 / abs(h(w0))
+    c = k / (cmath.exp(1j * w0 * ts) - 1.0 + k)
+    return DcBlock(k, -delta(w0), -(delta(w0 + dw) - delta(w0 - dw)) / (2.0 * dw), 1.0 / abs(h(w0)),
+                   c.real, c.imag)
 
 
 def estimate_bounds(cfg: Config) -> tuple[float, float, float, float]:
@@ -220,7 +235,8 @@ class FloatController:
         self.n_uv = max(1, round(cfg.protection.v_min_s / self.ts))
         self.n_sync = max(1, round(st.sync_timeout_s / self.ts))
         self.bounds = estimate_bounds(cfg)
-        self.k_dc, self.d0, self.d1, self.h_inv = dc_block_constants(cfg)
+        self.dcb = dc_block_constants(cfg)
+        self.k_dc, self.d0, self.d1, self.h_inv = self.dcb.k, self.dcb.d0, self.dcb.d1, self.dcb.h_inv
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -279,9 +295,9 @@ class FloatController:
             return iga, igb, va, vb
         if self.dc is None:
             # start from the filter's steady state for a positive-sequence sinusoid
-            # (m = -j (eps/w) x), so that no start transient looks like an offset
-            r = k / (self.w0 * self.ts)
-            self.dc = [r * igb, -r * iga, r * vb, -r * va]
+            # (m = c x, c = rr - j r), so that no start transient looks like an offset
+            rr, r = self.dcb.c_re, -self.dcb.c_im
+            self.dc = [rr * iga + r * igb, rr * igb - r * iga, rr * va + r * vb, rr * vb - r * va]
         m = self.dc
         out = (iga - m[0], igb - m[1], va - m[2], vb - m[3])
         for j in range(4):
@@ -343,7 +359,8 @@ class FloatController:
                 e = wrap_pi(-math.atan2(y4, y3))
             else:
                 e = -y4 / self.v_norm
-            f_hat = self.u1 / TWO_PI
+            # the PLL's frequency: its integrator (u1 also holds Kp e, a phase correction)
+            f_hat = ((self.w0 if cfg.pll.feedforward else 0.0) + self.xi_pll) / TWO_PI
             vg_hat = v_amp
         self.e_phi = e
 
@@ -508,7 +525,8 @@ class FloatController:
                 self.uv_count = 0 if in_bounds else self.uv_count + 1
             if self.lock_count >= round(st.lock_hold_s / ts):
                 self._enter(State.RUN)
-            elif self.count >= self.n_sync or self.uv_count >= self.n_lost:
+            elif (self.count >= self.n_sync and self.lock_count == 0) or self.uv_count >= self.n_lost:
+                # (the time-out spares a lock in progress: it acts at most N_LOCK samples late)
                 # time-out, or estimates out of their bounds: start the observer again
                 if self.sync_tries >= st.sync_tries:
                     self.fault |= FAULT_SYNC_FAILED

@@ -59,7 +59,7 @@ def test_points_cover_the_grid_and_the_special_cases(cfg):
 
 def test_judge_names_what_fails():
     row = {"kind": "start", "final_state": "SYNC", "lock_s": None, "f_err_hz": 0.5, "vg_err_pct": 0.0,
-           "i_err_pct": 1.0, "tripped": False}
+           "i_err_pct": 1.0, "phi_err_deg": 0.0, "tripped": False}
     why = judge(row)
     assert any("SYNC" in w for w in why) and any("f_err_hz" in w for w in why)
 
@@ -70,6 +70,7 @@ def _check_row(row):
     assert row["passed"], row["why"]
     assert row["lock_s"] <= CRITERIA["lock_s"]
     assert abs(row["f_err_hz"]) <= 0.01 and abs(row["vg_err_pct"]) <= 0.3 and row["i_err_pct"] <= 5.0
+    assert abs(row["phi_err_deg"]) <= 0.5
 
 
 CORNERS = [(0.95, 0.85, 1.0), (1.03, 1.10, 1.0), (0.95, 1.10, 0.5), (1.03, 0.85, 1.5), (0.98, 1.0, 1.0)]
@@ -138,7 +139,9 @@ def test_offsets_anywhere_in_the_envelope(cfg, controller, f_pu, channel, value)
     tail = slice(-int(round(0.3 / cfg.ts_s)), None)
     ph = res.data["phi_err_deg"][tail]
     fe = res.data["f_hat_hz"][tail] - res.data["f_true_hz"][tail]
+    assert not res.tripped and np.all(res.data["state"][tail] == State.RUN)
     assert np.ptp(ph) <= 0.1, "phase ripple p-p [deg]"
+    assert abs(np.mean(ph)) <= 0.05, "phase error [deg]: the DC stage's phase lead compensated"
     assert abs(np.mean(fe)) <= 1e-3, "frequency error [Hz]"
 
 
@@ -157,10 +160,11 @@ def test_sync_out_of_bounds_retries_then_faults_sync_failed(cfg, controller):
     assert m["faults"] == ["sync_failed"] and m["final_state"] == "FAULT"
     assert m["sync_tries"] == cfg.startup.sync_tries
     assert not np.any(res.data["enable"])
-    # each try restarts the observer: the frequency estimate starts again at nominal
+    # each try runs its own qualification: the estimates out of bounds for lost_lock_s again
     tries = res.data["sync_tries"]
     k = np.nonzero(np.diff(tries) > 0)[0]
     assert len(k) == cfg.startup.sync_tries
+    assert np.all(np.diff(k) >= round(cfg.startup.lost_lock_s / cfg.ts_s))
 
 
 @pytest.mark.parametrize("controller", ["float", "sil"])
@@ -180,6 +184,7 @@ def test_reset_after_sync_failed_starts_again(cfg):
     k = int(round(0.3 / c.ts_s))
     assert st[k - 1] == State.FAULT and tries[k - 1] == 1
     assert st[k + 1] == State.INIT and tries[k + 1] == 0       # counted again from the reset
+    assert st[-1] == State.FAULT and tries[-1] == 1              # and it fails again, by name
 
 
 _NAMES = [n for n, _, cnt, _ in STATE_FIELDS for _ in range(cnt)]
@@ -217,7 +222,11 @@ def test_saturated_estimator_is_detected_and_recovers(cfg, when, expect):
         assert m["final_state"] == "RUN" and m["sync_tries"] >= 2 and not m["tripped"]
         assert abs(m["final"]["f_err_hz"]) < 0.01 and abs(m["final"]["vg_err_pct"]) < 0.3
     else:
-        assert m["final_state"] == "FAULT" and "lost_lock" in m["faults"]
+        # a named fault that turns the outputs off: the loss of lock, or the protection
+        # that the garbage angle's current command trips first
+        assert m["final_state"] == "FAULT" and m["faults"]
+        assert set(m["faults"]) <= {"lost_lock", "undervoltage", "overcurrent", "overvoltage", "break"}
+        assert not res["sil"].data["enable"][-1]
 
 
 # --- the command ---------------------------------------------------------------------------
@@ -244,3 +253,20 @@ def test_envelope_command_exits_1_when_a_point_fails(tmp_path, capsys):
     rc = cli.main(["envelope", "--config", str(f), "--controller", "float", "--points", "1", "--workers", "1",
                    "--out", str(tmp_path / "e")])
     assert rc == 1 and "FAILED" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kind", ["conventional_atan", "conventional_srf"])
+def test_conventional_pll_at_the_envelope_edge_does_not_lose_lock(cfg, kind):
+    # its frequency is its integrator's (u1 also carries Kp e): at 0.45 x the paper's gains
+    # (stable in this weak grid) a start at the envelope's top frequency runs
+    c = with_overrides(cfg, pll={"kind": kind, "kp": 0.45 * cfg.pll.kp, "ki": 0.45 * cfg.pll.ki})
+    for vg_pu in (0.85, 1.10):
+        scn = parse_scenario({"name": "conv", "duration": 0.6, "p_ref": 600.0,
+                              "grid": {"frequency": 51.5, "amplitude": vg_pu * c.grid.vg_v}})
+        m = compute_metrics(run_scenario(c, scn, "float"))
+        assert m["final_state"] == "RUN" and not m["tripped"], m["faults"]
+
+
+def test_lost_lock_time_below_the_observers_start_is_refused(cfg):
+    with pytest.raises(ConfigError, match="startup.lost_lock_s"):
+        with_overrides(cfg, startup={"lost_lock_s": 0.005})
