@@ -58,7 +58,7 @@ about 11 s (real-time factor about 0.23). ``native=False`` keeps the Python hook
 ``flash_stats=True`` adds a memory-read hook on flash (data reads: literal pools,
 the sin/atan tables) for the D-cache model; it roughly doubles the time per step.
 
-Cycle model (Cortex-M4 TRM r0p1, table 3-1, and ``/work/shared/HARDWARE.md``)
+Cycle model (Cortex-M4 TRM r0p1, table 3-1)
 ----------------------------------------------------------------------------
 * data processing, shifts, MOV/MVN, CMP/TST, CLZ, UBFX/SBFX, UXT/SXT, SSAT/USAT,
   MUL, SMULL/UMULL/SMLAL/UMLAL (single cycle on the M4), IT, NOP, CPSID/CPSIE: 1;
