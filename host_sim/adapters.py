@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 from pll_codegen.config import Config
-from pll_codegen.fixed_model import FixedController, FixedOutput, params_for
+from pll_codegen.fixed_model import FixedController, FixedOutput
+from pll_codegen.quantise import params_for
 from pll_codegen.powerflow import operating_point
 from pll_codegen.sensors import current_chain, voltage_chain
 

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from pll_codegen.config import Config
 from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
-from pll_codegen.fixed_model import FixedOutput, params_for
+from pll_codegen.fixed_model import FixedOutput
+from pll_codegen.quantise import params_for
 
 from .cbuild import build_cffi, build_dir
 

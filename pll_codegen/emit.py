@@ -25,7 +25,8 @@ import jinja2
 
 from . import __version__
 from .config import Config, config_to_toml
-from .fixed_model import FixedParams, TELEMETRY
+from .fixed_model import TELEMETRY
+from .quantise import FixedParams
 from .fixedpoint import FIXED_VERSION
 from .model import FAULT_NAMES, State
 
@@ -167,7 +168,7 @@ def generate(cfg: Config, out_dir: Path, params: FixedParams | None = None) -> l
     """Write the generated sources into ``out_dir``; returns the paths written.
     Files whose content is unchanged are not rewritten (their times stay)."""
     if params is None:
-        from .fixed_model import params_for
+        from .quantise import params_for
         params = params_for(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -208,7 +208,7 @@ def run_envelope(cfg: Config, controller: str = "sil", points: int = 3, workers:
         except ConfigError as exc:      # name the strength: the user's configuration itself passed
             raise ConfigError(f"envelope.strength x{s:g}: {exc.field}", exc.value, exc.reason) from None
         if controller in ("fixed", "sil"):
-            from .fixed_model import params_for
+            from .quantise import params_for
             params_for(c)
         if controller == "sil":
             from host_sim.sil import CStep

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .config import Config, ConfigError
 from .emit import firmware_dir, generate, render_sources
-from .fixed_model import params_for
+from .quantise import params_for
 
 __all__ = ["FirmwareBuild", "build_firmware", "toolchain_missing", "check_make_path"]
 

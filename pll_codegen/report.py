@@ -157,7 +157,7 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
     """Run what the report needs and write ``report.md``, ``report.html`` and
     ``runs/*/metrics.json`` into ``out``. Returns the paths and the figures."""
     from .battery import battery_markdown, run_battery
-    from .fixed_model import params_for
+    from .quantise import params_for
     from .model import modulator_reach
     from .powerflow import operating_point
     from .ranges import analyse

@@ -33,7 +33,7 @@ from pll_codegen import elfcheck as E  # noqa: E402
 from pll_codegen import firmware_build  # noqa: E402
 from pll_codegen.config import ConfigError, load_config, with_overrides  # noqa: E402
 from pll_codegen.firmware_build import build_firmware, toolchain_missing  # noqa: E402
-from pll_codegen.fixed_model import FixedParams, params_for  # noqa: E402
+from pll_codegen.quantise import FixedParams, params_for  # noqa: E402
 
 _MISSING = toolchain_missing() or (None if shutil.which("arm-none-eabi-objdump") else
                                    "arm-none-eabi-objdump not found: apt-get install binutils-arm-none-eabi")

@@ -12,7 +12,7 @@ from pll_codegen import cli
 from pll_codegen.config import ConfigError, load_config
 from pll_codegen.emit import GENERATED_FILES, comment_safe_name, render_sources
 from pll_codegen.firmware_build import build_firmware, check_make_path
-from pll_codegen.fixed_model import params_for
+from pll_codegen.quantise import params_for
 
 #: path components: the first ends the banner comment ("evil*" + "/"), the second is C code
 #: (a constructor that runs a shell command), the third reopens a comment ("/" + "*...")

@@ -12,10 +12,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pll_codegen import fixed_model as fm
+from pll_codegen.quantise import Const
 from pll_codegen import fixedpoint as fxp
 from pll_codegen.config import load_config
 from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
-from pll_codegen.fixed_model import FixedController, params_for
+from pll_codegen.fixed_model import FixedController
+from pll_codegen.quantise import params_for
 from pll_codegen.model import State
 
 from .conftest import cached_run
@@ -64,7 +66,7 @@ def test_fast_high_word_helpers_are_the_runtime(a, b, m):
     assert fm.dbl(a) == fxp.add_sat32(a, a)
     assert fm.conv_hi(a, 10, 10 + m) == fxp.shl_ssat(a, m)
     assert fm.conv_hi(a, 10 + m, 10) == fxp.rshr32(a, m)
-    c = fm.Const("K", 0.0, b, 32, 32, "", True, m)
+    c = Const("K", 0.0, b, 32, 32, "", True, m)
     assert fm.mulc(a, c) == fxp.shl_ssat(fxp.mulhr(a, b), m)
 
 

@@ -1,0 +1,291 @@
+"""Fixed-point design: every constant of the integer controller, quantised.
+
+:class:`FixedParams` takes a configuration and the Q formats the range analysis
+(:mod:`pll_codegen.ranges`) chose, and quantises every constant of the
+controller for them: multipliers (:class:`Const`, with the form of their
+product) and integer constants (:class:`Int`: thresholds, counts, offsets,
+references). :func:`params_for` is the pipeline's quantise stage.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .config import Config
+from .model import dc_block_constants, estimate_bounds, modulator_reach
+from .powerflow import operating_point
+from .ranges import SignalRange
+
+__all__ = ["Const", "Int", "FixedParams", "params_for", "I32_MAX", "U32"]
+
+I32_MAX = (1 << 31) - 1
+U32 = (1 << 32) - 1
+
+
+# --- constants ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Const:
+    """A quantised constant ``value ~= k * 2**-frac``; multiplying a Q(fx) value by
+    it and shifting right by ``n`` (then left by ``m``) gives Q(fo)."""
+    name: str
+    value: float
+    k: int
+    n: int
+    frac: int
+    doc: str
+    #: "hi" form: ``shl_ssat(mulhr(x, k), m)`` (SMMULR, and SSAT/LSL when ``m > 0``), ``n = 32``;
+    #: else ``sat32(rshr64(x * k, n))``
+    hi: bool = False
+    m: int = 0
+
+    @property
+    def quantised(self) -> float:
+        return self.k * 2.0 ** -self.frac
+
+    @property
+    def rel_error(self) -> float:
+        return (self.quantised - self.value) / self.value if self.value else 0.0
+
+
+@dataclass(frozen=True)
+class Int:
+    """An integer constant (threshold, count, offset) with the real value it encodes."""
+    name: str
+    value: float
+    k: int
+    doc: str
+
+
+class FixedParams:
+    """Every constant of the integer controller, quantised for the formats."""
+
+    #: largest left shift after a high-word product. It costs no information: k >= 2^30 by
+    #: construction (m is the smallest shift with |k| < 2^31), so the rounding of the high
+    #: word, 2^(m-1) output LSB, is at most 4 x the input's own half LSB carried through
+    #: the constant (|value| 2^(fo - fx - 1) = |k| 2^(m - 33) output LSB)
+    HI_MAX_M = 30
+    HI_MAX_REL = 2.0 ** -20      # largest relative quantisation error of a "hi" constant
+
+    def __init__(self, cfg: Config, formats: dict[str, SignalRange]):
+        from .sensors import current_chain, software_trip, voltage_chain
+        self.cfg = cfg
+        self.formats = formats
+        F = {k: v.frac for k, v in formats.items()}
+        self.F = F
+        self.consts: dict[str, Const] = {}
+        self.ints: dict[str, Int] = {}
+        if not 0 <= F["r"] + F["th"] - F["rhs"] <= 31:
+            raise ValueError(f"formats: F_r + F_th - F_rhs = {F['r'] + F['th'] - F['rhs']} must lie in [0, 31] "
+                             "(the least-squares solve narrows b x0 into the rhs format)")
+        ts = cfg.ts_s
+        w0 = cfg.omega_nom
+        pl = cfg.plant
+        bam = 2.0 ** 32 / (2.0 * math.pi)         # binary-angle LSB per rad
+        ic, vc = current_chain(cfg), voltage_chain(cfg)
+        self.arr = _board_arr(cfg)
+        # sensor scaling fused with the Clarke transform: d = (code << 4) - OFF16 (Q4 LSB),
+        # alpha = (2 d0 - d1 - d2) gain / 3, beta = (d1 - d2) gain / sqrt(3); the integer
+        # sums are pre-shifted by 8 and 9 bits (exact: |2 d0 - d1 - d2| <= 2^22) for the products
+        self.c("I_AL", ic.phys_per_lsb / 3.0, 4 + 8, F["i"], "A per LSB / 3 (input: 2 d0 - d1 - d2, Q12)")
+        self.c("I_BE", ic.phys_per_lsb / math.sqrt(3.0), 4 + 9, F["i"], "A per LSB / sqrt(3) (input: d1 - d2, Q13)")
+        self.c("V_AL", vc.phys_per_lsb / 3.0, 4 + 8, F["v"], "V per LSB / 3 (input: 2 d0 - d1 - d2, Q12)")
+        self.c("V_BE", vc.phys_per_lsb / math.sqrt(3.0), 4 + 9, F["v"], "V per LSB / sqrt(3) (input: d1 - d2, Q13)")
+        self.i("I_OFF16", ic.code_zero * 16, round(ic.code_zero * 16), "current zero code x 16")
+        self.i("V_OFF16", vc.code_zero * 16, round(vc.code_zero * 16), "voltage zero code x 16")
+        trip = software_trip(cfg)
+        self.i("I_TRIP_LO", trip.i_lo_a, trip.code_lo, "overcurrent below this code [LSB]")
+        self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")
+        # inverse Clarke: sqrt(3)/2 x = x - (1 - sqrt(3)/2) x (the complement fits a high-word product)
+        self.q32("C_1M_SQRT3_2", 1.0 - math.sqrt(3.0) / 2.0, "inverse Clarke 1 - sqrt(3)/2")
+        # DC-rejecting stage on ig and v (alpha, beta): y = x - m, m+ = m + k y, m(0) from
+        # the first sample as the filter's steady state for a sinusoid (model.dc_block_constants)
+        dcb = dc_block_constants(cfg)
+        k_dc, d0, d1, h_inv = dcb.k, dcb.d0, dcb.d1, dcb.h_inv
+        self.q32("DC_K", k_dc, "DC-rejecting stage: eps Ts")
+        self.q32("DC_R", -dcb.c_im, "DC-rejecting stage: start state m = (RR - j R) x, R")
+        self.q32("DC_RR", dcb.c_re, "DC-rejecting stage: start state, RR")
+        self.i("DC_BLOCK", float(k_dc > 0), int(k_dc > 0), "1: ig and v pass the DC-rejecting stage")
+        self.i("DC_D0", d0, round(d0 * bam) & U32, "phase compensation of the stage at w0 [binary angle]")
+        self.c("DC_D1", d1 * bam, F["th"], 0, "its slope [binary angle per rad/s]")
+        # observer
+        self.c("INV_LG", 1.0 / pl.lg_h, F["v"], F["fz"], "1/Lg [1/H]")
+        self.c("RG_LG_FZ", pl.rg_ohm / pl.lg_h, F["i"], F["fz"], "rg/Lg [1/s] (into fz)")
+        half = 0.5 * w0 * ts
+        self.c("K_INT", 0.5 * ts * math.tan(half) / half, F["fz"], F["z"], "Ts/2, prewarped at f_nom [s]")
+        self.c("RG_LG_G", pl.rg_ohm / pl.lg_h, F["i"], F["g"], "rg/Lg [1/s] (into g)")
+        self.c("INV_LG_G", 1.0 / pl.lg_h, F["v"], F["g"], "1/Lg [1/H] (into g)")
+        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * ts
+        # y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, computed as y + FB ((u - y) + (u_prev - y))
+        self.q32("FB", lam_ts2 / (1.0 + lam_ts2), "Tustin input weight of F(p)")
+        self.c("LAM", cfg.ls.lambda_rad_s, F["i"], F["y"], "lambda of F(p) [rad/s]")
+        ls = cfg.ls
+        lam = math.exp(-ls.beta * ts) if ls.beta > 0 else 1.0
+        gam = ls.alpha * (1.0 - lam) / ls.beta if ls.beta > 0 else ls.alpha * ts
+        # lam R = R - (1 - lam) R: the complement fits a high-word product
+        self.q32("ONE_M_FORGET", 1.0 - lam, "1 - forgetting factor, 1 - exp(-beta Ts)")
+        # the products Omega^T Omega and Omega^T err are sums of high-word products: their
+        # formats follow from those of the factors
+        b_om, b_err = formats["om"].bound, formats["err"].bound
+        f_oo = 2 * F["om"] - 32
+        f_oe = F["om"] + F["err"] - 32
+        self.i("F_OO", 2.0 * b_om * b_om, f_oo, "fraction bits of Omega^T Omega")
+        self.i("F_OE", 2.0 * b_om * b_err, f_oe, "fraction bits of Omega^T err")
+        self.c("GAM_R", gam, f_oo, F["r"], "gain alpha (1 - lam)/beta [s] into R")
+        self.c("GAM_RHS", gam, f_oe, F["rhs"], "gain alpha (1 - lam)/beta [s] into rhs")
+        self.i("LEAK_R", (1.0 - lam) / ls.m, round((1.0 - lam) / ls.m * 2 ** F["r"]),
+               "(1 - lam)/M in the R format (keeps R >= I/M)")
+        self.i("R0", ls.f0, round(ls.f0 * 2 ** F["r"]), "initial R = f0 I")
+        self.i("TH0_W", w0, round(w0 * 2 ** F["th"]), "initial theta_hat[0] = w_nom")
+        # PLL
+        op = operating_point(cfg, cfg.reference.p_ref_w)
+        adaptive = cfg.pll.kind.startswith("adaptive")
+        phi_ref = op.phi_ref_rad if adaptive else 0.0
+        self.i("PHIREF", phi_ref, round(phi_ref * bam) & U32, "phi_ref [binary angle]")
+        self.i("SPHI", math.sin(phi_ref + d0), round(math.sin(phi_ref + d0) * 2 ** 30),
+               "sin(phi_ref + DC_D0) Q30")
+        self.i("CPHI", math.cos(phi_ref + d0), round(math.cos(phi_ref + d0) * 2 ** 30),
+               "cos(phi_ref + DC_D0) Q30")
+        self.c("SRF_X", bam * pl.lg_h / cfg.grid.vg_v, F["x"], 0, "SRF: 1/(Vg/Lg) to binary angle")
+        self.c("SRF_V", bam / cfg.v_ref_peak_v, F["v"], 0, "SRF: 1/V_ref to binary angle")
+        self.c("KP", cfg.pll.kp / bam, 0, F["u1"], "PLL Kp [rad/s per rad]")
+        self.c("KI_TS", cfg.pll.ki * ts / bam, 0, F["u1"], "PLL Ki Ts [rad/s per rad]")
+        self.i("U1_FF", w0 if cfg.pll.feedforward else 0.0,
+               round((w0 if cfg.pll.feedforward else 0.0) * 2 ** F["u1"]), "u1 feed-forward [rad/s]")
+        self.i("U1_MAX", 2 * w0, round(2 * w0 * 2 ** F["u1"]), "u1 upper clamp [rad/s]")
+        self.c("DTH", ts * bam, F["u1"], 0, "Ts in binary angle per rad/s")
+        self.c("FHAT_TH", 1.0 / (2 * math.pi), F["th"], 16, "theta_hat[0] to Hz Q16")
+        self.c("FHAT_U1", 1.0 / (2 * math.pi), F["u1"], 16, "PLL frequency (feed-forward + integrator) to Hz Q16")
+        self.c("VG_X", pl.lg_h * h_inv, F["x"] - 1, 16,
+               "Lg |x_hat| / |H_dc(w0)| to V Q16 (input: |x_hat| in Q(F_x - 1))")
+        # state machine and protection
+        st = cfg.startup
+        n_period = round(1.0 / (cfg.grid.f_hz * ts))
+        n_init = (n_period * max(1, round(st.init_s * cfg.grid.f_hz)) if st.calibrate else round(st.init_s / ts))
+        self.i("N_INIT", n_init * ts, n_init, "samples in INIT (whole nominal periods when calibrating)")
+        self.i("CALIBRATE", float(st.calibrate), int(st.calibrate),
+               "1: measure the converter-current zero codes in INIT")
+        self.i("N_LOST", st.lost_lock_s, max(1, round(st.lost_lock_s / ts)), "samples out of lock before FAULT")
+        self.i("LOST_TOL", st.lost_lock_deg, round(math.radians(st.lost_lock_deg) * bam),
+               "loss of lock beyond [binary angle]")
+        self.i("N_LOCK", st.lock_hold_s, round(st.lock_hold_s / ts), "samples of lock before RUN")
+        self.i("LOCK_TOL", st.lock_tol_deg, round(math.radians(st.lock_tol_deg) * bam),
+               "lock tolerance [binary angle]")
+        self.i("F_NOM_Q16", cfg.grid.f_hz, round(cfg.grid.f_hz * 65536), "nominal frequency [Hz Q16]")
+        f_lo, f_hi, v_lo, v_hi = estimate_bounds(cfg)
+        self.i("F_LO_Q16", f_lo, round(f_lo * 65536), "estimates in bounds: f_hat above [Hz Q16]")
+        self.i("F_HI_Q16", f_hi, round(f_hi * 65536), "estimates in bounds: f_hat below [Hz Q16]")
+        self.i("VG_LO_Q16", v_lo, round(v_lo * 65536), "estimates in bounds: Vg_hat above [V Q16]")
+        self.i("VG_HI_Q16", v_hi, round(v_hi * 65536), "estimates in bounds: Vg_hat below [V Q16]")
+        self.i("N_SYNC", st.sync_timeout_s, max(1, round(st.sync_timeout_s / ts)),
+               "samples in SYNC before it restarts")
+        self.i("SYNC_TRIES", st.sync_tries, st.sync_tries, "synchronisation attempts before FAULT sync_failed")
+        self.i("V_MAX", cfg.protection.v_max_v, round(cfg.protection.v_max_v * 2 ** F["v"]), "PCC over-voltage [V]")
+        self.i("V_MIN", cfg.protection.v_min_v, round(cfg.protection.v_min_v * 2 ** F["v"]), "PCC under-voltage [V]")
+        self.i("V_SHORT", cfg.protection.v_short_v, round(cfg.protection.v_short_v * 2 ** F["v"]),
+               "PCC collapse: instant trip below [V]")
+        self.i("N_UV", cfg.protection.v_min_s, max(1, round(cfg.protection.v_min_s / ts)),
+               "samples under-voltage before FAULT")
+        # current loop
+        n_ramp = max(1, round(st.ramp_s / ts))
+        self.i("RAMP_STEP", 1.0 / n_ramp, round(2 ** 31 / n_ramp), "reference ramp per sample Q31")
+        self.set_targets(op)
+        self.c("KP_I", cfg.current.kp_v_per_a, F["i"], F["u"], "current Kp [V/A]")
+        self.c("KI_TS_I", cfg.current.ki_v_per_as * ts, F["i"], F["u"], "current Ki Ts [V/A]")
+        self.c("WL", w0 * pl.l_h, F["i"], F["u"], "decoupling w_nom L [ohm]")
+        reach = modulator_reach(cfg)
+        self.i("REACH", reach, round(reach * 2 ** F["u"]), "modulator reach [V]")
+        adv = 1.5 * ts * w0 if cfg.converter.delay_comp else 0.0
+        self.i("ADV", adv, round(adv * bam), "output-angle advance [binary angle]")
+        adv_q = self.k("ADV") * 2.0 * math.pi / 2.0 ** 32
+        self.i("ADV_C31", math.cos(adv_q), min(round(math.cos(adv_q) * 2 ** 31), I32_MAX),
+               "cos(advance) Q31: the output angle is the sample's rotated by it")
+        self.i("ADV_S31", math.sin(adv_q), round(math.sin(adv_q) * 2 ** 31), "sin(advance) Q31")
+        self.c("CCR_V", self.arr / cfg.converter.vdc_v, F["u"], 0, "timer counts per volt")
+        self.i("ARR", self.arr, self.arr, "TIM1 auto-reload (counts)")
+        self.i("MINMAX", 1.0 if cfg.converter.modulation == "minmax" else 0.0,
+               1 if cfg.converter.modulation == "minmax" else 0, "min-max zero-sequence injection")
+        self.i("ADAPTIVE", float(adaptive), int(adaptive), "1: adaptive PLL, 0: conventional")
+        self.i("ATAN", float(cfg.pll.kind.endswith("atan")), int(cfg.pll.kind.endswith("atan")),
+               "1: ATAN detector, 0: SRF")
+
+    def set_targets(self, op) -> tuple[int, int, int]:
+        """Integer references for an operating point: (id, iq [F_i], phi_ref [bam])."""
+        F = self.F
+        bam = 2.0 ** 32 / (2.0 * math.pi)
+        adaptive = self.cfg.pll.kind.startswith("adaptive")
+        phi = op.phi_ref_rad if adaptive else 0.0
+        t = (round(op.i_ref[0] * 2 ** F["i"]), round(op.i_ref[1] * 2 ** F["i"]), round(phi * bam) & U32)
+        self.i("ID_REF", op.i_ref[0], t[0], f"d current reference at {op.p_w:g} W [A]")
+        self.i("IQ_REF", op.i_ref[1], t[1], f"q current reference at {op.p_w:g} W [A]")
+        return t
+
+    def c(self, name, value, fx, fo, doc):
+        """A constant multiplied into a Q(fx) value to give Q(fo).
+
+        Preferred: the "hi" form, the rounded high word of the product (one SMMULR) and a
+        saturating left shift by ``m`` when the constant does not fit below 2^31 at
+        ``frac = fo + 32 - fx`` (``m <= HI_MAX_M``, so at most that many low bits of the
+        result are given up), provided it quantises to within ``HI_MAX_REL`` relative
+        error. Else the wide form: int64 product, rounding shift by ``n``, saturation."""
+        if value != 0:
+            for m in range(self.HI_MAX_M + 1):
+                frac = fo + 32 - fx - m
+                k = round(value * 2.0 ** frac)
+                if abs(k) < 1 << 31:
+                    if abs(k * 2.0 ** -frac - value) <= self.HI_MAX_REL * abs(value):
+                        self.consts[name] = Const(name, value, k, 32, frac, doc, True, m)
+                        return
+                    break
+        if value == 0:
+            k, frac = 0, 0
+        else:
+            frac = 30 - math.ceil(math.log2(abs(value)))   # |k| < 2**30
+        n = fx + frac - fo
+        if n > 62:
+            frac -= n - 62
+            n = 62
+        if n < 0:
+            raise ValueError(f"constant {name} = {value}: formats Q{fx} -> Q{fo} need a left shift")
+        k = round(value * 2.0 ** frac)
+        self.consts[name] = Const(name, value, k, n, frac, doc)
+
+    def q31(self, name, value, doc):
+        k = min(round(value * 2 ** 31), I32_MAX)
+        self.consts[name] = Const(name, value, k, 31, 31, doc)
+
+    def q32(self, name, value, doc):
+        """A factor in [0, 1/2) for pllc_mulhr: ``k = value * 2^32`` (Q32 in an int32)."""
+        k = round(value * 2 ** 32)
+        if not 0 <= k <= I32_MAX:
+            raise ValueError(f"constant {name} = {value}: outside [0, 1/2), not a Q32 factor in an int32")
+        self.consts[name] = Const(name, value, k, 32, 32, doc, True, 0)
+
+    def i(self, name, value, k, doc):
+        k = int(k)
+        if not -(1 << 31) <= k <= U32:
+            raise ValueError(f"integer constant {name} = {k} (real value {value}) does not fit 32 bits: "
+                             "the range analysis gave a format too narrow for it")
+        self.ints[name] = Int(name, value, k, doc)
+
+    def k(self, name) -> int:
+        return self.ints[name].k
+
+
+def _board_arr(cfg: Config) -> int:
+    """TIM1 auto-reload of the board (the prescaler may be above 1 at low PWM rates)."""
+    from .board import board_constants
+    return board_constants(cfg).tim.arr
+
+
+_PARAMS: dict = {}
+
+
+def params_for(cfg: Config) -> FixedParams:
+    """Quantised parameters for ``cfg`` (range analysis cached, see :func:`ranges.analyse`)."""
+    from .config import config_to_toml
+    from .ranges import analyse
+    key = config_to_toml(cfg).split("\n", 1)[1]
+    if key not in _PARAMS:
+        _PARAMS[key] = FixedParams(cfg, analyse(cfg))
+    return _PARAMS[key]
