@@ -18,7 +18,6 @@ functions as in :mod:`pll_codegen.fixedpoint` without its argument checks
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from . import fixedpoint as fxp
