@@ -13,6 +13,7 @@ import hashlib
 from pathlib import Path
 
 from pll_codegen.config import Config
+from pll_codegen.abi import cdef
 from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
 from pll_codegen.fixed_model import FixedOutput
 from pll_codegen.quantise import params_for
@@ -26,23 +27,8 @@ CFLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-std=c99", "-fno-wrapv"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
 
 
-def _state_cdef() -> str:
-    lines = ["typedef struct ctrl_state {"]
-    for name, ctype, n, _ in STATE_FIELDS:
-        t = "uint32_t" if ctype == "pllc_bam32_t" else ctype
-        lines.append(f"    {t} {name}{f'[{n}]' if n > 1 else ''};")
-    lines.append("} ctrl_state_t;")
-    return "\n".join(lines)
-
-
-CDEF = """
-typedef struct { uint16_t i_abc[3]; uint16_t ig_abc[3]; uint16_t v_abc[3]; uint32_t flags; } ctrl_input_t;
-typedef struct { uint16_t ccr[3]; uint8_t enable; uint8_t state; uint32_t fault; int32_t telemetry[8]; } ctrl_output_t;
-""" + _state_cdef() + """
-void ctrl_init(ctrl_state_t *s);
-void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref);
-void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out);
-"""
+#: the cffi declaration, from the binary-interface table
+CDEF = cdef()
 
 
 def build_controller(cfg: Config, sanitize: bool = False):

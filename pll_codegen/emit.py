@@ -23,12 +23,11 @@ from pathlib import Path
 
 import jinja2
 
-from . import __version__
+from . import __version__, abi
 from .config import Config, config_to_toml
-from .fixed_model import TELEMETRY
-from .quantise import FixedParams
+from .cprinter import print_c
 from .fixedpoint import FIXED_VERSION
-from .model import FAULT_NAMES, State
+from .quantise import FixedParams
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
            "generate", "GENERATED_FILES", "comment_safe_name", "write_text_atomic"]
@@ -41,37 +40,19 @@ TEMPLATES = (
 )
 GENERATED_FILES = tuple(out for _, out in TEMPLATES) + ("board_config.h",)
 
-#: ctrl_state_t, in the order of FixedController.state_tuple(): (name, C type, count, doc)
-STATE_FIELDS = (
-    ("theta", "pllc_bam32_t", 1, "frame angle [binary angle]"),
-    ("u1", "int32_t", 1, "PLL output dtheta/dt [rad/s, Q(F_U1)]"),
-    ("xi_pll", "int32_t", 1, "PLL integrator [rad/s, Q(F_U1)]"),
-    ("zs", "int32_t", 2, "dynamic extension z, stationary frame [A, Q(F_Z)]"),
-    ("fz_prev", "int32_t", 2, "previous (v - rg ig)/Lg [V/H, Q(F_FZ)]"),
-    ("started", "int32_t", 1, "1 once the observer has run"),
-    ("f_y", "int32_t", 4, "F[y12]: output d, q; previous input d, q [A, Q(F_I)]"),
-    ("f_g", "int32_t", 4, "F[g] [A/s, Q(F_G)]"),
-    ("f_w", "int32_t", 4, "F[w] [A, Q(F_W)]"),
-    ("f_phi", "int32_t", 4, "F[cos theta], F[sin theta] [Q30]"),
-    ("r", "int32_t", 4, "information matrix a, b, c, d [Q(F_R)]"),
-    ("th", "int32_t", 3, "theta_hat = [w, c1, c2] [1/s, A/s; Q(F_TH)]"),
-    ("xi", "int32_t", 2, "current-PI integrators d, q [V, Q(F_U)]"),
-    ("ramp", "int32_t", 1, "reference ramp [Q31]"),
-    ("state", "int32_t", 1, "CTRL_STATE_*"),
-    ("fault", "int32_t", 1, "latched CTRL_FAULT_* bits"),
-    ("count", "int32_t", 1, "samples in this state"),
-    ("lock_count", "int32_t", 1, "samples locked in SYNC"),
-    ("ref_id", "int32_t", 1, "d current reference [A, Q(F_I)]"),
-    ("ref_iq", "int32_t", 1, "q current reference [A, Q(F_I)]"),
-    ("ref_phi", "pllc_bam32_t", 1, "grid-voltage angle reference [binary angle]"),
-    ("cal_sum", "uint32_t", 3, "INIT: sums of the converter-current codes (a, b, c) [LSB]"),
-    ("off16", "int32_t", 3, "converter-current zero codes x 16 (configured, or calibrated in INIT)"),
-    ("uv_count", "int32_t", 1, "RUN: samples under-voltage; SYNC: samples with estimates out of bounds"),
-    ("dc", "int32_t", 4, "DC estimates of ig, v (alpha, beta) [A, V; Q(F_I), Q(F_V)]"),
-    ("sync_tries", "int32_t", 1, "synchronisation attempts since the cold start or the last reset"),
-)
+#: ctrl_state_t as (name, C type, count, comment), from the table :data:`pll_codegen.abi.STATE`
+STATE_FIELDS = tuple((f.name, f.ctype, f.n, f.comment()) for f in abi.STATE)
 
-_FAULT_NAMES = tuple((bit.bit_length() - 1, name.upper()) for bit, name in FAULT_NAMES.items())
+
+def c_struct(tag, name: str, fields) -> str:
+    """A typedef of a struct of :class:`pll_codegen.abi.Field` with a comment per member."""
+    decls = [(f"{f.ctype}", f"{f.name}{f'[{f.n}]' if f.n > 1 else ''};", f.comment()) for f in fields]
+    wt = max(len(t) for t, _, _ in decls)
+    wn = max(len(n) for _, n, _ in decls)
+    lines = [f"typedef struct {tag + ' ' if tag else ''}{{"]
+    lines += [f"    {t:<{wt}} {n:<{wn}}  /* {c} */" for t, n, c in decls]
+    lines.append(f"}} {name};")
+    return "\n".join(lines)
 
 
 def template_environment() -> jinja2.Environment:
@@ -141,8 +122,9 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
             for i in params.ints.values()]
     ctx = dict(formats=list(params.formats.values()), consts=list(params.consts.values()), ints=ints,
                fixed_version=FIXED_VERSION, arr=params.arr,
-               states=list(enumerate(State.NAMES)), faults=_FAULT_NAMES, telemetry=TELEMETRY,
-               state_fields=STATE_FIELDS)
+               states=[(code, name, doc) for code, (name, doc) in enumerate(abi.STATES)],
+               faults=abi.FAULTS, flags=abi.FLAGS, telemetry=abi.TELEMETRY,
+               input=abi.INPUT, output=abi.OUTPUT, state=abi.STATE, struct=c_struct, step_c=print_c())
     out = {}
     for tpl, name in TEMPLATES:
         out[name] = env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx)

@@ -86,10 +86,30 @@ __all__ = [
     "atan2_bam32",
     "isqrt64",
     "hypot32",
+    "dbl",
+    "hp",
+    "hm",
+    "mul_q_fits",
+    "mulc",
+    "conv_q",
+    "conv_hi",
+    "sq_above",
+    "sq_below",
+    "sq_mag",
+    "below_u64",
+    "sat32_u",
+    "sat_shl64",
+    "rshr_sat32_var",
+    "recip_norm",
+    "recip",
+    "mul_recip",
+    "mul_recip32",
+    "PRIMITIVES",
+    "FAST",
 ]
 
 #: Must equal ``PLLC_FIXED_VERSION`` in ``pllc_fixed.h``.
-FIXED_VERSION = 1
+FIXED_VERSION = 2
 
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
@@ -764,3 +784,324 @@ def hypot32(x: int, y: int) -> int:
     _i32(x, "x")
     _i32(y, "y")
     return _isqrt64_steps(x * x + y * y)[0]
+
+
+# --- composite operations of the generated controller --------------------------------
+
+def dbl(x: int) -> int:
+    """``sat32(2 x)`` (``pllc_dbl``, one QADD).
+
+    >>> dbl(INT32_MAX), dbl(-3)
+    (2147483647, -6)
+    """
+    return add_sat32(x, x)
+
+
+def hp(a: int, b: int, c: int, d: int) -> int:
+    """``sat32(mulhr(a, b) + mulhr(c, d))`` (``pllc_hp``)."""
+    return add_sat32(mulhr(a, b), mulhr(c, d))
+
+
+def hm(a: int, b: int, c: int, d: int) -> int:
+    """``sat32(mulhr(a, b) - mulhr(c, d))`` (``pllc_hm``)."""
+    return sub_sat32(mulhr(a, b), mulhr(c, d))
+
+
+def mul_q_fits(a: int, k: int, n: int) -> int:
+    """``mul_q(a, k, n)`` for a constant ``|k| < 2**n`` (``pllc_mul_q_fits``), ``n <= 62``.
+
+    >>> mul_q_fits(INT32_MIN, -(1 << 20) + 1, 20)
+    2147481600
+    """
+    _i32(a, "a")
+    _i32(k, "k")
+    _shift(n, 0, 62)
+    if not -(1 << n) < k < (1 << n):
+        raise ValueError(f"k = {k}: |k| must be below 2**{n}")
+    return mul_q(a, k, n)
+
+
+def mulc(x: int, c) -> int:
+    """``x`` times a quantised constant ``c`` (``PLLC_MULC``; ``c`` has ``k, n, hi, m``):
+    the "hi" form ``shl_ssat(mulhr(x, k), m)``, else ``mul_q(x, k, n)``."""
+    if c.hi:
+        return shl_ssat(mulhr(x, c.k), c.m)
+    return mul_q(x, c.k, c.n)
+
+
+def conv_q(x: int, fa: int, fb: int) -> int:
+    """Q(fa) -> Q(fb), saturating (``pllc_conv_q``), ``fb - fa <= 31``.
+
+    >>> conv_q(3, 4, 2), conv_q(INT32_MAX, 0, 1)
+    (1, 2147483647)
+    """
+    _i32(x, "x")
+    if fb >= fa:
+        return shl_sat32(x, fb - fa)
+    return rshr32(x, fa - fb)
+
+
+def conv_hi(x: int, fa: int, fb: int) -> int:
+    """Q(fa) -> Q(fb) after a high-word product (``PLLC_CONV_HI``): ``shl_ssat`` left
+    (``fb - fa <= 30``), a rounding shift right."""
+    return shl_ssat(x, fb - fa) if fb >= fa else rshr32(x, fa - fb)
+
+
+HYPOT_MAX = 3037000499          # floor(sqrt(2**63)): the largest hypot32
+
+
+def sq_above(t: int) -> int:
+    """Threshold on ``q = x**2 + y**2``: ``floor(sqrt(q)) > t  <=>  q >= sq_above(t)``."""
+    _i64(t, "t")
+    return 0 if t < 0 else (UINT64_MAX if t >= HYPOT_MAX else (t + 1) * (t + 1))
+
+
+def sq_below(t: int) -> int:
+    """Threshold on ``q``: ``floor(sqrt(q)) < t  <=>  q < sq_below(t)`` (``t`` below 2**32)."""
+    _i64(t, "t")
+    return 0 if t <= 0 else (t * t) & UINT64_MAX
+
+
+def sq_mag(x: int, y: int) -> int:
+    """``x**2 + y**2`` of two int32, exact in uint64 (``pllc_sq_mag``)."""
+    _i32(x, "x")
+    _i32(y, "y")
+    return x * x + y * y
+
+
+def below_u64(a: int, b: int) -> int:
+    """``a < b`` of two uint64, as 0 or 1 (``pllc_below_u64``)."""
+    _u64(a, "a")
+    _u64(b, "b")
+    return int(a < b)
+
+
+def sat32_u(x: int) -> int:
+    """A uint32 as int32, clamped to ``INT32_MAX`` (``pllc_sat32_u``)."""
+    _u32(x, "x")
+    return INT32_MAX if x > INT32_MAX else x
+
+
+def sat_shl64(p: int, n: int) -> int:
+    """``sat32(p * 2**n)`` for any int64 ``p``, ``n >= 0`` (``pllc_sat_shl64``)."""
+    _i64(p, "p")
+    _shift(n, 0, 255)
+    return _sat32(p << n)
+
+
+def rshr_sat32_var(p: int, n: int) -> int:
+    """``sat32(rshr64(p, n))`` for ``|p| <= 2**62``, ``1 <= n <= 62`` (``pllc_rshr_sat32_var``)."""
+    _i64(p, "p")
+    _shift(n, 1, 62)
+    if abs(p) > 1 << 62:
+        raise ValueError(f"p = {p}: |p| must be at most 2**62")
+    return _sat32(_rshr(p, n))
+
+
+def recip_norm(m: int) -> int:
+    """``frac_q31(2**31, m)`` for a normalised ``m`` in ``[2**31, 2**32)`` (``pllc_recip_norm``)."""
+    _u32(m, "m")
+    if m < 1 << 31:
+        raise ValueError(f"m = {m}: not normalised (below 2**31)")
+    return _frac_q31(1 << 31, m)
+
+
+def recip(d: int) -> tuple[int, int]:
+    """Reciprocal of a positive int64 (``pllc_recip``): ``(r, e)`` with ``1/d ~= r 2**-e``,
+    ``r`` in ``[2**30 - 8, 2**31)``."""
+    _i64(d, "d")
+    if d <= 0:
+        raise ValueError(f"d = {d}: must be positive")
+    lz = 64 - d.bit_length()
+    return _frac_q31(1 << 31, (d << lz) >> 32), 94 - lz
+
+
+def mul_recip(num: int, r: int, e: int, sh: int) -> int:
+    """``num * r * 2**(sh - e)`` rounded and saturated to int32, ``num`` int64 (``pllc_mul_recip``)."""
+    _i64(num, "num")
+    _u32(r, "r")
+    if r >= 1 << 31:
+        raise ValueError(f"r = {r}: a reciprocal of pllc_recip is below 2**31")
+    kn = (num if num >= 0 else -num).bit_length() - 31
+    if kn > 0:
+        num = _rshr(num, kn)
+    else:
+        kn = 0
+    return _mul_recip_tail(num * r, kn + sh - e)
+
+
+def mul_recip32(num: int, r: int, e: int, sh: int) -> int:
+    """:func:`mul_recip` for an int32 numerator (``pllc_mul_recip32``), the same value."""
+    _i32(num, "num")
+    _u32(r, "r")
+    if r >= 1 << 31:
+        raise ValueError(f"r = {r}: a reciprocal of pllc_recip is below 2**31")
+    return _mul_recip_tail(num * r, sh - e)
+
+
+def _mul_recip_tail(p: int, tot: int) -> int:
+    if tot >= 0:
+        return _sat32(p << tot)
+    return 0 if -tot > 62 else _sat32(_rshr(p, -tot))
+
+
+# --- the primitive namespaces the golden model runs on -----------------------------
+#: checked mirrors, by their C name without the prefix (``pllc_``): every argument is
+#: checked against its C type and precondition (a ValueError where the C would do
+#: something else)
+PRIMITIVES = {name: globals()[name] for name in (
+    "sat32", "sat_bits", "add_sat32", "sub_sat32", "neg_sat32", "add_sat64", "shl_sat32", "rshr64",
+    "rshr32", "rshr64_b", "rshr_sat32_b", "rshr_sat32", "mul_q", "mulhr", "shl_ssat", "clz32", "clz64",
+    "bam_to_s32", "bam_add", "bam_diff", "sincos_q30", "frac_q31", "atan2_bam32", "atan2_mag_bam32",
+    "mag32", "isqrt64", "hypot32", "dbl", "hp", "hm", "mul_q_fits", "mulc", "conv_q", "conv_hi",
+    "sq_above", "sq_below", "sq_mag", "below_u64", "sat32_u", "sat_shl64", "rshr_sat32_var",
+    "recip_norm", "recip", "mul_recip", "mul_recip32")}
+
+
+def _fast() -> dict:
+    """The same functions without the argument checks, for simulation speed: each is
+    tested equal to its checked mirror (``tests/test_fixed_runtime.py``). Only the
+    bodies that are a line or two are written again; the others are the checked
+    functions' own cores."""
+    I32_MAX, I32_MIN, U32 = INT32_MAX, INT32_MIN, UINT32_MAX
+
+    def sat32(x):
+        return I32_MAX if x > I32_MAX else (I32_MIN if x < I32_MIN else x)
+
+    def add_sat32(a, b):
+        x = a + b
+        return I32_MAX if x > I32_MAX else (I32_MIN if x < I32_MIN else x)
+
+    def sub_sat32(a, b):
+        x = a - b
+        return I32_MAX if x > I32_MAX else (I32_MIN if x < I32_MIN else x)
+
+    def neg_sat32(a):
+        return I32_MAX if a == I32_MIN else -a
+
+    def mulhr(a, b):
+        return (a * b + 0x80000000) >> 32
+
+    def shl_ssat(x, m):
+        if m == 0:
+            return x
+        lim = 1 << (31 - m)
+        return (lim - 1 if x >= lim else (-lim if x < -lim else x)) << m
+
+    def sat_bits(x, n):
+        lim = 1 << (n - 1)
+        return lim - 1 if x >= lim else (-lim if x < -lim else x)
+
+    def rshr32(x, n):
+        return x if n == 0 else (x >> n) + ((x >> (n - 1)) & 1)
+
+    def mul_q(a, b, n):
+        return sat32(_rshr(a * b, n))
+
+    def dbl(x):
+        return add_sat32(x, x)
+
+    def hp(a, b, c, d):
+        return add_sat32((a * b + 0x80000000) >> 32, (c * d + 0x80000000) >> 32)
+
+    def hm(a, b, c, d):
+        return sub_sat32((a * b + 0x80000000) >> 32, (c * d + 0x80000000) >> 32)
+
+    def mulc(x, c):
+        if c.hi:
+            return shl_ssat((x * c.k + 0x80000000) >> 32, c.m)
+        return sat32(_rshr(x * c.k, c.n))
+
+    def conv_q(x, fa, fb):
+        return sat32(x << (fb - fa)) if fb >= fa else rshr32(x, fa - fb)
+
+    def conv_hi(x, fa, fb):
+        return shl_ssat(x, fb - fa) if fb >= fa else rshr32(x, fa - fb)
+
+    def bam_diff(a, b):
+        d = (a - b) & U32
+        return d - (1 << 32) if d & 0x80000000 else d
+
+    def bam_to_s32(a):
+        return a - (1 << 32) if a & 0x80000000 else a
+
+    def bam_add(a, d):
+        return (a + d) & U32
+
+    def atan2_bam32(y, x):
+        return _atan2_core(y, x)
+
+    def mag32(y, x):
+        return _mag32_core(y, x)
+
+    def atan2_mag_bam32(y, x):
+        return _atan2_core(y, x), _mag32_core(y, x)
+
+    def sq_mag(x, y):
+        return x * x + y * y
+
+    def below_u64(a, b):
+        return int(a < b)
+
+    def sq_above(t):
+        return 0 if t < 0 else (UINT64_MAX if t >= HYPOT_MAX else (t + 1) * (t + 1))
+
+    def sq_below(t):
+        return 0 if t <= 0 else (t * t) & UINT64_MAX
+
+    def sat32_u(x):
+        return I32_MAX if x > I32_MAX else x
+
+    def isqrt64(x):
+        return _isqrt64_steps(x)[0]
+
+    def recip(d):
+        lz = 64 - d.bit_length()
+        return _frac_q31(1 << 31, (d << lz) >> 32), 94 - lz
+
+    def mul_recip(num, r, e, sh):
+        kn = (num if num >= 0 else -num).bit_length() - 31
+        if kn > 0:
+            num = _rshr(num, kn)
+        else:
+            kn = 0
+        return _mul_recip_tail(num * r, kn + sh - e)
+
+    def mul_recip32(num, r, e, sh):
+        return _mul_recip_tail(num * r, sh - e)
+
+    fast = dict(PRIMITIVES)
+    fast.update({k: v for k, v in locals().items() if k in PRIMITIVES})
+    fast["sincos_q30"] = _sincos
+    return fast
+
+
+def _atan2_core(y: int, x: int) -> int:
+    ax = -x if x < 0 else x
+    ay = -y if y < 0 else y
+    swap = ay > ax
+    m, n = (ay, ax) if swap else (ax, ay)
+    if m == 0:
+        return 0
+    r = _frac_q31(n, m)
+    i = r >> 23
+    t = ATAN_TABLE_BAM32
+    a = t[i] + (((t[i + 1] - t[i]) * (r & 0x7FFFFF) + (1 << 22)) >> 23)
+    if swap:
+        a = 0x40000000 - a
+    if x < 0:
+        a = 0x80000000 - a
+    if y < 0:
+        a = (-a) & UINT32_MAX
+    return a
+
+
+def _mag32_core(y: int, x: int) -> int:
+    ax = -x if x < 0 else x
+    ay = -y if y < 0 else y
+    m, n = (ay, ax) if ay > ax else (ax, ay)
+    return 0 if m == 0 else _mag_ratio(m, _frac_q31(n, m))
+
+
+#: the fast namespace (same names, same values, no checks)
+FAST = _fast()

@@ -47,6 +47,15 @@ ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=har
 ARM_CC = shutil.which("arm-none-eabi-gcc")
 ARM_OBJDUMP = shutil.which("arm-none-eabi-objdump")
 
+#: the net shifts the reciprocal products are tested at (the solve's are constants near 0)
+RECIP_SH = (("m40", -40), ("m1", -1), ("0", 0), ("20", 20))
+
+
+def _pos(d):
+    """pos_ of the C wrapper: the solve's divisors are positive."""
+    return d if d > 0 else (fx.INT64_MAX if d == fx.INT64_MIN else (1 if d == 0 else -d))
+
+
 # --- one table of wrappers: C source, cffi cdef, harness dispatch, ARM marshalling ----------
 # (name, C return type, [(C param type, name)], C expression, mirror)
 WRAPPERS = [
@@ -107,11 +116,45 @@ WRAPPERS = [
      "atan2_mag_m_(y, x)", lambda y, x: fx.atan2_mag_bam32(y, x)[1]),
     ("isqrt64", "uint32_t", [("uint64_t", "x")], "pllc_isqrt64(x)", fx.isqrt64),
     ("hypot32", "uint32_t", [("int32_t", "x"), ("int32_t", "y")], "pllc_hypot32(x, y)", fx.hypot32),
+    # composite operations of the generated controller (moved from its template)
+    ("dbl", "int32_t", [("int32_t", "x")], "pllc_dbl(x)", fx.dbl),
+    ("hp", "int32_t", [("int32_t", "a"), ("int32_t", "b"), ("int32_t", "c"), ("int32_t", "d")],
+     "pllc_hp(a, b, c, d)", fx.hp),
+    ("hm", "int32_t", [("int32_t", "a"), ("int32_t", "b"), ("int32_t", "c"), ("int32_t", "d")],
+     "pllc_hm(a, b, c, d)", fx.hm),
+    # |k| < 2^n by construction: k reduced into the window (as the generated code's K_FITS choice)
+    ("mul_q_fits", "int32_t", [("int32_t", "a"), ("int32_t", "k"), ("unsigned", "n")],
+     "pllc_mul_q_fits(a, n == 0u ? 0 : k >> (32u - (n < 31u ? n : 31u)), n)",
+     lambda a, k, n: fx.mul_q_fits(a, 0 if n == 0 else k >> (32 - min(n, 31)), n)),
+    ("conv_q", "int32_t", [("int32_t", "x"), ("unsigned", "fa"), ("unsigned", "fb")],
+     "pllc_conv_q(x, (int)fa, (int)fb)", fx.conv_q),
+    ("conv_hi_up", "int32_t", [("int32_t", "x")], "PLLC_CONV_HI(x, 10, 17)", lambda x: fx.conv_hi(x, 10, 17)),
+    ("conv_hi_down", "int32_t", [("int32_t", "x")], "PLLC_CONV_HI(x, 17, 10)", lambda x: fx.conv_hi(x, 17, 10)),
+    ("sq_above", "uint64_t", [("int64_t", "t")], "pllc_sq_above(t)", fx.sq_above),
+    ("sq_below", "uint64_t", [("int64_t", "t")], "pllc_sq_below(t)", fx.sq_below),
+    ("sq_mag", "uint64_t", [("int32_t", "x"), ("int32_t", "y")], "pllc_sq_mag(x, y)", fx.sq_mag),
+    ("below_u64", "int", [("uint64_t", "a"), ("uint64_t", "b")], "pllc_below_u64(a, b)", fx.below_u64),
+    ("sat32_u", "int32_t", [("uint32_t", "x")], "pllc_sat32_u(x)", fx.sat32_u),
+    ("sat_shl64", "int32_t", [("int64_t", "p"), ("unsigned", "n")], "pllc_sat_shl64(p, n)", fx.sat_shl64),
+    # |p| <= 2^62 as the solve uses it: an int32 x uint31 product
+    ("rshr_sat32_var", "int32_t", [("int32_t", "a"), ("int32_t", "b"), ("unsigned", "n")],
+     "pllc_rshr_sat32_var((int64_t)a * (b & INT32_MAX), n)",
+     lambda a, b, n: fx.rshr_sat32_var(a * (b & fx.INT32_MAX), n)),
+    ("recip_norm", "uint32_t", [("uint32_t", "m")], "pllc_recip_norm(m | UINT32_C(0x80000000))",
+     lambda m: fx.recip_norm(m | 0x80000000)),
+    ("recip_r", "uint32_t", [("int64_t", "d")], "recip_r_(d)", lambda d: fx.recip(_pos(d))[0]),
+    ("recip_e", "int32_t", [("int64_t", "d")], "recip_e_(d)", lambda d: fx.recip(_pos(d))[1]),
+    # fixed shifts (the four argument registers of the ARM harness hold num and d)
+    *[(f"mul_recip_{tag}", "int32_t", [("int64_t", "num"), ("int64_t", "d")], f"mul_recip_(num, d, {sh})",
+       (lambda sh: lambda num, d: fx.mul_recip(num, *fx.recip(_pos(d)), sh))(sh)) for tag, sh in RECIP_SH],
+    *[(f"mul_recip32_{tag}", "int32_t", [("int32_t", "num"), ("int64_t", "d")], f"mul_recip32_(num, d, {sh})",
+       (lambda sh: lambda num, d: fx.mul_recip32(num, *fx.recip(_pos(d)), sh))(sh)) for tag, sh in RECIP_SH],
     # the one implementation-defined assumption: arithmetic >> of negative values
     ("asr32", "int32_t", [("int32_t", "x"), ("unsigned", "n")], "x >> n", lambda x, n: x >> n),
     ("asr64", "int64_t", [("int64_t", "x"), ("unsigned", "n")], "x >> n", lambda x, n: x >> n),
 ]
 SPEC = {w[0]: w for w in WRAPPERS}
+SHIFTS_ANY = {"conv_q"}
 MIRROR = {w[0]: w[4] for w in WRAPPERS}
 MIRROR["sincos_q30"] = fx.sincos_q30
 
@@ -124,6 +167,14 @@ WRAP_DEFS = "\n".join(f"{w[1]} w_{w[0]}({_params(w)});" for w in WRAPPERS) + (
     "\nvoid w_sincos_q30(uint32_t a, int32_t *s, int32_t *c);\nint w_version(void);\n")
 WRAP_SRC = '#include "pllc_fixed.h"\n' + """
 static uint32_t atan2_mag_a_(int32_t y, int32_t x) { uint32_t m; return pllc_atan2_mag_bam32(y, x, &m); }
+/* the reciprocal's arguments as the solve passes them: d > 0, sh in [-64, 63] */
+static int64_t pos_(int64_t d) { return d > 0 ? d : (d == INT64_MIN ? INT64_MAX : (d == 0 ? 1 : -d)); }
+static uint32_t recip_r_(int64_t d) { uint32_t r; int e; pllc_recip(pos_(d), &r, &e); return r; }
+static int32_t recip_e_(int64_t d) { uint32_t r; int e; pllc_recip(pos_(d), &r, &e); return e; }
+static int32_t mul_recip_(int64_t num, int64_t d, int32_t sh)
+{ uint32_t r; int e; pllc_recip(pos_(d), &r, &e); return pllc_mul_recip(num, r, e, (int)sh); }
+static int32_t mul_recip32_(int32_t num, int64_t d, int32_t sh)
+{ uint32_t r; int e; pllc_recip(pos_(d), &r, &e); return pllc_mul_recip32(num, r, e, (int)sh); }
 static uint32_t atan2_mag_m_(int32_t y, int32_t x) { uint32_t m; (void)pllc_atan2_mag_bam32(y, x, &m); return m; }
 """ + WRAP_DEFS + "\n".join(
     f"{w[1]} w_{w[0]}({_params(w)}) {{ return {w[3]}; }}" for w in WRAPPERS) + """
@@ -208,7 +259,8 @@ E_U32 = sorted(set(E_ANGLE) | {0, 1, 2, 3, 65535, 65536, 65537, (1 << 31) - 1, 1
 E_U64 = sorted({0, 1, 2, 3, 4, (1 << 32) - 1, 1 << 32, (1 << 62) - 1, 1 << 62, (1 << 63) - 1, 1 << 63,
                 (U32_MAX ** 2) - 1, U32_MAX ** 2, U32_MAX ** 2 + 1, (65535 << 16) ** 2, U64_MAX - 1, U64_MAX}
                | {k * k + j for k in (65535, 65536, 1 << 31, 3037000499, 3037000500) for j in (-1, 0, 1)})
-SHIFT_RANGE = {"sat_bits": (1, 32), "shl_ssat": (0, 30), "rshr32": (0, 31), "shl_sat32": (0, 31), "asr32": (0, 31), "rshr64_b": (0, 62),
+SHIFT_RANGE = {"mul_q_fits": (0, 62), "sat_shl64": (0, 63), "rshr_sat32_var": (1, 62), "conv_q": (0, 31),
+               "sat_bits": (1, 32), "shl_ssat": (0, 30), "rshr32": (0, 31), "shl_sat32": (0, 31), "asr32": (0, 31), "rshr64_b": (0, 62),
                "rshr_sat32_b": (0, 62)}
 
 
@@ -530,9 +582,9 @@ def test_atan2_special_values(lib):
 
 
 # --- 4. sanitizers: a standalone harness --------------------------------------------------
-_PARSE = {"int32_t": "(int32_t)strtol", "int64_t": "(int64_t)strtoll", "uint32_t": "(uint32_t)strtoul",
+_PARSE = {"int": "(int)strtol", "int32_t": "(int32_t)strtol", "int64_t": "(int64_t)strtoll", "uint32_t": "(uint32_t)strtoul",
           "uint64_t": "(uint64_t)strtoull", "unsigned": "(unsigned)strtoul"}
-_PRINT = {"int32_t": ("%ld", "long"), "int64_t": ("%lld", "long long"), "uint32_t": ("%lu", "unsigned long"),
+_PRINT = {"int": ("%d", "int"), "int32_t": ("%ld", "long"), "int64_t": ("%lld", "long long"), "uint32_t": ("%lu", "unsigned long"),
           "uint64_t": ("%llu", "unsigned long long"), "unsigned": ("%u", "unsigned")}
 
 
@@ -796,3 +848,55 @@ def _random_cases(base, rng, n):
                 row.append(rng.getrandbits(64) >> rng.randint(0, 63))
         out.append((base, tuple(row)))
     return out
+
+
+# --- the golden model's fast twins are the checked mirrors ------------------------------
+FAST_TWINS = sorted(n for n in fx.FAST if fx.FAST[n] is not fx.PRIMITIVES[n])
+
+
+def _twin_cases(name, rng):
+    """Arguments valid for the checked mirror: the edge grid and random draws of its C types."""
+    if name == "mulc":
+        from pll_codegen.quantise import Const
+        ks = [fx.INT32_MIN + 1, -(1 << 30), -3, 0, 5, 1 << 30, fx.INT32_MAX]
+        cs = [Const("K", 0.0, k, 32, 32, "", True, m) for k in ks for m in (0, 1, 7, 30)]
+        cs += [Const("K", 0.0, k, n, n, "", False, 0) for k in ks for n in (0, 1, 31, 32, 45, 62)]
+        return [(x, c) for x in E_I32 for c in cs]
+    if name == "conv_hi":
+        return [(x, fa, fb) for x in E_I32 for fa in (0, 10, 31) for fb in (0, 10, 31) if fb - fa <= 30]
+    if name == "conv_q":
+        return [(x, fa, fb) for x in E_I32 for fa in (0, 10, 31) for fb in (0, 10, 31)]
+    if name == "sincos_q30":
+        return [(a,) for a in E_ANGLE] + [(rng.getrandbits(32),) for _ in range(2000)]
+    if name == "recip":
+        return [(d,) for d in E_I64 if d > 0] + [(rng.getrandbits(rng.randint(1, 63)) | 1,) for _ in range(2000)]
+    if name in ("mul_recip", "mul_recip32"):
+        nums = E_I64 if name == "mul_recip" else E_I32
+        return [(num, *fx.recip(d), sh) for num in nums for d in (1, 3, 1 << 40, fx.INT64_MAX)
+                for sh in (-64, -40, -1, 0, 1, 30, 63)]
+    name = {"atan2_mag_bam32": "atan2_bam32"}.get(name, name)   # the same arguments
+    cases = edge_args(name)
+    types = [t for t, _ in SPEC[name][2]]
+    lo, hi = _shift_range(name)
+    for _ in range(2000):
+        cases.append(tuple(rng.randint(lo, hi) if t == "unsigned" else
+                           rng.choice(E_TYPE[t]) if rng.random() < 0.2 else
+                           {"int32_t": rng.randint(I32_MIN, I32_MAX), "int64_t": rng.randint(I64_MIN, I64_MAX),
+                            "uint32_t": rng.getrandbits(32), "uint64_t": rng.getrandbits(64)}[t]
+                           for t in types))
+    return cases
+
+
+@pytest.mark.parametrize("name", FAST_TWINS)
+def test_fast_twin_equals_checked_mirror(name):
+    rng = random.Random(7)
+    checked, fast = fx.PRIMITIVES[name], fx.FAST[name]
+    n = 0
+    for args in _twin_cases(name, rng):
+        try:
+            want = checked(*args)
+        except ValueError:
+            continue                                   # outside the C types: the twin need not agree
+        assert fast(*args) == want, (name, args)
+        n += 1
+    assert n > 50, f"{name}: only {n} valid cases"

@@ -11,8 +11,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from pll_codegen import fixed_model as fm
-from pll_codegen.quantise import Const
 from pll_codegen import fixedpoint as fxp
 from pll_codegen.config import load_config
 from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
@@ -38,43 +36,13 @@ def cstep(cfg):
     return CStep(cfg)
 
 
-# --- the model's fast helpers are the runtime's functions -------------------------------
-
-@given(I64, st.integers(0, 63))
-def test_fast_rshr_is_the_runtime(x, n):
-    assert fm.rshr(x, n) == fxp.rshr64(x, n)
-    assert fm.rsat(x, n) == fxp.rshr_sat32(x, n)
-
-
-@given(I32, I32, st.integers(0, 63))
-def test_fast_mulq_is_the_runtime(a, b, n):
-    assert fm.mulq(a, b, n) == fxp.mul_q(a, b, n)
-
-
-@given(I32, st.integers(0, 31), st.integers(0, 31))
-def test_fast_conv_is_the_runtime(x, fa, fb):
-    ref = fxp.shl_sat32(x, fb - fa) if fb >= fa else fxp.rshr_sat32(x, fa - fb)
-    assert fm.conv(x, fa, fb) == ref
-    assert fm.neg(x) == fxp.neg_sat32(x)
-
-
-@given(I32, I32, st.integers(0, 30))
-def test_fast_high_word_helpers_are_the_runtime(a, b, m):
-    assert fm.mulhr(a, b) == fxp.mulhr(a, b)
-    assert fm.shl_ssat(a, m) == fxp.shl_ssat(a, m)
-    assert fm.sat_bits(a, 32 - m) == fxp.sat_bits(a, 32 - m)
-    assert fm.dbl(a) == fxp.add_sat32(a, a)
-    assert fm.conv_hi(a, 10, 10 + m) == fxp.shl_ssat(a, m)
-    assert fm.conv_hi(a, 10 + m, 10) == fxp.rshr32(a, m)
-    c = Const("K", 0.0, b, 32, 32, "", True, m)
-    assert fm.mulc(a, c) == fxp.shl_ssat(fxp.mulhr(a, b), m)
-
+# --- the reciprocal of the least-squares solve -----------------------------------------
 
 @given(st.integers(1, (1 << 63) - 1), I64, st.integers(-40, 40))
 def test_reciprocal_product_is_accurate(d, num, sh):
-    r, e = fm.recip(d)
+    r, e = fxp.recip(d)
     assert (1 << 30) - 8 <= r < (1 << 31)
-    got = fm.mul_recip(num, r, e, sh)
+    got = fxp.mul_recip(num, r, e, sh)
     exact = num * 2.0 ** sh / d
     if abs(exact) < 2 ** 31 - 2:
         assert abs(got - exact) <= 1.0 + abs(exact) * 2 ** -26

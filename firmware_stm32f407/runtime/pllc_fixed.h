@@ -49,7 +49,7 @@
 #endif
 
 /** Runtime version; generated code checks it with #error. Bump on any change of results. */
-#define PLLC_FIXED_VERSION 1
+#define PLLC_FIXED_VERSION 2
 
 /*
  * THE implementation-defined assumption (C99 6.5.7p5): `>>` of a negative signed
@@ -737,6 +737,210 @@ static inline uint32_t pllc_isqrt64(uint64_t x)
 static inline uint32_t pllc_hypot32(int32_t x, int32_t y)
 {
     return pllc_isqrt64((uint64_t)((int64_t)x * x) + (uint64_t)((int64_t)y * y));
+}
+
+/* ------------------------------------------------------------------------- */
+/* Composite operations of the generated controller                         */
+/* ------------------------------------------------------------------------- */
+
+/**
+ * sat32(2 x) (one QADD): Q(p) -> Q(p + 1), or twice the value.
+ */
+static inline int32_t pllc_dbl(int32_t x)
+{
+    return pllc_add_sat32(x, x);
+}
+
+/** sat32(hi(a b) + hi(c d)) with hi = pllc_mulhr (two SMMULR and a QADD). */
+static inline int32_t pllc_hp(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return pllc_add_sat32(pllc_mulhr(a, b), pllc_mulhr(c, d));
+}
+
+/** sat32(hi(a b) - hi(c d)) (two SMMULR and a QSUB). */
+static inline int32_t pllc_hm(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return pllc_sub_sat32(pllc_mulhr(a, b), pllc_mulhr(c, d));
+}
+
+/**
+ * a * k >> n rounded, for a constant |k| < 2^n, n <= 62: the same value as
+ * pllc_mul_q(a, k, n) with no saturation, which cannot act: |a k| < 2^(31 + n), so the
+ * rounded result lies in [-2^31, 2^31 - 2^(31 - n)] (n >= 1; n = 0 means k = 0).
+ */
+static inline int32_t pllc_mul_q_fits(int32_t a, int32_t k, unsigned n)
+{
+    return n >= 32u ? pllc_mul_q(a, k, n) : (int32_t)pllc_rshr64_b((int64_t)a * k, n);
+}
+
+/** Is |k| < 2^n (a constant expression: a choice on it folds at compile time). */
+#define PLLC_K_FITS(k, n) ((int64_t)(k) < ((int64_t)1 << (n)) && (int64_t)(k) > -((int64_t)1 << (n)))
+
+/**
+ * x times the quantised constant `name` of pllc_params.h (PLLC_K_name, PLLC_SH_name,
+ * PLLC_HI_name, PLLC_M_name). The "hi" form (HI = 1) is the rounded high word of the
+ * product and a saturating left shift by M (SMMULR, SSAT, LSL); else x * K >> SH,
+ * rounded and saturated (the saturation only where it can act). Every branch folds.
+ */
+#define PLLC_MULC(x, name) (PLLC_HI_##name ? PLLC_SHL_SSAT(pllc_mulhr((x), PLLC_K_##name), PLLC_M_##name) \
+                            : PLLC_K_FITS(PLLC_K_##name, PLLC_SH_##name) \
+                            ? pllc_mul_q_fits((x), PLLC_K_##name, PLLC_SH_##name) \
+                            : pllc_mul_q((x), PLLC_K_##name, PLLC_SH_##name))
+
+/**
+ * Q(fa) -> Q(fb), saturating (fa, fb constants: the branch folds). A right shift by
+ * n >= 1 needs no saturation: |x| <= 2^31 gives a rounded result within
+ * [-2^(31-n), 2^(31-n)], which pllc_rshr32 computes. fb - fa <= 31.
+ */
+static inline int32_t pllc_conv_q(int32_t x, int fa, int fb)
+{
+    return fb == fa ? x : (fb == fa + 1 ? pllc_add_sat32(x, x)
+                           : (fb > fa ? pllc_shl_sat32(x, (unsigned)(fb - fa))
+                                      : pllc_rshr32(x, (unsigned)(fa - fb))));
+}
+
+/**
+ * Q(fa) -> Q(fb) after a high-word product: left by PLLC_SHL_SSAT (SSAT, LSL; the top
+ * 2^m - 1 of the range is given up), right by a rounding shift. fa, fb constant
+ * expressions, fb - fa <= 30.
+ */
+#define PLLC_CONV_HI(x, fa, fb) ((fb) >= (fa) ? PLLC_SHL_SSAT((x), ((fb) >= (fa) ? (fb) - (fa) : 0)) \
+                                              : pllc_rshr32((x), (unsigned)((fa) >= (fb) ? (fa) - (fb) : 0)))
+
+/**
+ * Magnitude limits compared on the squared magnitude q = x^2 + y^2 (uint64, exact),
+ * with m = floor(sqrt(q)) (pllc_hypot32, <= 3037000499) and an integer limit t:
+ *   m > t  <=>  q >= pllc_sq_above(t)   (t < 0: always; t >= 3037000499: never)
+ *   m < t  <=>  q <  pllc_sq_below(t)   (t <= 0: never)
+ * With a constant limit the thresholds fold at compile time.
+ */
+static inline uint64_t pllc_sq_above(int64_t t)
+{
+    if (t < 0) {
+        return 0u;
+    }
+    return t >= INT64_C(3037000499) ? UINT64_MAX : ((uint64_t)t + 1u) * ((uint64_t)t + 1u);
+}
+
+static inline uint64_t pllc_sq_below(int64_t t)
+{
+    return t <= 0 ? 0u : (uint64_t)t * (uint64_t)t;
+}
+
+/** x^2 + y^2 of two int32: each square <= 2^62, the sum <= 2^63 in uint64 (exact). */
+static inline uint64_t pllc_sq_mag(int32_t x, int32_t y)
+{
+    return (uint64_t)((int64_t)x * x) + (uint64_t)((int64_t)y * y);
+}
+
+/** a < b as uint64; a function, so a constant threshold of 0 raises no "always false" warning. */
+static inline int pllc_below_u64(uint64_t a, uint64_t b)
+{
+    return a < b;
+}
+
+/** A uint32 as int32, clamped to INT32_MAX. */
+static inline int32_t pllc_sat32_u(uint32_t x)
+{
+    return x > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)x;
+}
+
+/** sat32(p * 2^n), n >= 0, for every int64 p. */
+static inline int32_t pllc_sat_shl64(int64_t p, unsigned n)
+{
+    if (p == 0) {
+        return 0;
+    }
+    if (n > 31u || p > ((int64_t)INT32_MAX >> n) || p < ((int64_t)INT32_MIN >> n)) {
+        return p > 0 ? INT32_MAX : INT32_MIN;
+    }
+    return (int32_t)(p * ((int64_t)1 << n));
+}
+
+/**
+ * sat32(rshr64(p, n)) for |p| <= 2^62 and 1 <= n <= 62, from the words where it can be:
+ * n >= 33: (hi + 2^(n-33)) >> (n-32) (the low word cannot carry into the result,
+ * |hi| <= 2^30, no saturation can act); n = 32: hi + bit 31 of the low word; else the
+ * bounded shift.
+ */
+static inline int32_t pllc_rshr_sat32_var(int64_t p, unsigned n)
+{
+    const int32_t hi = (int32_t)(p >> 32);
+    if (n >= 33u) {
+        return (hi + (INT32_C(1) << (n - 33u))) >> (n - 32u);
+    }
+    if (n == 32u) {
+        return hi + (int32_t)((uint32_t)p >> 31);
+    }
+    return pllc_rshr_sat32_b(p, n);
+}
+
+/**
+ * pllc_frac_q31(2^31, m) for a normalised m in [2^31, 2^32): the shift by clz(m) = 0 and
+ * the final product by 2^31 drop out; ~ 2^62 / m, in [2^30 - 8, 2^31).
+ */
+static inline uint32_t pllc_recip_norm(uint32_t m)
+{
+    const uint32_t y0 = UINT32_C(0xFFFFFFFF) / ((m >> 16) + 1u);                  /* [65535, 131068] */
+    const uint32_t e = (uint32_t)(((UINT64_C(1) << 48) - (uint64_t)m * y0) >> 3); /* < 2^31 */
+    const uint32_t y1 = (y0 << 15) + (uint32_t)(((uint64_t)y0 * e) >> 30);        /* < 2^32 */
+    return y1 >> 1;
+}
+
+/**
+ * Reciprocal of a positive int64: 1/d ~= r * 2^-e, r in [2^30 - 8, 2^31) (about 30
+ * significant bits); m = the top 32 bits of d << clz64(d), formed from the two words.
+ * PRECONDITION: d > 0.
+ */
+static inline void pllc_recip(int64_t d, uint32_t *r, int *e)
+{
+    const uint32_t hi = (uint32_t)((uint64_t)d >> 32), lo = (uint32_t)d;
+    uint32_t m;
+    unsigned lz;
+    if (hi != 0u) {
+        lz = pllc_clz32(hi);
+        m = lz != 0u ? (hi << lz) | (lo >> (32u - lz)) : hi;
+    } else {
+        lz = pllc_clz32(lo);                               /* lo != 0: d > 0 */
+        m = lo << lz;
+        lz += 32u;
+    }
+    *r = pllc_recip_norm(m);
+    *e = 94 - (int)lz;
+}
+
+/**
+ * num * r * 2^(sh - e), rounded and saturated to int32 (r from pllc_recip): |num| is
+ * first rounded to at most 31 bits (kn = its bit length - 31, when positive).
+ */
+static inline int32_t pllc_mul_recip(int64_t num, uint32_t r, int e, int sh)
+{
+    const uint64_t mag = num < 0 ? (uint64_t)0 - (uint64_t)num : (uint64_t)num;
+    const uint32_t mhi = (uint32_t)(mag >> 32);
+    int kn = mhi != 0u ? 33 - (int)pllc_clz32(mhi) : 1 - (int)pllc_clz32((uint32_t)mag);
+    if (kn > 0) {
+        const int64_t t = num >> (kn - 1);                 /* |t| < 2^32 */
+        num = (t >> 1) + (t & 1);                          /* pllc_rshr64(num, kn) */
+    } else {
+        kn = 0;
+    }
+    const int tot = kn + sh - e;
+    const int64_t p = num * (int64_t)r;                    /* |p| <= 2^62 */
+    if (tot >= 0) {
+        return pllc_sat_shl64(p, (unsigned)tot);
+    }
+    return -tot > 62 ? 0 : pllc_rshr_sat32_var(p, (unsigned)-tot);
+}
+
+/** pllc_mul_recip for an int32 numerator (|num| < 2^31: no normalisation), the same value. */
+static inline int32_t pllc_mul_recip32(int32_t num, uint32_t r, int e, int sh)
+{
+    const int tot = sh - e;
+    const int64_t p = (int64_t)num * (int64_t)r;           /* |p| <= 2^62 */
+    if (tot >= 0) {
+        return pllc_sat_shl64(p, (unsigned)tot);
+    }
+    return -tot > 62 ? 0 : pllc_rshr_sat32_var(p, (unsigned)-tot);
 }
 
 #endif /* PLLC_FIXED_H */

@@ -24,13 +24,6 @@
 #error "pllc_params.h (PLLC_ARR) and board_config.h (PWM_ARR) disagree on the PWM period"
 #endif
 
-#ifndef CTRL_IN_BREAK
-#define CTRL_IN_BREAK (1u << 0)  /* contract of ctrl_input_t.flags */
-#endif
-#ifndef CTRL_IN_RESET
-#define CTRL_IN_RESET (1u << 1)
-#endif
-
 #define PRIO_BREAK   0x00u  /* highest: the break handler may preempt the control ISR */
 #define PRIO_CONTROL 0x10u
 

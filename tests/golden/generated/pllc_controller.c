@@ -5,228 +5,141 @@
  */
 /*
  * The control step of the adaptive PLL (GPEBO + least squares) and the dq current loop, in
- * integer arithmetic. pll_codegen/fixed_model.py is its golden model, operation for
- * operation; the two agree bit for bit (tests/test_sil.py). Most products are the rounded
- * high word of the int32 x int32 product (pllc_mulhr: one SMMULR, never overflows) and most
- * sums saturate in 32 bits (QADD/QSUB: one instruction), so no result needs a proof of range;
- * the least-squares solve and the squared magnitudes use int64. Rounding is half up
- * throughout. Angles are uint32 binary angles that wrap by unsigned overflow.
+ * integer arithmetic, printed by pll_codegen.cprinter from pll_codegen/integer_step.py: the
+ * one description of the step, which also runs as the golden model (pll_codegen.fixed_model;
+ * the two agree bit for bit, tests/test_sil.py). Most products are the rounded high word of
+ * the int32 x int32 product (pllc_mulhr: one SMMULR, never overflows) and most sums saturate
+ * in 32 bits (QADD/QSUB: one instruction); the least-squares solve and the squared magnitudes
+ * use int64. Rounding is half up throughout. Angles are uint32 binary angles that wrap by
+ * unsigned overflow. The primitives (pllc_*, PLLC_*) are those of the runtime pllc_fixed.h.
  */
 #include "pllc_controller.h"
 #include "pllc_params.h"
 
-/* a * k >> n rounded, for a constant |k| < 2^n, n <= 62: the same value as pllc_mul_q(a, k, n)
- * with no saturation, which cannot act: |a k| < 2^(31 + n), so the rounded result lies in
- * [-2^31, 2^31 - 2^(31 - n)] (n >= 1; n = 0 means k = 0), always an int32 */
-static inline int32_t mul_q_fits(int32_t a, int32_t k, unsigned n)
-{
-    return n >= 32u ? pllc_mul_q(a, k, n) : (int32_t)pllc_rshr64_b((int64_t)a * k, n);
-}
-
-/* is |k| < 2^n (a constant expression: the choice folds at compile time) */
-#define K_FITS(k, n) ((int64_t)(k) < ((int64_t)1 << (n)) && (int64_t)(k) > -((int64_t)1 << (n)))
-
-/* x times the constant K_name: the "hi" form (HI_name = 1) is the rounded high word of the
- * product and a saturating left shift by M_name (SMMULR, SSAT, LSL); else x * K >> SH,
- * rounded and saturated (saturation only where it can act) */
-#define MULC(x, name) (PLLC_HI_##name ? PLLC_SHL_SSAT(pllc_mulhr((x), PLLC_K_##name), PLLC_M_##name) \
-                       : K_FITS(PLLC_K_##name, PLLC_SH_##name) \
-                       ? mul_q_fits((x), PLLC_K_##name, PLLC_SH_##name) \
-                       : pllc_mul_q((x), PLLC_K_##name, PLLC_SH_##name))
-
-/* Q(fa) -> Q(fb), saturating (fa, fb constants: the branch folds). A right shift by n >= 1
- * needs no saturation: |x| <= 2^31 gives a rounded result in [-2^(31-n), 2^(31-n)], and the
- * 32-bit rounding shift pllc_rshr32 gives it (the same value as pllc_rshr_sat32) */
-static inline int32_t conv_q(int32_t x, int fa, int fb)
-{
-    return fb == fa ? x : (fb == fa + 1 ? pllc_add_sat32(x, x)          /* sat32(2 x) */
-                           : (fb > fa ? pllc_shl_sat32(x, (unsigned)(fb - fa))
-                                      : pllc_rshr32(x, (unsigned)(fa - fb))));
-}
-
-/* Q(fa) -> Q(fb) after a high-word product: left by PLLC_SHL_SSAT (SSAT, LSL), right by a
- * rounding shift (fa, fb constant expressions; fb - fa <= 30, checked where they are fixed) */
-#define CONV_HI(x, fa, fb) ((fb) >= (fa) ? PLLC_SHL_SSAT((x), ((fb) >= (fa) ? (fb) - (fa) : 0)) \
-                                         : pllc_rshr32((x), (unsigned)((fa) >= (fb) ? (fa) - (fb) : 0)))
-
-/* sat32(2 x): one QADD */
-static inline int32_t dbl(int32_t x)
-{
-    return pllc_add_sat32(x, x);
-}
-
-/* sat32(hi(a b) + hi(c d)) and sat32(hi(a b) - hi(c d)): two SMMULR and a QADD/QSUB */
-static inline int32_t hp(int32_t a, int32_t b, int32_t c, int32_t d)
-{
-    return pllc_add_sat32(pllc_mulhr(a, b), pllc_mulhr(c, d));
-}
-
-static inline int32_t hm(int32_t a, int32_t b, int32_t c, int32_t d)
-{
-    return pllc_sub_sat32(pllc_mulhr(a, b), pllc_mulhr(c, d));
-}
-
-/* Magnitude limits compared on the squared magnitude q = x^2 + y^2 (uint64, exact), with
- * m = floor(sqrt(q)) (pllc_hypot32, <= 3037000499) and an integer limit T:
- *   m > T  <=>  q >= (T + 1)^2     (T < 0: always; T >= 3037000499: never)
- *   m < T  <=>  q <  T^2           (T <= 0: never)
- * The limits are constants, so the thresholds fold at compile time. */
-static inline uint64_t sq_above(int64_t t)
-{
-    if (t < 0) {
-        return 0u;
-    }
-    return t >= INT64_C(3037000499) ? UINT64_MAX : ((uint64_t)t + 1u) * ((uint64_t)t + 1u);
-}
-
-static inline uint64_t sq_below(int64_t t)
-{
-    return t <= 0 ? 0u : (uint64_t)t * (uint64_t)t;
-}
-#define SQ_ABOVE(T) sq_above((int64_t)(T))
-#define SQ_BELOW(T) sq_below((int64_t)(T))
-
-/* x^2 + y^2 of two int32: each square <= 2^62, the sum <= 2^63 in uint64 */
-static inline uint64_t sq_mag(int32_t x, int32_t y)
-{
-    return (uint64_t)((int64_t)x * x) + (uint64_t)((int64_t)y * y);
-}
-
-/* a < b as uint64; a function, so a threshold of 0 raises no "always false" warning */
-static inline int below_u64(uint64_t a, uint64_t b)
-{
-    return a < b;
-}
-
-/* sat32(p * 2^n), n >= 0, p any int64 */
-static inline int32_t sat_shl64(int64_t p, unsigned n)
-{
-    if (p == 0) {
-        return 0;
-    }
-    if (n > 31u || p > ((int64_t)INT32_MAX >> n) || p < ((int64_t)INT32_MIN >> n)) {
-        return p > 0 ? INT32_MAX : INT32_MIN;
-    }
-    return (int32_t)(p * ((int64_t)1 << n));
-}
-
-/* pllc_frac_q31(2^31, m) for a normalised m in [2^31, 2^32): the shift by clz(m) = 0 and the
- * final product by 2^31 drop out (y1 >> 1); ~ 2^62 / m in [2^30 - 8, 2^31) */
-static inline uint32_t recip_norm(uint32_t m)
-{
-    const uint32_t y0 = UINT32_C(0xFFFFFFFF) / ((m >> 16) + 1u);   /* [65535, 131068] */
-    const uint32_t e = (uint32_t)(((UINT64_C(1) << 48) - (uint64_t)m * y0) >> 3); /* < 2^31 */
-    const uint32_t y1 = (y0 << 15) + (uint32_t)(((uint64_t)y0 * e) >> 30);        /* < 2^32 */
-    return y1 >> 1;
-}
-
-/* 1/d ~= r * 2^-e for d > 0, r in [2^30 - 8, 2^31): m = the top 32 bits of d << clz64(d),
- * formed from the two words */
-static inline void recip(int64_t d, uint32_t *r, int *e)
-{
-    const uint32_t hi = (uint32_t)((uint64_t)d >> 32), lo = (uint32_t)d;
-    uint32_t m;
-    unsigned lz;
-    if (hi != 0u) {
-        lz = pllc_clz32(hi);
-        m = lz != 0u ? (hi << lz) | (lo >> (32u - lz)) : hi;
-    } else {
-        lz = pllc_clz32(lo);                               /* lo != 0: d > 0 */
-        m = lo << lz;
-        lz += 32u;
-    }
-    *r = recip_norm(m);
-    *e = 94 - (int)lz;
-}
-
-/* sat32(rshr64(p, n)) for |p| <= 2^62 and 1 <= n <= 62, from the words where it can be:
- * n >= 33: (hi + 2^(n-33)) >> (n-32) (the low word cannot carry into the result, |hi| <= 2^30,
- * no saturation can act); n = 32: hi + bit 31 of the low word; else the bounded shift */
-static inline int32_t rshr_sat32_var(int64_t p, unsigned n)
-{
-    const int32_t hi = (int32_t)(p >> 32);
-    if (n >= 33u) {
-        return (hi + (INT32_C(1) << (n - 33u))) >> (n - 32u);
-    }
-    if (n == 32u) {
-        return hi + (int32_t)((uint32_t)p >> 31);
-    }
-    return pllc_rshr_sat32_b(p, n);
-}
-
-/* num * r * 2^(sh - e), rounded and saturated to int32: |num| is first rounded to at most
- * 31 bits (kn = bit length - 31 when positive) */
-static inline int32_t mul_recip(int64_t num, uint32_t r, int e, int sh)
-{
-    const uint64_t mag = num < 0 ? (uint64_t)0 - (uint64_t)num : (uint64_t)num;
-    const uint32_t mhi = (uint32_t)(mag >> 32);
-    int kn = mhi != 0u ? 33 - (int)pllc_clz32(mhi) : 1 - (int)pllc_clz32((uint32_t)mag);
-    if (kn > 0) {
-        const int64_t t = num >> (kn - 1);                 /* |t| < 2^32 */
-        num = (t >> 1) + (t & 1);                          /* pllc_rshr64(num, kn) */
-    } else {
-        kn = 0;
-    }
-    int tot = kn + sh - e;
-    int64_t p = num * (int64_t)r;                          /* |p| <= 2^62 */
-    if (tot >= 0) {
-        return sat_shl64(p, (unsigned)tot);
-    }
-    return -tot > 62 ? 0 : rshr_sat32_var(p, (unsigned)-tot);
-}
-
-/* mul_recip for an int32 numerator (|num| < 2^31: no normalisation, kn = 0), the same value */
-static inline int32_t mul_recip32(int32_t num, uint32_t r, int e, int sh)
-{
-    int tot = sh - e;
-    int64_t p = (int64_t)num * (int64_t)r;                 /* |p| <= 2^62 */
-    if (tot >= 0) {
-        return sat_shl64(p, (unsigned)tot);
-    }
-    return -tot > 62 ? 0 : rshr_sat32_var(p, (unsigned)-tot);
-}
-
-/* sin/cos of one angle in Q31 (+1.0 saturates to INT32_MAX) and -cos */
 typedef struct {
-    int32_t s, c, nc;
+    int32_t s;
+    int32_t c;
+    int32_t nc;
 } rot31_t;
+
+/* the overcurrent window: 0 <= I_TRIP_LO <= I_TRIP_HI (one unsigned comparison) */
+typedef char static_assert_0_[(PLLC_I_TRIP_LO >= 0 && PLLC_I_TRIP_LO <= PLLC_I_TRIP_HI) ? 1 : -1];
+
+/* the observer's left shifts after high-word products are within PLLC_SHL_SSAT's 30 */
+typedef char static_assert_1_[(!PLLC_ADAPTIVE || (PLLC_F_G - (PLLC_F_U1 + PLLC_F_I - 32) <= 30 && PLLC_F_ERR - (PLLC_F_OM + PLLC_F_TH - 32) <= 30 && PLLC_F_X - (PLLC_F_W + PLLC_F_TH - 32) <= 30 && PLLC_F_X - (PLLC_F_TH - 1) <= 30)) ? 1 : -1];
+
+/* The observer, the least squares and the PLL integrator to their initial values;
+ * the calibration sums to zero (every restart of the synchronisation). */
+static void reset_observer(ctrl_state_t *s)
+{
+    s->u1 = PLLC_U1_FF;
+    s->xi_pll = 0;
+    for (int k = 0; k < 2; k++) {
+        s->zs[k] = 0;
+    }
+    for (int k = 0; k < 2; k++) {
+        s->fz_prev[k] = 0;
+    }
+    s->started = 0;
+    for (int k = 0; k < 4; k++) {
+        s->f_y[k] = 0;
+    }
+    for (int k = 0; k < 4; k++) {
+        s->f_g[k] = 0;
+    }
+    for (int k = 0; k < 4; k++) {
+        s->f_w[k] = 0;
+    }
+    for (int k = 0; k < 4; k++) {
+        s->f_phi[k] = 0;
+    }
+    s->r[0] = PLLC_R0;
+    s->r[1] = 0;
+    s->r[2] = 0;
+    s->r[3] = PLLC_R0;
+    s->th[0] = PLLC_TH0_W;
+    s->th[1] = 0;
+    s->th[2] = 0;
+    for (int k = 0; k < 3; k++) {
+        s->cal_sum[k] = 0;
+    }
+}
+
+/* Cold start: state INIT, the references of the configured operating point. */
+void ctrl_init(ctrl_state_t *s)
+{
+    s->theta = 0;
+    for (int k = 0; k < 2; k++) {
+        s->xi[k] = 0;
+    }
+    s->ramp = 0;
+    s->state = CTRL_STATE_INIT;
+    s->fault = 0;
+    s->count = 0;
+    s->lock_count = 0;
+    s->ref_id = PLLC_ID_REF;
+    s->ref_iq = PLLC_IQ_REF;
+    s->ref_phi = PLLC_PHIREF;
+    for (int k = 0; k < 3; k++) {
+        s->off16[k] = PLLC_I_OFF16;
+    }
+    s->uv_count = 0;
+    for (int k = 0; k < 4; k++) {
+        s->dc[k] = 0;
+    }
+    s->sync_tries = 0;
+    reset_observer(s);
+}
 
 static inline rot31_t rot31(int32_t s30, int32_t c30)
 {
-    rot31_t r = {dbl(s30), dbl(c30), 0};
-    r.nc = pllc_neg_sat32(r.c);
-    return r;
+    int32_t c31 = pllc_dbl(c30);
+    return (rot31_t){pllc_dbl(s30), c31, pllc_neg_sat32(c31)};
 }
 
-/* the paper's dq transform T(theta - pi/2) on (alpha, beta): d = s al - c be, q = -c al - s be,
- * each as the saturated sum of two high-word products with the Q31 sin/cos (half the value),
- * doubled */
-static inline void park(rot31_t r, int32_t al, int32_t be, int32_t *d, int32_t *q)
+/* The paper's dq transform T(theta - pi/2) on (alpha, beta): d = s al - c be,
+ * q = -c al - s be, each the saturated sum of two high-word products with the Q31
+ * sin/cos (half the value), doubled. */
+static inline void park(rot31_t r, int32_t al, int32_t be, int32_t *o0_, int32_t *o1_)
 {
-    *d = dbl(hm(r.s, al, r.c, be));
-    *q = dbl(hm(r.nc, al, r.s, be));
+    *o0_ = pllc_dbl(pllc_hm(r.s, al, r.c, be));
+    *o1_ = pllc_dbl(pllc_hm(r.nc, al, r.s, be));
 }
 
-/* ADC codes to (alpha, beta), the sensor scaling fused with the amplitude-invariant Clarke
- * transform: d = sat21(16 code - off16) (Q4 LSB; a state off16 outside the 20 bits of any
- * zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
+/* ADC codes to (alpha, beta), the sensor scaling fused with the amplitude-invariant
+ * Clarke transform: d = sat21(16 code - off16) (Q4 LSB; an off16 outside the 20 bits of
+ * any zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
  * The integer sums are exact: |2 d0 - d1 - d2| 256 <= 2^30 and |d1 - d2| 512 <= 2^30. */
-#define CLARKE_CODES(codes, off, KAL, KBE, al, be) do { \
-        int32_t d0_ = PLLC_SSAT(pllc_sub_sat32((int32_t)(codes)[0] * 16, (off)[0]), 21); \
-        int32_t d1_ = PLLC_SSAT(pllc_sub_sat32((int32_t)(codes)[1] * 16, (off)[1]), 21); \
-        int32_t d2_ = PLLC_SSAT(pllc_sub_sat32((int32_t)(codes)[2] * 16, (off)[2]), 21); \
-        (al) = MULC((2 * d0_ - d1_ - d2_) * 256, KAL); \
-        (be) = MULC((d1_ - d2_) * 512, KBE); \
-    } while (0)
+static inline void clarke_codes_I_AL_I_BE(const uint16_t codes[3], const int32_t off[3], int32_t *o0_, int32_t *o1_)
+{
+    int32_t d0 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[0] * 16, off[0]), 21);
+    int32_t d1 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[1] * 16, off[1]), 21);
+    int32_t d2 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[2] * 16, off[2]), 21);
+    *o0_ = PLLC_MULC((2 * d0 - d1 - d2) * 256, I_AL);
+    *o1_ = PLLC_MULC((d1 - d2) * 512, I_BE);
+}
 
-/* first-order low-pass lambda/(p + lambda) by Tustin, on a pair: st = {y0, y1, u0, u1};
- * y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, as y + FB ((u - y) + (u_prev - y)) with
- * FB in Q32 (one SMMULR) */
+/* ADC codes to (alpha, beta), the sensor scaling fused with the amplitude-invariant
+ * Clarke transform: d = sat21(16 code - off16) (Q4 LSB; an off16 outside the 20 bits of
+ * any zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
+ * The integer sums are exact: |2 d0 - d1 - d2| 256 <= 2^30 and |d1 - d2| 512 <= 2^30. */
+static inline void clarke_codes_V_AL_V_BE(const uint16_t codes[3], const int32_t off[3], int32_t *o0_, int32_t *o1_)
+{
+    int32_t d0 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[0] * 16, off[0]), 21);
+    int32_t d1 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[1] * 16, off[1]), 21);
+    int32_t d2 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[2] * 16, off[2]), 21);
+    *o0_ = PLLC_MULC((2 * d0 - d1 - d2) * 256, V_AL);
+    *o1_ = PLLC_MULC((d1 - d2) * 512, V_BE);
+}
+
+/* One step of lambda/(p + lambda) by Tustin: y+ = FA y + FB (u + u_prev) with
+ * FA = 1 - 2 FB, as y + FB ((u - y) + (u_prev - y)), FB in Q32 (one SMMULR). */
 static inline int32_t tustin1(int32_t y, int32_t u, int32_t up)
 {
     return pllc_add_sat32(y, pllc_mulhr(pllc_add_sat32(pllc_sub_sat32(u, y), pllc_sub_sat32(up, y)), PLLC_K_FB));
 }
 
+/* The filter on a pair: st = {y0, y1, u0, u1}. */
 static inline void tustin(int32_t st[4], int32_t u0, int32_t u1)
 {
     int32_t o0 = tustin1(st[0], u0, st[2]);
@@ -237,16 +150,11 @@ static inline void tustin(int32_t st[4], int32_t u0, int32_t u1)
     st[3] = u1;
 }
 
-static inline int32_t sat32_u(uint32_t x)
-{
-    return x > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)x;
-}
-
-/* R+ = lam R + leak + gam prod, lam R = R - (1 - lam) R; prod in Q(F_OO) */
+/* R+ = lam R + leak + gam prod, lam R = R - (1 - lam) R; prod in Q(F_OO). */
 static inline int32_t r_update(int32_t r, int32_t prod, int32_t leak)
 {
     int32_t t = pllc_add_sat32(pllc_sub_sat32(r, pllc_mulhr(r, PLLC_K_ONE_M_FORGET)), leak);
-    return pllc_add_sat32(t, MULC(prod, GAM_R));
+    return pllc_add_sat32(t, PLLC_MULC(prod, GAM_R));
 }
 
 void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref)
@@ -256,101 +164,65 @@ void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_
     s->ref_phi = phi_ref;
 }
 
-/* observer, least squares, PLL integrator to their initial values; calibration sums to zero */
-static void reset_observer(ctrl_state_t *s)
-{
-    s->u1 = PLLC_U1_FF;
-    s->xi_pll = 0;
-    s->zs[0] = s->zs[1] = 0;
-    s->fz_prev[0] = s->fz_prev[1] = 0;
-    s->started = 0;
-    for (int k = 0; k < 4; k++) {
-        s->f_y[k] = s->f_g[k] = s->f_w[k] = s->f_phi[k] = 0;
-    }
-    s->r[0] = PLLC_R0;
-    s->r[1] = s->r[2] = 0;
-    s->r[3] = PLLC_R0;
-    s->th[0] = PLLC_TH0_W;
-    s->th[1] = s->th[2] = 0;
-    for (int k = 0; k < 3; k++) {
-        s->cal_sum[k] = 0u;
-    }
-}
-
-void ctrl_init(ctrl_state_t *s)
-{
-    *s = (ctrl_state_t){0};
-    s->state = CTRL_STATE_INIT;
-    ctrl_set_reference(s, PLLC_ID_REF, PLLC_IQ_REF, PLLC_PHIREF);
-    for (int k = 0; k < 3; k++) {
-        s->off16[k] = PLLC_I_OFF16;
-    }
-    reset_observer(s);
-}
-
 #if PLLC_DC_BLOCK
-/* the DC-rejecting stage on ig and v (alpha, beta): y = sat32(x - m), m = sat32(m + hi(y DC_K));
- * m starts on entering INIT at (DC_RR - j DC_R) x (the filter's steady state for a sinusoid). |m| stays within the inputs' own bound (a low-pass of them), so its sums
- * saturate never; x - m may exceed the format only for m and x of opposite extremes */
+/* The DC-rejecting stage on ig and v (alpha, beta): y = sat32(x - m),
+ * m = sat32(m + hi(y DC_K)); m starts on entering INIT at (DC_RR - j DC_R) x, the
+ * filter's steady state for a sinusoid. |m| stays within the inputs' own bound (a
+ * low-pass of them), so its sums never saturate; x - m may exceed the format only for
+ * m and x of opposite extremes. */
 static inline void dc_block(ctrl_state_t *s, int32_t x[4])
 {
     if (s->state == CTRL_STATE_INIT && s->count == 0) {
-        s->dc[0] = hp(x[0], PLLC_K_DC_RR, x[1], PLLC_K_DC_R);
-        s->dc[1] = hm(x[1], PLLC_K_DC_RR, x[0], PLLC_K_DC_R);
-        s->dc[2] = hp(x[2], PLLC_K_DC_RR, x[3], PLLC_K_DC_R);
-        s->dc[3] = hm(x[3], PLLC_K_DC_RR, x[2], PLLC_K_DC_R);
+        s->dc[0] = pllc_hp(x[0], PLLC_K_DC_RR, x[1], PLLC_K_DC_R);
+        s->dc[1] = pllc_hm(x[1], PLLC_K_DC_RR, x[0], PLLC_K_DC_R);
+        s->dc[2] = pllc_hp(x[2], PLLC_K_DC_RR, x[3], PLLC_K_DC_R);
+        s->dc[3] = pllc_hm(x[3], PLLC_K_DC_RR, x[2], PLLC_K_DC_R);
     }
     for (int k = 0; k < 4; k++) {
         x[k] = pllc_sub_sat32(x[k], s->dc[k]);
         s->dc[k] = pllc_add_sat32(s->dc[k], pllc_mulhr(x[k], PLLC_K_DC_K));
     }
 }
-#endif
+
+#endif /* PLLC_DC_BLOCK */
 
 #if PLLC_ADAPTIVE
-/* formats of high-word products: u1 y, Omega theta_hat, w theta_hat[0], Phi theta_hat[1:] (Q31 Phi) */
-#define FU_   (PLLC_F_U1 + PLLC_F_I - 32)
-#define FDOT_ (PLLC_F_OM + PLLC_F_TH - 32)
-#define FWT_  (PLLC_F_W + PLLC_F_TH - 32)
-#define FPT_  (PLLC_F_TH - 1)
-/* the left shifts after them are within PLLC_SHL_SSAT's 30 */
-#define HI_SHIFT_OK(fa, fb) ((fb) - (fa) <= 30)
-typedef char hi_shifts_[(HI_SHIFT_OK(FU_, PLLC_F_G) && HI_SHIFT_OK(FDOT_, PLLC_F_ERR)
-                         && HI_SHIFT_OK(FWT_, PLLC_F_X) && HI_SHIFT_OK(FPT_, PLLC_F_X)) ? 1 : -1];
-
-/* GPEBO dynamic extension, F(p) filters, least squares, x_hat; returns e_phi [binary angle] */
-static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, const int32_t y[4],
-                        int32_t v_al, int32_t v_be, int32_t g_al, int32_t g_be,
-                        int32_t *f_hat, int32_t *vg_hat)
+/* GPEBO dynamic extension, F(p) filters, least squares, x_hat: (e_phi [binary angle],
+ * f_hat [Hz Q16], vg_hat [V Q16]). */
+static void observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, const int32_t y[6], int32_t v_al, int32_t v_be, int32_t g_al, int32_t g_be, int32_t *o0_, int32_t *o1_, int32_t *o2_)
 {
+    /* formats of high-word products: u1 y, Omega theta_hat, w theta_hat[0], Phi theta_hat[1:]
+     * (Q31 Phi); the left shifts after them are within PLLC_SHL_SSAT's 30 (static_assert above) */
     /* (v - rg ig)/Lg, stationary frame */
-    int32_t fa = pllc_sub_sat32(MULC(v_al, INV_LG), MULC(g_al, RG_LG_FZ));
-    int32_t fb = pllc_sub_sat32(MULC(v_be, INV_LG), MULC(g_be, RG_LG_FZ));
+    int32_t fa = pllc_sub_sat32(PLLC_MULC(v_al, INV_LG), PLLC_MULC(g_al, RG_LG_FZ));
+    int32_t fb = pllc_sub_sat32(PLLC_MULC(v_be, INV_LG), PLLC_MULC(g_be, RG_LG_FZ));
     if (st->started) {
-        int32_t da = MULC(pllc_add_sat32(fa, st->fz_prev[0]), K_INT);
-        int32_t db = MULC(pllc_add_sat32(fb, st->fz_prev[1]), K_INT);
-        st->zs[0] = pllc_add_sat32(st->zs[0], db);         /* dz/dt = -J f = [f_b, -f_a] */
+        int32_t da = PLLC_MULC(pllc_add_sat32(fa, st->fz_prev[0]), K_INT);
+        int32_t db = PLLC_MULC(pllc_add_sat32(fb, st->fz_prev[1]), K_INT);
+        st->zs[0] = pllc_add_sat32(st->zs[0], db);  /* dz/dt = -J f = [f_b, -f_a] */
         st->zs[1] = pllc_sub_sat32(st->zs[1], da);
     }
     st->fz_prev[0] = fa;
     st->fz_prev[1] = fb;
-    int32_t z1, z2;
+    int32_t z1;
+    int32_t z2;
     park(rot, st->zs[0], st->zs[1], &z1, &z2);
     /* w = -z + J y12, J y12 = [-y2, y1] */
-    int32_t w1 = pllc_sat32(-(int64_t)conv_q(z1, PLLC_F_Z, PLLC_F_W) - conv_q(y[1], PLLC_F_I, PLLC_F_W));
-    int32_t w2 = pllc_sub_sat32(conv_q(y[0], PLLC_F_I, PLLC_F_W), conv_q(z2, PLLC_F_Z, PLLC_F_W));
+    int32_t w1 = pllc_sat32(-(int64_t)pllc_conv_q(z1, PLLC_F_Z, PLLC_F_W) - pllc_conv_q(y[1], PLLC_F_I, PLLC_F_W));
+    int32_t w2 = pllc_sub_sat32(pllc_conv_q(y[0], PLLC_F_I, PLLC_F_W), pllc_conv_q(z2, PLLC_F_Z, PLLC_F_W));
     /* g = (u1 J - rg/Lg) y12 + y34/Lg */
-    int32_t g1 = pllc_sub_sat32(pllc_sub_sat32(MULC(y[2], INV_LG_G), MULC(y[0], RG_LG_G)),
-                                CONV_HI(pllc_mulhr(st->u1, y[1]), FU_, PLLC_F_G));
-    int32_t g2 = pllc_add_sat32(pllc_sub_sat32(MULC(y[3], INV_LG_G), MULC(y[1], RG_LG_G)),
-                                CONV_HI(pllc_mulhr(st->u1, y[0]), FU_, PLLC_F_G));
+    int32_t g1 = pllc_sub_sat32(pllc_sub_sat32(PLLC_MULC(y[2], INV_LG_G), PLLC_MULC(y[0], RG_LG_G)), PLLC_CONV_HI(pllc_mulhr(st->u1, y[1]), (PLLC_F_U1 + PLLC_F_I - 32), PLLC_F_G));
+    int32_t g2 = pllc_add_sat32(pllc_sub_sat32(PLLC_MULC(y[3], INV_LG_G), PLLC_MULC(y[1], RG_LG_G)), PLLC_CONV_HI(pllc_mulhr(st->u1, y[0]), (PLLC_F_U1 + PLLC_F_I - 32), PLLC_F_G));
     if (!st->started) {
-        const int32_t init[4][2] = { {y[0], y[1]}, {g1, g2}, {w1, w2}, {c, s} };
-        int32_t *flt[4] = {st->f_y, st->f_g, st->f_w, st->f_phi};
-        for (int k = 0; k < 4; k++) {
-            flt[k][0] = flt[k][2] = init[k][0];
-            flt[k][1] = flt[k][3] = init[k][1];
-        }
+        /* the filters start at their inputs' first values (steady state) */
+        st->f_y[0] = st->f_y[2] = y[0];
+        st->f_y[1] = st->f_y[3] = y[1];
+        st->f_g[0] = st->f_g[2] = g1;
+        st->f_g[1] = st->f_g[3] = g2;
+        st->f_w[0] = st->f_w[2] = w1;
+        st->f_w[1] = st->f_w[3] = w2;
+        st->f_phi[0] = st->f_phi[2] = c;
+        st->f_phi[1] = st->f_phi[3] = s;
         st->started = 1;
     }
     tustin(st->f_y, y[0], y[1]);
@@ -358,81 +230,83 @@ static int32_t observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, con
     tustin(st->f_w, w1, w2);
     tustin(st->f_phi, c, s);
     /* Y = lambda (y12 - F[y12]) - F[g] */
-    int32_t Y1 = pllc_sub_sat32(MULC(pllc_sub_sat32(y[0], st->f_y[0]), LAM), conv_q(st->f_g[0], PLLC_F_G, PLLC_F_Y));
-    int32_t Y2 = pllc_sub_sat32(MULC(pllc_sub_sat32(y[1], st->f_y[1]), LAM), conv_q(st->f_g[1], PLLC_F_G, PLLC_F_Y));
+    int32_t Y1 = pllc_sub_sat32(PLLC_MULC(pllc_sub_sat32(y[0], st->f_y[0]), LAM), pllc_conv_q(st->f_g[0], PLLC_F_G, PLLC_F_Y));
+    int32_t Y2 = pllc_sub_sat32(PLLC_MULC(pllc_sub_sat32(y[1], st->f_y[1]), LAM), pllc_conv_q(st->f_g[1], PLLC_F_G, PLLC_F_Y));
     /* Omega = -[F w | F Phi], F Phi = [[fc, -fs], [fs, fc]] */
-    int32_t pc = conv_q(st->f_phi[0], 30, PLLC_F_OM);
-    int32_t ps = conv_q(st->f_phi[1], 30, PLLC_F_OM);
-    int32_t o00 = pllc_neg_sat32(conv_q(st->f_w[0], PLLC_F_W, PLLC_F_OM));
-    int32_t o10 = pllc_neg_sat32(conv_q(st->f_w[1], PLLC_F_W, PLLC_F_OM));
-    int32_t o01 = pllc_neg_sat32(pc), o02 = ps;
-    int32_t o11 = pllc_neg_sat32(ps), o12 = pllc_neg_sat32(pc);
+    int32_t pc = pllc_conv_q(st->f_phi[0], 30, PLLC_F_OM);
+    int32_t ps = pllc_conv_q(st->f_phi[1], 30, PLLC_F_OM);
+    int32_t o00 = pllc_neg_sat32(pllc_conv_q(st->f_w[0], PLLC_F_W, PLLC_F_OM));
+    int32_t o10 = pllc_neg_sat32(pllc_conv_q(st->f_w[1], PLLC_F_W, PLLC_F_OM));
+    int32_t o01 = pllc_neg_sat32(pc);
+    int32_t o02 = ps;
+    int32_t o11 = pllc_neg_sat32(ps);
+    int32_t o12 = pllc_neg_sat32(pc);
     /* information matrix R = [[a, b, c], [b, d, 0], [c, 0, d]] (the Phi columns are
      * orthogonal); the products are sums of high-word products, in Q(F_OO) = Q(2 F_OM - 32) */
     int32_t *r = st->r;
-    r[0] = r_update(r[0], hp(o00, o00, o10, o10), PLLC_LEAK_R);
-    r[1] = r_update(r[1], hp(o00, o01, o10, o11), 0);
-    r[2] = r_update(r[2], hp(o00, o02, o10, o12), 0);
-    r[3] = r_update(r[3], hp(o01, o01, o11, o11), PLLC_LEAK_R);
+    r[0] = r_update(r[0], pllc_hp(o00, o00, o10, o10), PLLC_LEAK_R);
+    r[1] = r_update(r[1], pllc_hp(o00, o01, o10, o11), 0);
+    r[2] = r_update(r[2], pllc_hp(o00, o02, o10, o12), 0);
+    r[3] = r_update(r[3], pllc_hp(o01, o01, o11, o11), PLLC_LEAK_R);
     int32_t *th = st->th;
     /* err = Y - Omega theta_hat, Omega theta_hat in Q(F_OM + F_TH - 32) */
-    int32_t dot1 = pllc_add_sat32(hp(o00, th[0], o01, th[1]), pllc_mulhr(o02, th[2]));
-    int32_t dot2 = pllc_add_sat32(hp(o10, th[0], o11, th[1]), pllc_mulhr(o12, th[2]));
-    int32_t e1 = pllc_sub_sat32(conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), CONV_HI(dot1, FDOT_, PLLC_F_ERR));
-    int32_t e2 = pllc_sub_sat32(conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), CONV_HI(dot2, FDOT_, PLLC_F_ERR));
+    int32_t dot1 = pllc_add_sat32(pllc_hp(o00, th[0], o01, th[1]), pllc_mulhr(o02, th[2]));
+    int32_t dot2 = pllc_add_sat32(pllc_hp(o10, th[0], o11, th[1]), pllc_mulhr(o12, th[2]));
+    int32_t e1 = pllc_sub_sat32(pllc_conv_q(Y1, PLLC_F_Y, PLLC_F_ERR), PLLC_CONV_HI(dot1, (PLLC_F_OM + PLLC_F_TH - 32), PLLC_F_ERR));
+    int32_t e2 = pllc_sub_sat32(pllc_conv_q(Y2, PLLC_F_Y, PLLC_F_ERR), PLLC_CONV_HI(dot2, (PLLC_F_OM + PLLC_F_TH - 32), PLLC_F_ERR));
     /* rhs = gam Omega^T err, Omega^T err in Q(F_OE) = Q(F_OM + F_ERR - 32) */
-    int32_t r0 = MULC(hp(o00, e1, o10, e2), GAM_RHS);
-    int32_t r1 = MULC(hp(o01, e1, o11, e2), GAM_RHS);
-    int32_t r2 = MULC(hp(o02, e1, o12, e2), GAM_RHS);
+    int32_t r0 = PLLC_MULC(pllc_hp(o00, e1, o10, e2), GAM_RHS);
+    int32_t r1 = PLLC_MULC(pllc_hp(o01, e1, o11, e2), GAM_RHS);
+    int32_t r2 = PLLC_MULC(pllc_hp(o02, e1, o12, e2), GAM_RHS);
     /* structured solve R dth = rhs:
-     *   dth0 = (d r0 - b r1 - c r2) / (a d - b^2 - c^2), dth1,2 = (r1,2 - b,c dth0) / d */
-    /* sden = a d - b^2 - c^2 (int64): the first difference of two int32 products cannot
-     * overflow (it lies in [-(2^62 - 2^31) - 2^62, 2^62]); it is used only when positive, and
-     * then t - c^2 with t in (0, 2^62] and c^2 in [0, 2^62] cannot overflow either: the
-     * saturating sum of the golden model is never needed (same values) */
-    const int64_t t_ad = (int64_t)r[0] * r[3] - (int64_t)r[1] * r[1];
-    const int64_t sden = t_ad > 0 ? t_ad - (int64_t)r[2] * r[2] : 0;
+     * dth0 = (d r0 - b r1 - c r2) / (a d - b^2 - c^2), dth1,2 = (r1,2 - b,c dth0) / d
+     * sden = a d - b^2 - c^2 (int64): the first difference of two int32 products cannot
+     * overflow (it lies in [-(2^62 - 2^31) - 2^62, 2^62]); it is used only when positive,
+     * and then t - c^2 with t in (0, 2^62] and c^2 in [0, 2^62] cannot overflow either */
+    int64_t t_ad = (int64_t)r[0] * r[3] - (int64_t)r[1] * r[1];
+    int64_t sden = t_ad > 0 ? t_ad - (int64_t)r[2] * r[2] : 0;
     if (sden > 0 && r[3] > 0) {
-        /* d r0 - b r1: each product in [-(2^62 - 2^31), 2^62], so the difference is within
-         * +-(2^63 - 2^31): no overflow */
+        /* d r0 - b r1: each product in [-(2^62 - 2^31), 2^62], so the difference is
+         * within +-(2^63 - 2^31): no overflow */
         int64_t num0 = pllc_add_sat64((int64_t)r[3] * r0 - (int64_t)r[1] * r1, -((int64_t)r[2] * r2));
-        uint32_t rs, rd;
-        int es, ed;
-        recip(sden, &rs, &es);
-        int32_t x0 = mul_recip(num0, rs, es, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
-        recip((int64_t)r[3], &rd, &ed);
+        uint32_t rs;
+        int es;
+        pllc_recip(sden, &rs, &es);
+        int32_t x0 = pllc_mul_recip(num0, rs, es, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
+        uint32_t rd;
+        int ed;
+        pllc_recip((int64_t)r[3], &rd, &ed);
         /* (r1 - b x0) / d with the numerator in the rhs format (an int32: no normalisation) */
         int32_t n1 = pllc_sub_sat32(r1, pllc_mul_q(r[1], x0, PLLC_F_R + PLLC_F_TH - PLLC_F_RHS));
         int32_t n2 = pllc_sub_sat32(r2, pllc_mul_q(r[2], x0, PLLC_F_R + PLLC_F_TH - PLLC_F_RHS));
-        int32_t x1 = mul_recip32(n1, rd, ed, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
-        int32_t x2 = mul_recip32(n2, rd, ed, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
+        int32_t x1 = pllc_mul_recip32(n1, rd, ed, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
+        int32_t x2 = pllc_mul_recip32(n2, rd, ed, PLLC_F_TH - PLLC_F_RHS + PLLC_F_R);
         th[0] = pllc_add_sat32(th[0], x0);
         th[1] = pllc_add_sat32(th[1], x1);
         th[2] = pllc_add_sat32(th[2], x2);
     }
     /* x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]] (Q31 sin/cos) */
-    int32_t x1h = pllc_add_sat32(CONV_HI(pllc_mulhr(w1, th[0]), FWT_, PLLC_F_X),
-                                 CONV_HI(hm(rot.c, th[1], rot.s, th[2]), FPT_, PLLC_F_X));
-    int32_t x2h = pllc_add_sat32(CONV_HI(pllc_mulhr(w2, th[0]), FWT_, PLLC_F_X),
-                                 CONV_HI(hp(rot.s, th[1], rot.c, th[2]), FPT_, PLLC_F_X));
-    /* |x_hat| from the octant ratio of the arctangent (pllc_atan2_mag_bam32: a table, not a
-     * 64-bit square root), halved to Q(F_X - 1) so that it is an int32 */
+    int32_t x1h = pllc_add_sat32(PLLC_CONV_HI(pllc_mulhr(w1, th[0]), (PLLC_F_W + PLLC_F_TH - 32), PLLC_F_X), PLLC_CONV_HI(pllc_hm(rot.c, th[1], rot.s, th[2]), (PLLC_F_TH - 1), PLLC_F_X));
+    int32_t x2h = pllc_add_sat32(PLLC_CONV_HI(pllc_mulhr(w2, th[0]), (PLLC_F_W + PLLC_F_TH - 32), PLLC_F_X), PLLC_CONV_HI(pllc_hp(rot.s, th[1], rot.c, th[2]), (PLLC_F_TH - 1), PLLC_F_X));
+    /* |x_hat| from the octant ratio of the arctangent (a table, not a 64-bit square root),
+     * halved to Q(F_X - 1) so that it is an int32 */
     int32_t e;
     uint32_t m;
 #if PLLC_ATAN
     /* the reference turned by the DC-rejecting stage's phase at the estimated frequency */
-    const pllc_bam32_t ref = st->ref_phi + (pllc_bam32_t)PLLC_DC_D0
-                             + (pllc_bam32_t)MULC(pllc_sub_sat32(th[0], PLLC_TH0_W), DC_D1);
-    e = pllc_bam_diff(ref, pllc_atan2_mag_bam32(x2h, x1h, &m));
+    uint32_t ref = (uint32_t)(st->ref_phi + (uint32_t)PLLC_DC_D0 + (uint32_t)PLLC_MULC(pllc_sub_sat32(th[0], PLLC_TH0_W), DC_D1));
+    pllc_bam32_t ang = pllc_atan2_mag_bam32(x2h, x1h, &m);
+    e = pllc_bam_diff(ref, ang);
 #else
-    e = MULC(pllc_rshr_sat32((int64_t)PLLC_SPHI * x1h - (int64_t)PLLC_CPHI * x2h, 30), SRF_X);
+    e = PLLC_MULC(pllc_rshr_sat32((int64_t)PLLC_SPHI * x1h - (int64_t)PLLC_CPHI * x2h, 30), SRF_X);
     m = pllc_mag32(x2h, x1h);
-#endif
-    const int32_t mag = (int32_t)((m + 1u) >> 1);          /* m <= 2^31 sqrt(2) + 1/2 */
-    *f_hat = MULC(th[0], FHAT_TH);
-    *vg_hat = MULC(mag, VG_X);
-    return e;
+#endif /* PLLC_ATAN */
+    int32_t mag = (int32_t)((m + 1) >> 1);  /* m <= 2^31 sqrt(2) + 1/2 */
+    *o0_ = e;
+    *o1_ = PLLC_MULC(th[0], FHAT_TH);
+    *o2_ = PLLC_MULC(mag, VG_X);
 }
+
 #endif /* PLLC_ADAPTIVE */
 
 static void enter(ctrl_state_t *s, int32_t state)
@@ -443,11 +317,10 @@ static void enter(ctrl_state_t *s, int32_t state)
     s->uv_count = 0;
 }
 
-static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32_t e,
-                          int32_t f_hat, int32_t vg_hat, uint64_t v_sq)
+static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32_t e, int32_t f_hat, int32_t vg_hat, uint64_t v_sq)
 {
     if (s->state == CTRL_STATE_FAULT) {
-        if ((flags & CTRL_IN_RESET) != 0u && fault == 0u) {
+        if ((flags & CTRL_IN_RESET) != 0 && fault == 0) {
             enter(s, CTRL_STATE_INIT);
             s->fault = 0;
             s->sync_tries = 0;
@@ -455,35 +328,35 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
         }
         return;
     }
-    if (fault != 0u) {
+    if (fault != 0) {
         s->fault = (int32_t)((uint32_t)s->fault | fault);
         enter(s, CTRL_STATE_FAULT);
         return;
     }
     if (s->count < INT32_MAX) {
-        s->count++;
+        s->count += 1;
     }
     /* estimates in bounds: the envelope widened by its margins (f_hat, vg_hat in Q16) */
-    const int in_bounds = f_hat > PLLC_F_LO_Q16 && f_hat < PLLC_F_HI_Q16
-                          && vg_hat > PLLC_VG_LO_Q16 && vg_hat < PLLC_VG_HI_Q16;
+    int in_bounds = f_hat > PLLC_F_LO_Q16 && f_hat < PLLC_F_HI_Q16 && vg_hat > PLLC_VG_LO_Q16 && vg_hat < PLLC_VG_HI_Q16;
     if (s->state == CTRL_STATE_INIT) {
         if (s->count >= PLLC_N_INIT) {
 #if PLLC_CALIBRATE
             /* zero code x 16 = (16 sum + n/2) / n, with 32-bit divisions only */
-            const uint32_t n = (uint32_t)PLLC_N_INIT;
+            uint32_t n = PLLC_N_INIT;
             for (int k = 0; k < 3; k++) {
-                uint32_t q = s->cal_sum[k] / n, r = s->cal_sum[k] % n;
-                uint64_t off = ((uint64_t)q << 4) + ((r << 4) + (n >> 1)) / n;
-                s->off16[k] = off > (uint64_t)INT32_MAX ? INT32_MAX : (int32_t)off;
+                uint32_t q = s->cal_sum[k] / n;
+                uint32_t rem = s->cal_sum[k] % n;
+                uint64_t off = ((uint64_t)q << 4) + ((rem << 4) + (n >> 1)) / n;
+                s->off16[k] = off > INT32_MAX ? INT32_MAX : (int32_t)off;
             }
-#endif
+#endif /* PLLC_CALIBRATE */
             s->sync_tries = s->sync_tries < INT32_MAX ? s->sync_tries + 1 : INT32_MAX;
             enter(s, CTRL_STATE_SYNC);
         }
     } else if (s->state == CTRL_STATE_SYNC) {
         if (e > -PLLC_LOCK_TOL && e < PLLC_LOCK_TOL && in_bounds) {
             if (s->lock_count < INT32_MAX) {
-                s->lock_count++;
+                s->lock_count += 1;
             }
             s->uv_count = 0;
         } else {
@@ -492,19 +365,19 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
             if (in_bounds) {
                 s->uv_count = 0;
             } else if (s->uv_count < INT32_MAX) {
-                s->uv_count++;
+                s->uv_count += 1;
             }
         }
         if (s->lock_count >= PLLC_N_LOCK) {
             enter(s, CTRL_STATE_RUN);
         } else if ((s->count >= PLLC_N_SYNC && s->lock_count == 0) || s->uv_count >= PLLC_N_LOST) {
-            /* time-out (sparing a lock in progress: at most N_LOCK samples late), or estimates
-             * out of their bounds: start the observer again */
+            /* time-out (sparing a lock in progress: at most N_LOCK samples late), or
+             * estimates out of their bounds: start the observer again */
             if (s->sync_tries >= PLLC_SYNC_TRIES) {
                 s->fault = (int32_t)((uint32_t)s->fault | CTRL_FAULT_SYNC_FAILED);
                 enter(s, CTRL_STATE_FAULT);
             } else {
-                s->sync_tries++;
+                s->sync_tries += 1;
                 enter(s, CTRL_STATE_SYNC);
                 reset_observer(s);
             }
@@ -514,19 +387,19 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
          * (a PLL spinning through every angle, an estimator run away) */
         if (e > PLLC_LOST_TOL || e < -PLLC_LOST_TOL || !in_bounds) {
             if (s->lock_count < INT32_MAX) {
-                s->lock_count++;                           /* in RUN: samples out of lock */
+                s->lock_count += 1;  /* in RUN: samples out of lock */
             }
         } else {
             s->lock_count = 0;
         }
-        if (below_u64(v_sq, SQ_BELOW(PLLC_V_MIN))) {               /* |v| < V_MIN */
+        if (pllc_below_u64(v_sq, pllc_sq_below(PLLC_V_MIN))) {  /* |v| < V_MIN */
             if (s->uv_count < INT32_MAX) {
-                s->uv_count++;
+                s->uv_count += 1;
             }
         } else {
             s->uv_count = 0;
         }
-        if (s->uv_count >= PLLC_N_UV || below_u64(v_sq, SQ_BELOW(PLLC_V_SHORT))) {
+        if (s->uv_count >= PLLC_N_UV || pllc_below_u64(v_sq, pllc_sq_below(PLLC_V_SHORT))) {
             s->fault = (int32_t)((uint32_t)s->fault | CTRL_FAULT_UNDERVOLTAGE);
             enter(s, CTRL_STATE_FAULT);
         } else if (s->lock_count >= PLLC_N_LOST) {
@@ -536,52 +409,53 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
     }
 }
 
-/* dq PI with feed-forward of v and decoupling at the nominal w; returns 1 when limited */
-static int32_t current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32_t y[6],
-                          int32_t *ud, int32_t *uq)
+/* dq PI with feed-forward of v and decoupling at the nominal w: (ud, uq, 1 when limited). */
+static void current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32_t y[6], int32_t *o0_, int32_t *o1_, int32_t *o2_)
 {
     int32_t e1 = pllc_sub_sat32(ir1, y[4]);
     int32_t e2 = pllc_sub_sat32(ir2, y[5]);
-    int32_t xi1 = pllc_add_sat32(s->xi[0], MULC(e1, KI_TS_I));
-    int32_t xi2 = pllc_add_sat32(s->xi[1], MULC(e2, KI_TS_I));
-    int32_t vv1 = conv_q(y[2], PLLC_F_V, PLLC_F_U);
-    int32_t vv2 = conv_q(y[3], PLLC_F_V, PLLC_F_U);
-    *ud = pllc_add_sat32(pllc_add_sat32(pllc_add_sat32(MULC(e1, KP_I), xi1), vv1), MULC(y[5], WL));
-    *uq = pllc_sub_sat32(pllc_add_sat32(pllc_add_sat32(MULC(e2, KP_I), xi2), vv2), MULC(y[4], WL));
-    uint64_t msq = sq_mag(*ud, *uq);
-    if (!below_u64(msq, SQ_ABOVE(PLLC_REACH))) {                 /* |u| > REACH */
-        /* |u| from the octant ratio (pllc_mag32, within 2^-18), at least REACH: k <= 1 */
-        uint32_t mag = pllc_mag32(*uq, *ud);
-        mag = mag > (uint32_t)PLLC_REACH ? mag : (uint32_t)PLLC_REACH;
-        int32_t k = pllc_frac_q31((uint32_t)PLLC_REACH, mag);
-        *ud = dbl(pllc_mulhr(*ud, k));                     /* k in Q31 */
-        *uq = dbl(pllc_mulhr(*uq, k));
-        return 1;                                          /* conditional integration */
+    int32_t xi1 = pllc_add_sat32(s->xi[0], PLLC_MULC(e1, KI_TS_I));
+    int32_t xi2 = pllc_add_sat32(s->xi[1], PLLC_MULC(e2, KI_TS_I));
+    int32_t vv1 = pllc_conv_q(y[2], PLLC_F_V, PLLC_F_U);
+    int32_t vv2 = pllc_conv_q(y[3], PLLC_F_V, PLLC_F_U);
+    int32_t ud = pllc_add_sat32(pllc_add_sat32(pllc_add_sat32(PLLC_MULC(e1, KP_I), xi1), vv1), PLLC_MULC(y[5], WL));
+    int32_t uq = pllc_sub_sat32(pllc_add_sat32(pllc_add_sat32(PLLC_MULC(e2, KP_I), xi2), vv2), PLLC_MULC(y[4], WL));
+    if (!pllc_below_u64(pllc_sq_mag(ud, uq), pllc_sq_above(PLLC_REACH))) {  /* |u| > REACH */
+        /* |u| from the octant ratio (within 2^-18), at least REACH: k <= 1 in Q31;
+         * no integration (conditional integration) */
+        uint32_t mg = pllc_mag32(uq, ud);
+        mg = mg > (uint32_t)PLLC_REACH ? mg : (uint32_t)PLLC_REACH;
+        int32_t k = pllc_frac_q31((uint32_t)PLLC_REACH, mg);
+        *o0_ = pllc_dbl(pllc_mulhr(ud, k));
+        *o1_ = pllc_dbl(pllc_mulhr(uq, k));
+        *o2_ = 1;
+        return;
     }
     s->xi[0] = xi1;
     s->xi[1] = xi2;
-    return 0;
+    *o0_ = ud;
+    *o1_ = uq;
+    *o2_ = 0;
 }
 
-/* ARR/2 + x CCR_V clamped to [0, ARR]; the sum saturates in 32 bits (QADD) only beyond the
- * clamp, so this is the clamp of the exact sum */
+/* ARR/2 + x CCR_V clamped to [0, ARR]; the sum saturates in 32 bits (QADD) only beyond
+ * the clamp, so this is the clamp of the exact sum. */
 static inline uint16_t to_ccr(int32_t x)
 {
-    int32_t v = pllc_add_sat32(PLLC_ARR / 2, MULC(x, CCR_V));
+    int32_t v = pllc_add_sat32(PLLC_ARR / 2, PLLC_MULC(x, CCR_V));
     return (uint16_t)(v < 0 ? 0 : (v > PLLC_ARR ? PLLC_ARR : v));
 }
 
-/* inverse dq, inverse Clarke, min-max injection, compare values; rot: the sample's angle */
+/* Inverse dq, inverse Clarke, min-max injection, compare values; rot: the sample's angle. */
 static void modulate(rot31_t rot, int32_t ud, int32_t uq, uint16_t ccr[3])
 {
     /* the output angle theta + ADV: rot turned by the constant advance */
-    rot31_t a;
-    a.s = dbl(hp(rot.s, PLLC_ADV_C31, rot.c, PLLC_ADV_S31));
-    a.c = dbl(hm(rot.c, PLLC_ADV_C31, rot.s, PLLC_ADV_S31));
-    a.nc = pllc_neg_sat32(a.c);
-    int32_t al, be;
-    park(a, ud, uq, &al, &be);                             /* the same rotation as the dq transform */
-    int32_t h = pllc_sub_sat32(be, pllc_mulhr(be, PLLC_K_C_1M_SQRT3_2));   /* sqrt(3)/2 be */
+    int32_t ac = pllc_dbl(pllc_hm(rot.c, PLLC_ADV_C31, rot.s, PLLC_ADV_S31));
+    rot31_t a = (rot31_t){pllc_dbl(pllc_hp(rot.s, PLLC_ADV_C31, rot.c, PLLC_ADV_S31)), ac, pllc_neg_sat32(ac)};
+    int32_t al;
+    int32_t be;
+    park(a, ud, uq, &al, &be);  /* the same rotation as the dq transform */
+    int32_t h = pllc_sub_sat32(be, pllc_mulhr(be, PLLC_K_C_1M_SQRT3_2));  /* sqrt(3)/2 be */
     /* ha = rshr(al, 1) in [-2^30, 2^30]: ha and -ha are exact int32, so sat32(-ha + h) and
      * sat32(-ha - h) are one saturating subtraction each */
     int32_t ha = pllc_rshr32(al, 1);
@@ -597,84 +471,84 @@ static void modulate(rot31_t rot, int32_t ud, int32_t uq, uint16_t ccr[3])
     for (int k = 0; k < 3; k++) {
         p[k] = pllc_sub_sat32(p[k], mid);
     }
-#endif
+#endif /* PLLC_MINMAX */
     for (int k = 0; k < 3; k++) {
         ccr[k] = to_ccr(p[k]);
     }
 }
 
-typedef char trip_window_[(PLLC_I_TRIP_LO >= 0 && PLLC_I_TRIP_LO <= PLLC_I_TRIP_HI) ? 1 : -1];
-
+/* One control period: ADC codes in, compare values out. Pure: no globals. */
 void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
 {
     /* offset calibration in INIT: sum the converter-current codes (outputs off: no current) */
 #if PLLC_CALIBRATE
     if (s->state == CTRL_STATE_INIT) {
         for (int k = 0; k < 3; k++) {
-            s->cal_sum[k] += in->i_abc[k];
+            s->cal_sum[k] = (uint32_t)(s->cal_sum[k] + in->i_abc[k]);
         }
     }
-#endif
+#endif /* PLLC_CALIBRATE */
     /* scaling and Clarke (code 16 <= 65535 16 < 2^31 is an int32); ig and v on their
      * configured zero codes, their offsets removed by the DC-rejecting stage */
     static const int32_t g_off16[3] = {PLLC_I_OFF16, PLLC_I_OFF16, PLLC_I_OFF16};
     static const int32_t v_off16[3] = {PLLC_V_OFF16, PLLC_V_OFF16, PLLC_V_OFF16};
-    int32_t i_al, i_be, gv[4];
-    CLARKE_CODES(in->i_abc, &s->off16[0], I_AL, I_BE, i_al, i_be);
-    CLARKE_CODES(in->ig_abc, g_off16, I_AL, I_BE, gv[0], gv[1]);
-    CLARKE_CODES(in->v_abc, v_off16, V_AL, V_BE, gv[2], gv[3]);
+    int32_t gv[4] = {0, 0, 0, 0};
+    int32_t i_al;
+    int32_t i_be;
+    clarke_codes_I_AL_I_BE(in->i_abc, s->off16, &i_al, &i_be);
+    clarke_codes_I_AL_I_BE(in->ig_abc, g_off16, &gv[0], &gv[1]);
+    clarke_codes_V_AL_V_BE(in->v_abc, v_off16, &gv[2], &gv[3]);
 #if PLLC_DC_BLOCK
     dc_block(s, gv);
-#endif
-    const int32_t g_al = gv[0], g_be = gv[1], v_al = gv[2], v_be = gv[3];
-    const pllc_bam32_t theta = s->theta;
-    int32_t sn, cs;
+#endif /* PLLC_DC_BLOCK */
+    int32_t g_al = gv[0];
+    int32_t g_be = gv[1];
+    int32_t v_al = gv[2];
+    int32_t v_be = gv[3];
+    pllc_bam32_t theta = s->theta;
+    int32_t sn;
+    int32_t cs;
     pllc_sincos_q30(theta, &sn, &cs);
-    const rot31_t rot = rot31(sn, cs);
-    int32_t y[6];                                          /* ig_dq, v_dq, i_dq */
+    rot31_t rot = rot31(sn, cs);
+    int32_t y[6] = {0, 0, 0, 0, 0, 0};  /* ig_dq, v_dq, i_dq */
     park(rot, g_al, g_be, &y[0], &y[1]);
     park(rot, v_al, v_be, &y[2], &y[3]);
     park(rot, i_al, i_be, &y[4], &y[5]);
-
     /* protection, in the same sample */
-    uint32_t fault = 0u;
+    uint32_t fault = 0;
     for (int k = 0; k < 3; k++) {
-        /* code < LO || code > HI as one unsigned comparison (LO <= HI, checked below) */
-        if ((uint32_t)in->i_abc[k] - (uint32_t)PLLC_I_TRIP_LO > (uint32_t)(PLLC_I_TRIP_HI - PLLC_I_TRIP_LO)) {
+        /* code < LO or code > HI as one unsigned comparison (LO <= HI, static_assert above) */
+        if ((uint32_t)(in->i_abc[k] - PLLC_I_TRIP_LO) > (uint32_t)(PLLC_I_TRIP_HI - PLLC_I_TRIP_LO)) {
             fault |= CTRL_FAULT_OVERCURRENT;
         }
     }
-    if ((in->flags & CTRL_IN_BREAK) != 0u) {
+    if ((in->flags & CTRL_IN_BREAK) != 0) {
         fault |= CTRL_FAULT_BREAK;
     }
-    uint64_t v_sq = sq_mag(y[2], y[3]);
-    if (!below_u64(v_sq, SQ_ABOVE(PLLC_V_MAX))) {                /* |v| > V_MAX */
+    uint64_t v_sq = pllc_sq_mag(y[2], y[3]);
+    if (!pllc_below_u64(v_sq, pllc_sq_above(PLLC_V_MAX))) {  /* |v| > V_MAX */
         fault |= CTRL_FAULT_OVERVOLTAGE;
     }
-
     /* phase detector (not in INIT: the offsets are being measured) */
-    int32_t e, f_hat, vg_hat;
-    if (s->state == CTRL_STATE_INIT) {
-        e = 0;
-        f_hat = PLLC_F_NOM_Q16;
-        vg_hat = 0;
-    } else {
+    int32_t e = 0;
+    int32_t f_hat = PLLC_F_NOM_Q16;
+    int32_t vg_hat = 0;
+    if (s->state != CTRL_STATE_INIT) {
 #if PLLC_ADAPTIVE
-        e = observer(s, sn, cs, rot, y, v_al, v_be, g_al, g_be, &f_hat, &vg_hat);
+        observer(s, sn, cs, rot, y, v_al, v_be, g_al, g_be, &e, &f_hat, &vg_hat);
 #else
 #if PLLC_ATAN
-        e = pllc_bam_to_s32(0u - pllc_atan2_bam32(y[3], y[2]));
+        e = pllc_bam_to_s32((uint32_t)(0 - pllc_atan2_bam32(y[3], y[2])));
 #else
-        e = MULC(pllc_neg_sat32(y[3]), SRF_V);
-#endif
-        f_hat = MULC(pllc_add_sat32(PLLC_U1_FF, s->xi_pll), FHAT_U1);   /* the PLL's frequency */
-        vg_hat = conv_q(sat32_u(pllc_isqrt64(v_sq)), PLLC_F_V, 16);
-#endif
+        e = PLLC_MULC(pllc_neg_sat32(y[3]), SRF_V);
+#endif /* PLLC_ATAN */
+        f_hat = PLLC_MULC(pllc_add_sat32(PLLC_U1_FF, s->xi_pll), FHAT_U1);  /* the PLL's frequency */
+        vg_hat = pllc_conv_q(pllc_sat32_u(pllc_isqrt64(v_sq)), PLLC_F_V, 16);
+#endif /* PLLC_ADAPTIVE */
     }
-
     /* PLL: u1 = w_ff + Kp e + integrator, conditional integration keeps 0 <= u1 <= U1_MAX */
-    int32_t up = MULC(e, KP);
-    int32_t xi_new = pllc_add_sat32(s->xi_pll, MULC(e, KI_TS));
+    int32_t up = PLLC_MULC(e, KP);
+    int32_t xi_new = pllc_add_sat32(s->xi_pll, PLLC_MULC(e, KI_TS));
     int64_t u1 = (int64_t)PLLC_U1_FF + up + xi_new;
     if (u1 >= 0 && u1 <= PLLC_U1_MAX) {
         s->xi_pll = xi_new;
@@ -683,26 +557,27 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
         u1 = u1 < 0 ? 0 : (u1 > PLLC_U1_MAX ? PLLC_U1_MAX : u1);
     }
     s->u1 = (int32_t)u1;
-    s->theta = pllc_bam_add(theta, MULC(s->u1, DTH));
-
+    s->theta = pllc_bam_add(theta, PLLC_MULC(s->u1, DTH));
     state_machine(s, fault, in->flags, e, f_hat, vg_hat, v_sq);
-
     /* current loop and modulation */
-    int32_t ir1 = 0, ir2 = 0, sat = 0;
+    int32_t ir1 = 0;
+    int32_t ir2 = 0;
+    int32_t sat = 0;
     if (s->state == CTRL_STATE_RUN) {
         s->ramp = s->ramp > INT32_MAX - PLLC_RAMP_STEP ? INT32_MAX : s->ramp + PLLC_RAMP_STEP;
-        ir1 = dbl(pllc_mulhr(s->ref_id, s->ramp));         /* ramp in Q31 */
-        ir2 = dbl(pllc_mulhr(s->ref_iq, s->ramp));
-        int32_t ud, uq;
-        sat = current_pi(s, ir1, ir2, y, &ud, &uq);
+        ir1 = pllc_dbl(pllc_mulhr(s->ref_id, s->ramp));  /* ramp in Q31 */
+        ir2 = pllc_dbl(pllc_mulhr(s->ref_iq, s->ramp));
+        int32_t ud;
+        int32_t uq;
+        current_pi(s, ir1, ir2, y, &ud, &uq, &sat);
         modulate(rot, ud, uq, out->ccr);
-        out->enable = 1u;
+        out->enable = 1;
     } else {
         s->ramp = 0;
         s->xi[0] = 0;
         s->xi[1] = 0;
         out->ccr[0] = out->ccr[1] = out->ccr[2] = (uint16_t)(PLLC_ARR / 2);
-        out->enable = 0u;
+        out->enable = 0;
     }
     out->state = (uint8_t)s->state;
     out->fault = (uint32_t)s->fault;
@@ -710,8 +585,9 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     out->telemetry[CTRL_TEL_VG_HAT] = vg_hat;
     out->telemetry[CTRL_TEL_E_PHI] = e;
     out->telemetry[CTRL_TEL_THETA] = pllc_bam_to_s32(theta);
-    out->telemetry[CTRL_TEL_ID_REF] = conv_q(ir1, PLLC_F_I, 16);
-    out->telemetry[CTRL_TEL_IQ_REF] = conv_q(ir2, PLLC_F_I, 16);
+    out->telemetry[CTRL_TEL_ID_REF] = pllc_conv_q(ir1, PLLC_F_I, 16);
+    out->telemetry[CTRL_TEL_IQ_REF] = pllc_conv_q(ir2, PLLC_F_I, 16);
     out->telemetry[CTRL_TEL_SATURATED] = sat;
     out->telemetry[CTRL_TEL_SYNC_TRIES] = s->sync_tries;
 }
+

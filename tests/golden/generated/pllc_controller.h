@@ -10,7 +10,7 @@
 
 #include "pllc_fixed.h"
 
-#if PLLC_FIXED_VERSION != 1
+#if PLLC_FIXED_VERSION != 2
 #error "pllc_fixed.h is not the runtime version this controller was generated for: regenerate"
 #endif
 
@@ -19,18 +19,18 @@
 #define CTRL_IN_RESET (1u << 1)  /* operator reset request: FAULT -> INIT */
 
 /* ctrl_output_t.state */
-#define CTRL_STATE_INIT 0u
-#define CTRL_STATE_SYNC 1u
-#define CTRL_STATE_RUN 2u
-#define CTRL_STATE_FAULT 3u
+#define CTRL_STATE_INIT  0u  /* outputs off; the converter-current zero codes are measured */
+#define CTRL_STATE_SYNC  1u  /* outputs off; the observer and PLL run until the angle is locked */
+#define CTRL_STATE_RUN   2u  /* locked; the current loop runs and the outputs are on */
+#define CTRL_STATE_FAULT 3u  /* outputs off; latched until a reset request with no fault present */
 
 /* ctrl_output_t.fault bits (latched until a reset) */
-#define CTRL_FAULT_OVERCURRENT (1u << 0)
-#define CTRL_FAULT_BREAK (1u << 1)
-#define CTRL_FAULT_OVERVOLTAGE (1u << 2)
-#define CTRL_FAULT_UNDERVOLTAGE (1u << 3)
-#define CTRL_FAULT_LOST_LOCK (1u << 4)
-#define CTRL_FAULT_SYNC_FAILED (1u << 5)
+#define CTRL_FAULT_OVERCURRENT  (1u << 0)  /* a converter-current code outside the software trip window */
+#define CTRL_FAULT_BREAK        (1u << 1)  /* the hardware break input (TLC372 comparator) fired */
+#define CTRL_FAULT_OVERVOLTAGE  (1u << 2)  /* |v_pcc| above protection.v_max_v */
+#define CTRL_FAULT_UNDERVOLTAGE (1u << 3)  /* |v_pcc| below protection.v_min_v for v_min_s, or below v_short_v */
+#define CTRL_FAULT_LOST_LOCK    (1u << 4)  /* phase error or estimates out of bounds for startup.lost_lock_s in RUN */
+#define CTRL_FAULT_SYNC_FAILED  (1u << 5)  /* startup.sync_tries synchronisation attempts without a lock */
 
 /* ctrl_output_t.telemetry words */
 #define CTRL_TEL_F_HAT      0  /* Hz, Q16 */
@@ -52,41 +52,41 @@ typedef struct {
 
 /** What the ISR writes: TIM1 compares, output enable, state, faults, telemetry. */
 typedef struct {
-    uint16_t ccr[3];       /* TIM1 CCR1..3 in [0, 2800], active at the next update */
-    uint8_t enable;        /* 1: outputs on (MOE) */
-    uint8_t state;         /* CTRL_STATE_* */
-    uint32_t fault;        /* CTRL_FAULT_* */
-    int32_t telemetry[8];  /* CTRL_TEL_* */
+    uint16_t ccr[3];        /* TIM1 CCR1..3, active at the next update [timer counts, [0, ARR]] */
+    uint8_t  enable;        /* 1: outputs on (MOE) */
+    uint8_t  state;         /* CTRL_STATE_* */
+    uint32_t fault;         /* CTRL_FAULT_* */
+    int32_t  telemetry[8];  /* CTRL_TEL_* */
 } ctrl_output_t;
 
 /** Controller state. Formats: Q(F) means int32 = value * 2^F (PLLC_F_* in pllc_params.h). */
 typedef struct ctrl_state {
-    pllc_bam32_t  theta;         /* frame angle [binary angle] */
-    int32_t       u1;            /* PLL output dtheta/dt [rad/s, Q(F_U1)] */
-    int32_t       xi_pll;        /* PLL integrator [rad/s, Q(F_U1)] */
-    int32_t       zs[2];         /* dynamic extension z, stationary frame [A, Q(F_Z)] */
-    int32_t       fz_prev[2];    /* previous (v - rg ig)/Lg [V/H, Q(F_FZ)] */
-    int32_t       started;       /* 1 once the observer has run */
-    int32_t       f_y[4];        /* F[y12]: output d, q; previous input d, q [A, Q(F_I)] */
-    int32_t       f_g[4];        /* F[g] [A/s, Q(F_G)] */
-    int32_t       f_w[4];        /* F[w] [A, Q(F_W)] */
-    int32_t       f_phi[4];      /* F[cos theta], F[sin theta] [Q30] */
-    int32_t       r[4];          /* information matrix a, b, c, d [Q(F_R)] */
-    int32_t       th[3];         /* theta_hat = [w, c1, c2] [1/s, A/s; Q(F_TH)] */
-    int32_t       xi[2];         /* current-PI integrators d, q [V, Q(F_U)] */
-    int32_t       ramp;          /* reference ramp [Q31] */
-    int32_t       state;         /* CTRL_STATE_* */
-    int32_t       fault;         /* latched CTRL_FAULT_* bits */
-    int32_t       count;         /* samples in this state */
-    int32_t       lock_count;    /* samples locked in SYNC */
-    int32_t       ref_id;        /* d current reference [A, Q(F_I)] */
-    int32_t       ref_iq;        /* q current reference [A, Q(F_I)] */
-    pllc_bam32_t  ref_phi;       /* grid-voltage angle reference [binary angle] */
-    uint32_t      cal_sum[3];    /* INIT: sums of the converter-current codes (a, b, c) [LSB] */
-    int32_t       off16[3];      /* converter-current zero codes x 16 (configured, or calibrated in INIT) */
-    int32_t       uv_count;      /* RUN: samples under-voltage; SYNC: samples with estimates out of bounds */
-    int32_t       dc[4];         /* DC estimates of ig, v (alpha, beta) [A, V; Q(F_I), Q(F_V)] */
-    int32_t       sync_tries;    /* synchronisation attempts since the cold start or the last reset */
+    pllc_bam32_t theta;       /* frame angle [rad, binary angle] */
+    int32_t      u1;          /* PLL output dtheta/dt [rad/s, Q(F_U1)] */
+    int32_t      xi_pll;      /* PLL integrator [rad/s, Q(F_U1)] */
+    int32_t      zs[2];       /* dynamic extension z, stationary frame [A, Q(F_Z)] */
+    int32_t      fz_prev[2];  /* previous (v - rg ig)/Lg [V/H, Q(F_FZ)] */
+    int32_t      started;     /* 1 once the observer has run */
+    int32_t      f_y[4];      /* F[y12]: output d, q; previous input d, q [A, Q(F_I)] */
+    int32_t      f_g[4];      /* F[g] [A/s, Q(F_G)] */
+    int32_t      f_w[4];      /* F[w] [A, Q(F_W)] */
+    int32_t      f_phi[4];    /* F[cos theta], F[sin theta] [Q30] */
+    int32_t      r[4];        /* information matrix a, b, c, d [Q(F_R)] */
+    int32_t      th[3];       /* theta_hat = [w, c1, c2] [1/s, A/s, Q(F_TH)] */
+    int32_t      xi[2];       /* current-PI integrators d, q [V, Q(F_U)] */
+    int32_t      ramp;        /* reference ramp [Q31] */
+    int32_t      state;       /* CTRL_STATE_* */
+    int32_t      fault;       /* latched CTRL_FAULT_* bits */
+    int32_t      count;       /* samples in this state [samples] */
+    int32_t      lock_count;  /* SYNC: samples locked; RUN: samples out of lock [samples] */
+    int32_t      ref_id;      /* d current reference [A, Q(F_I)] */
+    int32_t      ref_iq;      /* q current reference [A, Q(F_I)] */
+    pllc_bam32_t ref_phi;     /* grid-voltage angle reference [rad, binary angle] */
+    uint32_t     cal_sum[3];  /* INIT: sums of the converter-current codes (a, b, c) [ADC code] */
+    int32_t      off16[3];    /* converter-current zero codes (configured, or calibrated in INIT) [ADC code, Q4] */
+    int32_t      uv_count;    /* RUN: samples under-voltage; SYNC: samples with estimates out of bounds [samples] */
+    int32_t      dc[4];       /* DC estimates of ig, v (alpha, beta) [A, V, Q(F_I), Q(F_V)] */
+    int32_t      sync_tries;  /* synchronisation attempts since the cold start or the last reset */
 } ctrl_state_t;
 
 /** Cold start: state INIT, references of the configured operating point. */

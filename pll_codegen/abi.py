@@ -1,0 +1,247 @@
+"""The controller's binary interface, in one table.
+
+Everything the generated C, the host builds and the Python models must agree on
+about the controller's data is stated here once, and derived everywhere else:
+
+* the state machine's codes (:data:`STATES`), the input flags (:data:`FLAGS`),
+  the fault bits with their names (:data:`FAULTS`), the telemetry words
+  (:data:`TELEMETRY`);
+* the input and output structs (:data:`INPUT`, :data:`OUTPUT`) and the state
+  (:data:`STATE`: every field with its C type, size, unit, format and reset
+  values);
+
+from which come ``pllc_controller.h`` (:mod:`pll_codegen.emit`), the cffi
+declaration of the SIL (:func:`cdef`), the ``struct`` layouts of the PIL
+(:func:`struct_format`), the golden model's state (:mod:`pll_codegen.fixed_model`)
+and the reset functions ``ctrl_init`` and ``reset_observer``
+(:func:`reset_source`, printed to C and run in Python like the rest of the
+integer step, :mod:`pll_codegen.integer_step`).
+
+This module is data: it imports nothing of the project (the bottom of the
+layers, ``docs/architecture.md``).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+__all__ = ["STATES", "STATE_CODES", "FLAGS", "FLAG_BITS", "FAULTS", "FAULT_BITS", "FAULT_NAMES", "TELEMETRY",
+           "Field", "INPUT", "OUTPUT", "STATE", "STATE_SIZE", "cdef", "struct_format", "reset_source",
+           "enum_constants", "C_TYPES"]
+
+#: the start-up state machine: (name, meaning); the code is the index
+STATES = (
+    ("INIT", "outputs off; the converter-current zero codes are measured"),
+    ("SYNC", "outputs off; the observer and PLL run until the angle is locked"),
+    ("RUN", "locked; the current loop runs and the outputs are on"),
+    ("FAULT", "outputs off; latched until a reset request with no fault present"),
+)
+STATE_CODES = {name: code for code, (name, _) in enumerate(STATES)}
+
+#: ctrl_input_t.flags: (name, bit, meaning)
+FLAGS = (
+    ("BREAK", 0, "hardware break (BKIN, TLC372) seen"),
+    ("RESET", 1, "operator reset request: FAULT -> INIT"),
+)
+FLAG_BITS = {name: 1 << bit for name, bit, _ in FLAGS}
+
+#: ctrl_output_t.fault: (name, bit, meaning); the names are those of metrics.json
+FAULTS = (
+    ("overcurrent", 0, "a converter-current code outside the software trip window"),
+    ("break", 1, "the hardware break input (TLC372 comparator) fired"),
+    ("overvoltage", 2, "|v_pcc| above protection.v_max_v"),
+    ("undervoltage", 3, "|v_pcc| below protection.v_min_v for v_min_s, or below v_short_v"),
+    ("lost_lock", 4, "phase error or estimates out of bounds for startup.lost_lock_s in RUN"),
+    ("sync_failed", 5, "startup.sync_tries synchronisation attempts without a lock"),
+)
+FAULT_BITS = {name: 1 << bit for name, bit, _ in FAULTS}
+#: fault bit -> name
+FAULT_NAMES = {1 << bit: name for name, bit, _ in FAULTS}
+
+#: ctrl_output_t.telemetry words: (index, name, format)
+TELEMETRY = (
+    (0, "f_hat", "Hz, Q16"),
+    (1, "vg_hat", "V, Q16"),
+    (2, "e_phi", "rad, signed binary angle (2^32 = 2 pi)"),
+    (3, "theta", "rad, binary angle of this sample's frame"),
+    (4, "id_ref", "A, Q16"),
+    (5, "iq_ref", "A, Q16"),
+    (6, "saturated", "1 when the voltage command was limited"),
+    (7, "sync_tries", "synchronisation attempts since the cold start or the last reset"),
+)
+
+
+class Field(NamedTuple):
+    """One member of a struct: its C type, element count, unit and format, and for the
+    state its reset values (a number or the name of a constant of ``pllc_params.h``,
+    one per element) and the reset that sets it (``"cold"``: ctrl_init only;
+    ``"observer"``: also every restart of the synchronisation)."""
+    name: str
+    ctype: str
+    n: int
+    unit: str
+    fmt: str
+    doc: str
+    reset: tuple = (0,)
+    group: str = "cold"
+
+    def comment(self) -> str:
+        tail = ", ".join(x for x in (self.unit, self.fmt) if x)
+        return f"{self.doc} [{tail}]" if tail else self.doc
+
+
+#: C type -> (struct module code, size in bytes); a C type's alignment is its size
+C_TYPES = {"uint8_t": ("B", 1), "uint16_t": ("H", 2), "int32_t": ("i", 4), "uint32_t": ("I", 4),
+           "pllc_bam32_t": ("I", 4)}
+
+INPUT = (
+    Field("i_abc", "uint16_t", 3, "ADC code", "", "converter current a, b, c"),
+    Field("ig_abc", "uint16_t", 3, "ADC code", "", "grid current a, b, c"),
+    Field("v_abc", "uint16_t", 3, "ADC code", "", "PCC voltage a, b, c"),
+    Field("flags", "uint32_t", 1, "", "", "CTRL_IN_*"),
+)
+
+OUTPUT = (
+    Field("ccr", "uint16_t", 3, "timer counts", "[0, ARR]", "TIM1 CCR1..3, active at the next update"),
+    Field("enable", "uint8_t", 1, "", "", "1: outputs on (MOE)"),
+    Field("state", "uint8_t", 1, "", "", "CTRL_STATE_*"),
+    Field("fault", "uint32_t", 1, "", "", "CTRL_FAULT_*"),
+    Field("telemetry", "int32_t", 8, "", "", "CTRL_TEL_*"),
+)
+
+_O = "observer"
+#: ctrl_state_t, in this order everywhere (FixedController.state_tuple, the PIL's reads)
+STATE = (
+    Field("theta", "pllc_bam32_t", 1, "rad", "binary angle", "frame angle"),
+    Field("u1", "int32_t", 1, "rad/s", "Q(F_U1)", "PLL output dtheta/dt", ("U1_FF",), _O),
+    Field("xi_pll", "int32_t", 1, "rad/s", "Q(F_U1)", "PLL integrator", (0,), _O),
+    Field("zs", "int32_t", 2, "A", "Q(F_Z)", "dynamic extension z, stationary frame", (0, 0), _O),
+    Field("fz_prev", "int32_t", 2, "V/H", "Q(F_FZ)", "previous (v - rg ig)/Lg", (0, 0), _O),
+    Field("started", "int32_t", 1, "", "", "1 once the observer has run", (0,), _O),
+    Field("f_y", "int32_t", 4, "A", "Q(F_I)", "F[y12]: output d, q; previous input d, q", (0,) * 4, _O),
+    Field("f_g", "int32_t", 4, "A/s", "Q(F_G)", "F[g]", (0,) * 4, _O),
+    Field("f_w", "int32_t", 4, "A", "Q(F_W)", "F[w]", (0,) * 4, _O),
+    Field("f_phi", "int32_t", 4, "", "Q30", "F[cos theta], F[sin theta]", (0,) * 4, _O),
+    Field("r", "int32_t", 4, "", "Q(F_R)", "information matrix a, b, c, d", ("R0", 0, 0, "R0"), _O),
+    Field("th", "int32_t", 3, "1/s, A/s", "Q(F_TH)", "theta_hat = [w, c1, c2]", ("TH0_W", 0, 0), _O),
+    Field("xi", "int32_t", 2, "V", "Q(F_U)", "current-PI integrators d, q", (0, 0)),
+    Field("ramp", "int32_t", 1, "", "Q31", "reference ramp"),
+    Field("state", "int32_t", 1, "", "", "CTRL_STATE_*", ("STATE_INIT",)),
+    Field("fault", "int32_t", 1, "", "", "latched CTRL_FAULT_* bits"),
+    Field("count", "int32_t", 1, "samples", "", "samples in this state"),
+    Field("lock_count", "int32_t", 1, "samples", "", "SYNC: samples locked; RUN: samples out of lock"),
+    Field("ref_id", "int32_t", 1, "A", "Q(F_I)", "d current reference", ("ID_REF",)),
+    Field("ref_iq", "int32_t", 1, "A", "Q(F_I)", "q current reference", ("IQ_REF",)),
+    Field("ref_phi", "pllc_bam32_t", 1, "rad", "binary angle", "grid-voltage angle reference", ("PHIREF",)),
+    Field("cal_sum", "uint32_t", 3, "ADC code", "", "INIT: sums of the converter-current codes (a, b, c)",
+          (0, 0, 0), _O),
+    Field("off16", "int32_t", 3, "ADC code", "Q4",
+          "converter-current zero codes (configured, or calibrated in INIT)", ("I_OFF16",) * 3),
+    Field("uv_count", "int32_t", 1, "samples", "", "RUN: samples under-voltage; SYNC: samples with estimates "
+          "out of bounds"),
+    Field("dc", "int32_t", 4, "A, V", "Q(F_I), Q(F_V)", "DC estimates of ig, v (alpha, beta)", (0,) * 4),
+    Field("sync_tries", "int32_t", 1, "", "", "synchronisation attempts since the cold start or the last reset"),
+)
+#: number of int32 words in the flattened state
+STATE_SIZE = sum(f.n for f in STATE)
+
+
+def _check() -> None:
+    for table in (INPUT, OUTPUT, STATE):
+        names = [f.name for f in table]
+        assert len(set(names)) == len(names), names
+        for f in table:
+            assert f.ctype in C_TYPES, f
+            assert len(f.reset) in (1, f.n), f
+    bits = [b for _, b, _ in FAULTS]
+    assert len(set(bits)) == len(bits)
+    assert [i for i, _, _ in TELEMETRY] == list(range(len(TELEMETRY)))
+    tel = next(f for f in OUTPUT if f.name == "telemetry")
+    assert tel.n == len(TELEMETRY)
+
+
+_check()
+
+
+def enum_constants() -> dict[str, int]:
+    """The named codes as the integer step spells them (``STATE_INIT``, ``FAULT_LOST_LOCK``,
+    ``IN_BREAK``, ``TEL_F_HAT``); the C names are ``CTRL_`` + these."""
+    out = {f"STATE_{name}": code for name, code in STATE_CODES.items()}
+    out.update({f"FAULT_{name.upper()}": bit for name, bit in FAULT_BITS.items()})
+    out.update({f"IN_{name}": bit for name, bit in FLAG_BITS.items()})
+    out.update({f"TEL_{name.upper()}": idx for idx, name, _ in TELEMETRY})
+    return out
+
+
+def _c_struct(tag: str | None, name: str, fields, plain: bool) -> str:
+    lines = [f"typedef struct {tag + ' ' if tag else ''}{{"]
+    for f in fields:
+        t = "uint32_t" if plain and f.ctype == "pllc_bam32_t" else f.ctype
+        lines.append(f"    {t} {f.name}{f'[{f.n}]' if f.n > 1 else ''};")
+    lines.append(f"}} {name};")
+    return "\n".join(lines)
+
+
+def cdef() -> str:
+    """The cffi declaration of the controller's types and functions (no pllc_ typedefs)."""
+    return "\n".join([
+        _c_struct(None, "ctrl_input_t", INPUT, True),
+        _c_struct(None, "ctrl_output_t", OUTPUT, True),
+        _c_struct("ctrl_state", "ctrl_state_t", STATE, True),
+        "void ctrl_init(ctrl_state_t *s);",
+        "void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref);",
+        "void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out);",
+        ""])
+
+
+def struct_format(fields) -> str:
+    """The little-endian ``struct`` format of a C struct of ``fields`` with natural alignment
+    (the AAPCS and the host ABI agree for these types), including the tail padding."""
+    fmt, off, align = "<", 0, 1
+    for f in fields:
+        code, size = C_TYPES[f.ctype]
+        pad = -off % size
+        if pad:
+            fmt += f"{pad}x"
+            off += pad
+        fmt += f"{f.n if f.n > 1 else ''}{code}"
+        off += size * f.n
+        align = max(align, size)
+    pad = -off % align
+    return fmt + (f"{pad}x" if pad else "")
+
+
+def _value(v) -> str:
+    return str(v) if isinstance(v, int) else (v if v.startswith("STATE_") else f"P.{v}")
+
+
+def _assignments(fields) -> list[str]:
+    out = []
+    for f in fields:
+        vals = f.reset * f.n if len(f.reset) == 1 and f.n > 1 else f.reset
+        if f.n == 1:
+            out.append(f"    s.{f.name} = {_value(vals[0])}")
+        elif len(set(vals)) == 1:
+            out.append(f"    for k in range({f.n}):")
+            out.append(f"        s.{f.name}[k] = {_value(vals[0])}")
+        else:
+            out.extend(f"    s.{f.name}[{k}] = {_value(v)}" for k, v in enumerate(vals))
+    return out
+
+
+def reset_source() -> str:
+    """``reset_observer`` and ``ctrl_init`` in the integer step's language, from :data:`STATE`."""
+    obs = [f for f in STATE if f.group == "observer"]
+    cold = [f for f in STATE if f.group != "observer"]
+    return "\n".join([
+        "def reset_observer(s: State):",
+        '    """The observer, the least squares and the PLL integrator to their initial values;',
+        '    the calibration sums to zero (every restart of the synchronisation)."""',
+        *_assignments(obs),
+        "",
+        "",
+        "@public",
+        "def ctrl_init(s: State):",
+        '    """Cold start: state INIT, the references of the configured operating point."""',
+        *_assignments(cold),
+        "    reset_observer(s)",
+        ""])

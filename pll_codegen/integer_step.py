@@ -1,0 +1,471 @@
+# The integer control step, written once.
+#
+# This file is the controller's integer computation: the GPEBO observer, the least
+# squares, the PLL, the state machine, the dq current loop and the modulator, in the
+# runtime's primitives (pllc_fixed.h: rounded high-word products, saturating sums,
+# rounding shifts, table lookups). It is not imported: pll_codegen.cprinter reads it,
+# and from the one text
+#   * runs it as the golden model (pll_codegen.fixed_model), on the primitives' Python
+#     mirrors (pll_codegen.fixedpoint: checked, or their fast twins), and
+#   * prints it as C (the body of pllc_controller.c).
+# The language is a small subset of Python; its rules (docs/architecture.md,
+# "The integer step") in short:
+#   * every value is an integer of a C type: i32, u32, i64, u64, u16, u8, bam (uint32
+#     binary angle), unsigned; a local takes the type of its first value (a primitive's
+#     result, a typed name) or an annotation (`x: i64 = ...`; `x: i32` alone declares
+#     it, for a value set in both branches of an if); `x: cint = ...` is a compile-time
+#     integer (a format's arithmetic), written out where it is used;
+#   * arithmetic that may overflow goes through a primitive; the plain operators
+#     (+ - * << >> & |) are for sums and products that are exact in the operands' C type
+#     (a comment says why), and i64(x), u32(x) ... are C casts (u32 wraps, as in C);
+#   * P.NAME is the constant PLLC_NAME of pllc_params.h; mulc(x, P.NAME) the product by
+#     a quantised constant (PLLC_MULC); STATE_x, FAULT_x, IN_x, TEL_x are CTRL_* codes;
+#   * `if P.FLAG:` on a configuration switch, and @when("FLAG") on a function, are
+#     compiled conditionally (#if) in C;
+#   * a function that returns a tuple writes its results through pointers in C;
+#   * s (the state), inp and out (the input and output structs) are passed by pointer,
+#     Rot31 by value; arrays are C arrays (Python lists).
+# Formats: Q(F) means int32 = value * 2^F (P.F_X, chosen by the range analysis).
+from __future__ import annotations
+
+
+# the constants the step relies on (checked here in Python, at compile time in C)
+static_assert(P.I_TRIP_LO >= 0 and P.I_TRIP_LO <= P.I_TRIP_HI,
+              "the overcurrent window: 0 <= I_TRIP_LO <= I_TRIP_HI (one unsigned comparison)")
+static_assert(not P.ADAPTIVE or (P.F_G - (P.F_U1 + P.F_I - 32) <= 30 and P.F_ERR - (P.F_OM + P.F_TH - 32) <= 30
+                                 and P.F_X - (P.F_W + P.F_TH - 32) <= 30 and P.F_X - (P.F_TH - 1) <= 30),
+              "the observer's left shifts after high-word products are within PLLC_SHL_SSAT's 30")
+
+
+class Rot31(NamedTuple):
+    """sin/cos of one angle in Q31 (+1.0 saturates to INT32_MAX) and -cos."""
+    s: i32
+    c: i32
+    nc: i32
+
+
+@inline
+def rot31(s30: i32, c30: i32) -> Rot31:
+    c31 = dbl(c30)
+    return Rot31(dbl(s30), c31, neg_sat32(c31))
+
+
+@inline
+def park(r: Rot31, al: i32, be: i32) -> tuple[i32, i32]:
+    """The paper's dq transform T(theta - pi/2) on (alpha, beta): d = s al - c be,
+    q = -c al - s be, each the saturated sum of two high-word products with the Q31
+    sin/cos (half the value), doubled."""
+    return dbl(hm(r.s, al, r.c, be)), dbl(hm(r.nc, al, r.s, be))
+
+
+@inline
+def clarke_codes(codes: ConstArr[u16, 3], off: ConstArr[i32, 3], kal: Const, kbe: Const) -> tuple[i32, i32]:
+    """ADC codes to (alpha, beta), the sensor scaling fused with the amplitude-invariant
+    Clarke transform: d = sat21(16 code - off16) (Q4 LSB; an off16 outside the 20 bits of
+    any zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
+    The integer sums are exact: |2 d0 - d1 - d2| 256 <= 2^30 and |d1 - d2| 512 <= 2^30."""
+    d0 = sat_bits(sub_sat32(i32(codes[0]) * 16, off[0]), 21)
+    d1 = sat_bits(sub_sat32(i32(codes[1]) * 16, off[1]), 21)
+    d2 = sat_bits(sub_sat32(i32(codes[2]) * 16, off[2]), 21)
+    return mulc((2 * d0 - d1 - d2) * 256, kal), mulc((d1 - d2) * 512, kbe)
+
+
+@inline
+def tustin1(y: i32, u: i32, up: i32) -> i32:
+    """One step of lambda/(p + lambda) by Tustin: y+ = FA y + FB (u + u_prev) with
+    FA = 1 - 2 FB, as y + FB ((u - y) + (u_prev - y)), FB in Q32 (one SMMULR)."""
+    return add_sat32(y, mulhr(add_sat32(sub_sat32(u, y), sub_sat32(up, y)), P.K_FB))
+
+
+@inline
+def tustin(st: Arr[i32, 4], u0: i32, u1: i32):
+    """The filter on a pair: st = {y0, y1, u0, u1}."""
+    o0 = tustin1(st[0], u0, st[2])
+    o1 = tustin1(st[1], u1, st[3])
+    st[0] = o0
+    st[1] = o1
+    st[2] = u0
+    st[3] = u1
+
+
+@inline
+def r_update(r: i32, prod: i32, leak: i32) -> i32:
+    """R+ = lam R + leak + gam prod, lam R = R - (1 - lam) R; prod in Q(F_OO)."""
+    t = add_sat32(sub_sat32(r, mulhr(r, P.K_ONE_M_FORGET)), leak)
+    return add_sat32(t, mulc(prod, P.GAM_R))
+
+
+@public
+def ctrl_set_reference(s: State, id_ref: i32, iq_ref: i32, phi_ref: u32):
+    s.ref_id = id_ref
+    s.ref_iq = iq_ref
+    s.ref_phi = phi_ref
+
+
+@when("DC_BLOCK")
+@inline
+def dc_block(s: State, x: Arr[i32, 4]):
+    """The DC-rejecting stage on ig and v (alpha, beta): y = sat32(x - m),
+    m = sat32(m + hi(y DC_K)); m starts on entering INIT at (DC_RR - j DC_R) x, the
+    filter's steady state for a sinusoid. |m| stays within the inputs' own bound (a
+    low-pass of them), so its sums never saturate; x - m may exceed the format only for
+    m and x of opposite extremes."""
+    if s.state == STATE_INIT and s.count == 0:
+        s.dc[0] = hp(x[0], P.K_DC_RR, x[1], P.K_DC_R)
+        s.dc[1] = hm(x[1], P.K_DC_RR, x[0], P.K_DC_R)
+        s.dc[2] = hp(x[2], P.K_DC_RR, x[3], P.K_DC_R)
+        s.dc[3] = hm(x[3], P.K_DC_RR, x[2], P.K_DC_R)
+    for k in range(4):
+        x[k] = sub_sat32(x[k], s.dc[k])
+        s.dc[k] = add_sat32(s.dc[k], mulhr(x[k], P.K_DC_K))
+
+
+@when("ADAPTIVE")
+def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 6], v_al: i32, v_be: i32,
+             g_al: i32, g_be: i32) -> tuple[i32, i32, i32]:
+    """GPEBO dynamic extension, F(p) filters, least squares, x_hat: (e_phi [binary angle],
+    f_hat [Hz Q16], vg_hat [V Q16])."""
+    # formats of high-word products: u1 y, Omega theta_hat, w theta_hat[0], Phi theta_hat[1:]
+    # (Q31 Phi); the left shifts after them are within PLLC_SHL_SSAT's 30 (static_assert above)
+    fu: cint = P.F_U1 + P.F_I - 32
+    fdot: cint = P.F_OM + P.F_TH - 32
+    fwt: cint = P.F_W + P.F_TH - 32
+    fpt: cint = P.F_TH - 1
+    # (v - rg ig)/Lg, stationary frame
+    fa = sub_sat32(mulc(v_al, P.INV_LG), mulc(g_al, P.RG_LG_FZ))
+    fb = sub_sat32(mulc(v_be, P.INV_LG), mulc(g_be, P.RG_LG_FZ))
+    if st.started:
+        da = mulc(add_sat32(fa, st.fz_prev[0]), P.K_INT)
+        db = mulc(add_sat32(fb, st.fz_prev[1]), P.K_INT)
+        st.zs[0] = add_sat32(st.zs[0], db)          # dz/dt = -J f = [f_b, -f_a]
+        st.zs[1] = sub_sat32(st.zs[1], da)
+    st.fz_prev[0] = fa
+    st.fz_prev[1] = fb
+    z1, z2 = park(rot, st.zs[0], st.zs[1])
+    # w = -z + J y12, J y12 = [-y2, y1]
+    w1 = sat32(-i64(conv_q(z1, P.F_Z, P.F_W)) - conv_q(y[1], P.F_I, P.F_W))
+    w2 = sub_sat32(conv_q(y[0], P.F_I, P.F_W), conv_q(z2, P.F_Z, P.F_W))
+    # g = (u1 J - rg/Lg) y12 + y34/Lg
+    g1 = sub_sat32(sub_sat32(mulc(y[2], P.INV_LG_G), mulc(y[0], P.RG_LG_G)),
+                   conv_hi(mulhr(st.u1, y[1]), fu, P.F_G))
+    g2 = add_sat32(sub_sat32(mulc(y[3], P.INV_LG_G), mulc(y[1], P.RG_LG_G)),
+                   conv_hi(mulhr(st.u1, y[0]), fu, P.F_G))
+    if not st.started:
+        # the filters start at their inputs' first values (steady state)
+        st.f_y[0] = st.f_y[2] = y[0]
+        st.f_y[1] = st.f_y[3] = y[1]
+        st.f_g[0] = st.f_g[2] = g1
+        st.f_g[1] = st.f_g[3] = g2
+        st.f_w[0] = st.f_w[2] = w1
+        st.f_w[1] = st.f_w[3] = w2
+        st.f_phi[0] = st.f_phi[2] = c
+        st.f_phi[1] = st.f_phi[3] = s
+        st.started = 1
+    tustin(st.f_y, y[0], y[1])
+    tustin(st.f_g, g1, g2)
+    tustin(st.f_w, w1, w2)
+    tustin(st.f_phi, c, s)
+    # Y = lambda (y12 - F[y12]) - F[g]
+    Y1 = sub_sat32(mulc(sub_sat32(y[0], st.f_y[0]), P.LAM), conv_q(st.f_g[0], P.F_G, P.F_Y))
+    Y2 = sub_sat32(mulc(sub_sat32(y[1], st.f_y[1]), P.LAM), conv_q(st.f_g[1], P.F_G, P.F_Y))
+    # Omega = -[F w | F Phi], F Phi = [[fc, -fs], [fs, fc]]
+    pc = conv_q(st.f_phi[0], 30, P.F_OM)
+    ps = conv_q(st.f_phi[1], 30, P.F_OM)
+    o00 = neg_sat32(conv_q(st.f_w[0], P.F_W, P.F_OM))
+    o10 = neg_sat32(conv_q(st.f_w[1], P.F_W, P.F_OM))
+    o01 = neg_sat32(pc)
+    o02 = ps
+    o11 = neg_sat32(ps)
+    o12 = neg_sat32(pc)
+    # information matrix R = [[a, b, c], [b, d, 0], [c, 0, d]] (the Phi columns are
+    # orthogonal); the products are sums of high-word products, in Q(F_OO) = Q(2 F_OM - 32)
+    r = st.r
+    r[0] = r_update(r[0], hp(o00, o00, o10, o10), P.LEAK_R)
+    r[1] = r_update(r[1], hp(o00, o01, o10, o11), 0)
+    r[2] = r_update(r[2], hp(o00, o02, o10, o12), 0)
+    r[3] = r_update(r[3], hp(o01, o01, o11, o11), P.LEAK_R)
+    th = st.th
+    # err = Y - Omega theta_hat, Omega theta_hat in Q(F_OM + F_TH - 32)
+    dot1 = add_sat32(hp(o00, th[0], o01, th[1]), mulhr(o02, th[2]))
+    dot2 = add_sat32(hp(o10, th[0], o11, th[1]), mulhr(o12, th[2]))
+    e1 = sub_sat32(conv_q(Y1, P.F_Y, P.F_ERR), conv_hi(dot1, fdot, P.F_ERR))
+    e2 = sub_sat32(conv_q(Y2, P.F_Y, P.F_ERR), conv_hi(dot2, fdot, P.F_ERR))
+    # rhs = gam Omega^T err, Omega^T err in Q(F_OE) = Q(F_OM + F_ERR - 32)
+    r0 = mulc(hp(o00, e1, o10, e2), P.GAM_RHS)
+    r1 = mulc(hp(o01, e1, o11, e2), P.GAM_RHS)
+    r2 = mulc(hp(o02, e1, o12, e2), P.GAM_RHS)
+    # structured solve R dth = rhs:
+    #   dth0 = (d r0 - b r1 - c r2) / (a d - b^2 - c^2), dth1,2 = (r1,2 - b,c dth0) / d
+    # sden = a d - b^2 - c^2 (int64): the first difference of two int32 products cannot
+    # overflow (it lies in [-(2^62 - 2^31) - 2^62, 2^62]); it is used only when positive,
+    # and then t - c^2 with t in (0, 2^62] and c^2 in [0, 2^62] cannot overflow either
+    t_ad = i64(r[0]) * r[3] - i64(r[1]) * r[1]
+    sden: i64 = t_ad - i64(r[2]) * r[2] if t_ad > 0 else 0
+    if sden > 0 and r[3] > 0:
+        # d r0 - b r1: each product in [-(2^62 - 2^31), 2^62], so the difference is
+        # within +-(2^63 - 2^31): no overflow
+        num0 = add_sat64(i64(r[3]) * r0 - i64(r[1]) * r1, -(i64(r[2]) * r2))
+        rs, es = recip(sden)
+        x0 = mul_recip(num0, rs, es, P.F_TH - P.F_RHS + P.F_R)
+        rd, ed = recip(i64(r[3]))
+        # (r1 - b x0) / d with the numerator in the rhs format (an int32: no normalisation)
+        n1 = sub_sat32(r1, mul_q(r[1], x0, P.F_R + P.F_TH - P.F_RHS))
+        n2 = sub_sat32(r2, mul_q(r[2], x0, P.F_R + P.F_TH - P.F_RHS))
+        x1 = mul_recip32(n1, rd, ed, P.F_TH - P.F_RHS + P.F_R)
+        x2 = mul_recip32(n2, rd, ed, P.F_TH - P.F_RHS + P.F_R)
+        th[0] = add_sat32(th[0], x0)
+        th[1] = add_sat32(th[1], x1)
+        th[2] = add_sat32(th[2], x2)
+    # x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]] (Q31 sin/cos)
+    x1h = add_sat32(conv_hi(mulhr(w1, th[0]), fwt, P.F_X), conv_hi(hm(rot.c, th[1], rot.s, th[2]), fpt, P.F_X))
+    x2h = add_sat32(conv_hi(mulhr(w2, th[0]), fwt, P.F_X), conv_hi(hp(rot.s, th[1], rot.c, th[2]), fpt, P.F_X))
+    # |x_hat| from the octant ratio of the arctangent (a table, not a 64-bit square root),
+    # halved to Q(F_X - 1) so that it is an int32
+    e: i32
+    m: u32
+    if P.ATAN:
+        # the reference turned by the DC-rejecting stage's phase at the estimated frequency
+        ref = u32(st.ref_phi + u32(P.DC_D0) + u32(mulc(sub_sat32(th[0], P.TH0_W), P.DC_D1)))
+        ang, m = atan2_mag_bam32(x2h, x1h)
+        e = bam_diff(ref, ang)
+    else:
+        e = mulc(rshr_sat32(i64(P.SPHI) * x1h - i64(P.CPHI) * x2h, 30), P.SRF_X)
+        m = mag32(x2h, x1h)
+    mag = i32((m + 1) >> 1)                          # m <= 2^31 sqrt(2) + 1/2
+    return e, mulc(th[0], P.FHAT_TH), mulc(mag, P.VG_X)
+
+
+def enter(s: State, state: i32):
+    s.state = state
+    s.count = 0
+    s.lock_count = 0
+    s.uv_count = 0
+
+
+def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: i32, v_sq: u64):
+    if s.state == STATE_FAULT:
+        if (flags & IN_RESET) != 0 and fault == 0:
+            enter(s, STATE_INIT)
+            s.fault = 0
+            s.sync_tries = 0
+            reset_observer(s)
+        return
+    if fault != 0:
+        s.fault = i32(u32(s.fault) | fault)
+        enter(s, STATE_FAULT)
+        return
+    if s.count < INT32_MAX:
+        s.count += 1
+    # estimates in bounds: the envelope widened by its margins (f_hat, vg_hat in Q16)
+    in_bounds = (f_hat > P.F_LO_Q16 and f_hat < P.F_HI_Q16
+                 and vg_hat > P.VG_LO_Q16 and vg_hat < P.VG_HI_Q16)
+    if s.state == STATE_INIT:
+        if s.count >= P.N_INIT:
+            if P.CALIBRATE:
+                # zero code x 16 = (16 sum + n/2) / n, with 32-bit divisions only
+                n: u32 = P.N_INIT
+                for k in range(3):
+                    q = s.cal_sum[k] // n
+                    rem = s.cal_sum[k] % n
+                    off = (u64(q) << 4) + ((rem << 4) + (n >> 1)) // n
+                    s.off16[k] = INT32_MAX if off > INT32_MAX else i32(off)
+            s.sync_tries = s.sync_tries + 1 if s.sync_tries < INT32_MAX else INT32_MAX
+            enter(s, STATE_SYNC)
+    elif s.state == STATE_SYNC:
+        if e > -P.LOCK_TOL and e < P.LOCK_TOL and in_bounds:
+            if s.lock_count < INT32_MAX:
+                s.lock_count += 1
+            s.uv_count = 0
+        else:
+            s.lock_count = 0
+            # in SYNC, uv_count counts the samples with an estimate out of bounds
+            if in_bounds:
+                s.uv_count = 0
+            elif s.uv_count < INT32_MAX:
+                s.uv_count += 1
+        if s.lock_count >= P.N_LOCK:
+            enter(s, STATE_RUN)
+        elif (s.count >= P.N_SYNC and s.lock_count == 0) or s.uv_count >= P.N_LOST:
+            # time-out (sparing a lock in progress: at most N_LOCK samples late), or
+            # estimates out of their bounds: start the observer again
+            if s.sync_tries >= P.SYNC_TRIES:
+                s.fault = i32(u32(s.fault) | FAULT_SYNC_FAILED)
+                enter(s, STATE_FAULT)
+            else:
+                s.sync_tries += 1
+                enter(s, STATE_SYNC)
+                reset_observer(s)
+    elif s.state == STATE_RUN:
+        # out of lock: the phase error beyond the limit, or an estimate out of its bounds
+        # (a PLL spinning through every angle, an estimator run away)
+        if e > P.LOST_TOL or e < -P.LOST_TOL or not in_bounds:
+            if s.lock_count < INT32_MAX:
+                s.lock_count += 1                  # in RUN: samples out of lock
+        else:
+            s.lock_count = 0
+        if below_u64(v_sq, sq_below(P.V_MIN)):     # |v| < V_MIN
+            if s.uv_count < INT32_MAX:
+                s.uv_count += 1
+        else:
+            s.uv_count = 0
+        if s.uv_count >= P.N_UV or below_u64(v_sq, sq_below(P.V_SHORT)):
+            s.fault = i32(u32(s.fault) | FAULT_UNDERVOLTAGE)
+            enter(s, STATE_FAULT)
+        elif s.lock_count >= P.N_LOST:
+            s.fault = i32(u32(s.fault) | FAULT_LOST_LOCK)
+            enter(s, STATE_FAULT)
+
+
+def current_pi(s: State, ir1: i32, ir2: i32, y: ConstArr[i32, 6]) -> tuple[i32, i32, i32]:
+    """dq PI with feed-forward of v and decoupling at the nominal w: (ud, uq, 1 when limited)."""
+    e1 = sub_sat32(ir1, y[4])
+    e2 = sub_sat32(ir2, y[5])
+    xi1 = add_sat32(s.xi[0], mulc(e1, P.KI_TS_I))
+    xi2 = add_sat32(s.xi[1], mulc(e2, P.KI_TS_I))
+    vv1 = conv_q(y[2], P.F_V, P.F_U)
+    vv2 = conv_q(y[3], P.F_V, P.F_U)
+    ud = add_sat32(add_sat32(add_sat32(mulc(e1, P.KP_I), xi1), vv1), mulc(y[5], P.WL))
+    uq = sub_sat32(add_sat32(add_sat32(mulc(e2, P.KP_I), xi2), vv2), mulc(y[4], P.WL))
+    if not below_u64(sq_mag(ud, uq), sq_above(P.REACH)):       # |u| > REACH
+        # |u| from the octant ratio (within 2^-18), at least REACH: k <= 1 in Q31;
+        # no integration (conditional integration)
+        mg = mag32(uq, ud)
+        mg = mg if mg > u32(P.REACH) else u32(P.REACH)
+        k = frac_q31(u32(P.REACH), mg)
+        return dbl(mulhr(ud, k)), dbl(mulhr(uq, k)), 1
+    s.xi[0] = xi1
+    s.xi[1] = xi2
+    return ud, uq, 0
+
+
+@inline
+def to_ccr(x: i32) -> u16:
+    """ARR/2 + x CCR_V clamped to [0, ARR]; the sum saturates in 32 bits (QADD) only beyond
+    the clamp, so this is the clamp of the exact sum."""
+    v = add_sat32(P.ARR // 2, mulc(x, P.CCR_V))
+    return u16(0 if v < 0 else (P.ARR if v > P.ARR else v))
+
+
+def modulate(rot: Rot31, ud: i32, uq: i32, ccr: Arr[u16, 3]):
+    """Inverse dq, inverse Clarke, min-max injection, compare values; rot: the sample's angle."""
+    # the output angle theta + ADV: rot turned by the constant advance
+    ac = dbl(hm(rot.c, P.ADV_C31, rot.s, P.ADV_S31))
+    a = Rot31(dbl(hp(rot.s, P.ADV_C31, rot.c, P.ADV_S31)), ac, neg_sat32(ac))
+    al, be = park(a, ud, uq)                        # the same rotation as the dq transform
+    h = sub_sat32(be, mulhr(be, P.K_C_1M_SQRT3_2))  # sqrt(3)/2 be
+    # ha = rshr(al, 1) in [-2^30, 2^30]: ha and -ha are exact int32, so sat32(-ha + h) and
+    # sat32(-ha - h) are one saturating subtraction each
+    ha = rshr32(al, 1)
+    p: Arr[i32, 3] = [al, sub_sat32(h, ha), sub_sat32(-ha, h)]
+    if P.MINMAX:
+        mx = p[0] if p[0] > p[1] else p[1]
+        mx = mx if mx > p[2] else p[2]
+        mn = p[0] if p[0] < p[1] else p[1]
+        mn = mn if mn < p[2] else p[2]
+        # zero sequence -rshr64(mx + mn, 1) in 32 bits: floor((a + b + 1) / 2)
+        # = (a >> 1) + (b >> 1) + ((a | b) & 1), an int32; then sat32(p - mid) is one QSUB
+        mid = (mx >> 1) + (mn >> 1) + ((mx | mn) & 1)
+        for k in range(3):
+            p[k] = sub_sat32(p[k], mid)
+    for k in range(3):
+        ccr[k] = to_ccr(p[k])
+
+
+@public
+def ctrl_step(s: State, inp: Input, out: Output):
+    """One control period: ADC codes in, compare values out. Pure: no globals."""
+    # offset calibration in INIT: sum the converter-current codes (outputs off: no current)
+    if P.CALIBRATE:
+        if s.state == STATE_INIT:
+            for k in range(3):
+                s.cal_sum[k] = u32(s.cal_sum[k] + inp.i_abc[k])
+    # scaling and Clarke (code 16 <= 65535 16 < 2^31 is an int32); ig and v on their
+    # configured zero codes, their offsets removed by the DC-rejecting stage
+    g_off16: ConstArr[i32, 3] = [P.I_OFF16, P.I_OFF16, P.I_OFF16]
+    v_off16: ConstArr[i32, 3] = [P.V_OFF16, P.V_OFF16, P.V_OFF16]
+    gv: Arr[i32, 4] = [0, 0, 0, 0]
+    i_al, i_be = clarke_codes(inp.i_abc, s.off16, P.I_AL, P.I_BE)
+    gv[0], gv[1] = clarke_codes(inp.ig_abc, g_off16, P.I_AL, P.I_BE)
+    gv[2], gv[3] = clarke_codes(inp.v_abc, v_off16, P.V_AL, P.V_BE)
+    if P.DC_BLOCK:
+        dc_block(s, gv)
+    g_al = gv[0]
+    g_be = gv[1]
+    v_al = gv[2]
+    v_be = gv[3]
+    theta = s.theta
+    sn, cs = sincos_q30(theta)
+    rot = rot31(sn, cs)
+    y: Arr[i32, 6] = [0, 0, 0, 0, 0, 0]             # ig_dq, v_dq, i_dq
+    y[0], y[1] = park(rot, g_al, g_be)
+    y[2], y[3] = park(rot, v_al, v_be)
+    y[4], y[5] = park(rot, i_al, i_be)
+
+    # protection, in the same sample
+    fault: u32 = 0
+    for k in range(3):
+        # code < LO or code > HI as one unsigned comparison (LO <= HI, static_assert above)
+        if u32(inp.i_abc[k] - P.I_TRIP_LO) > u32(P.I_TRIP_HI - P.I_TRIP_LO):
+            fault |= FAULT_OVERCURRENT
+    if (inp.flags & IN_BREAK) != 0:
+        fault |= FAULT_BREAK
+    v_sq = sq_mag(y[2], y[3])
+    if not below_u64(v_sq, sq_above(P.V_MAX)):      # |v| > V_MAX
+        fault |= FAULT_OVERVOLTAGE
+
+    # phase detector (not in INIT: the offsets are being measured)
+    e: i32 = 0
+    f_hat: i32 = P.F_NOM_Q16
+    vg_hat: i32 = 0
+    if s.state != STATE_INIT:
+        if P.ADAPTIVE:
+            e, f_hat, vg_hat = observer(s, sn, cs, rot, y, v_al, v_be, g_al, g_be)
+        else:
+            if P.ATAN:
+                e = bam_to_s32(u32(0 - atan2_bam32(y[3], y[2])))
+            else:
+                e = mulc(neg_sat32(y[3]), P.SRF_V)
+            f_hat = mulc(add_sat32(P.U1_FF, s.xi_pll), P.FHAT_U1)   # the PLL's frequency
+            vg_hat = conv_q(sat32_u(isqrt64(v_sq)), P.F_V, 16)
+
+    # PLL: u1 = w_ff + Kp e + integrator, conditional integration keeps 0 <= u1 <= U1_MAX
+    up = mulc(e, P.KP)
+    xi_new = add_sat32(s.xi_pll, mulc(e, P.KI_TS))
+    u1: i64 = i64(P.U1_FF) + up + xi_new
+    if u1 >= 0 and u1 <= P.U1_MAX:
+        s.xi_pll = xi_new
+    else:
+        u1 = i64(P.U1_FF) + up + s.xi_pll
+        u1 = 0 if u1 < 0 else (P.U1_MAX if u1 > P.U1_MAX else u1)
+    s.u1 = i32(u1)
+    s.theta = bam_add(theta, mulc(s.u1, P.DTH))
+
+    state_machine(s, fault, inp.flags, e, f_hat, vg_hat, v_sq)
+
+    # current loop and modulation
+    ir1: i32 = 0
+    ir2: i32 = 0
+    sat: i32 = 0
+    if s.state == STATE_RUN:
+        s.ramp = INT32_MAX if s.ramp > INT32_MAX - P.RAMP_STEP else s.ramp + P.RAMP_STEP
+        ir1 = dbl(mulhr(s.ref_id, s.ramp))          # ramp in Q31
+        ir2 = dbl(mulhr(s.ref_iq, s.ramp))
+        ud, uq, sat = current_pi(s, ir1, ir2, y)
+        modulate(rot, ud, uq, out.ccr)
+        out.enable = 1
+    else:
+        s.ramp = 0
+        s.xi[0] = 0
+        s.xi[1] = 0
+        out.ccr[0] = out.ccr[1] = out.ccr[2] = u16(P.ARR // 2)
+        out.enable = 0
+    out.state = u8(s.state)
+    out.fault = u32(s.fault)
+    out.telemetry[TEL_F_HAT] = f_hat
+    out.telemetry[TEL_VG_HAT] = vg_hat
+    out.telemetry[TEL_E_PHI] = e
+    out.telemetry[TEL_THETA] = bam_to_s32(theta)
+    out.telemetry[TEL_ID_REF] = conv_q(ir1, P.F_I, 16)
+    out.telemetry[TEL_IQ_REF] = conv_q(ir2, P.F_I, 16)
+    out.telemetry[TEL_SATURATED] = sat
+    out.telemetry[TEL_SYNC_TRIES] = s.sync_tries
