@@ -15,7 +15,7 @@ and pass through the same two paths. The printer knows the C types of every valu
 declares each local at its first value, turns tuple results into pointer arguments,
 instantiates a function with constant parameters once per constant set (``mulc`` needs
 the constant's name), and compiles configuration switches (``if P.FLAG``) with ``#if``.
-The rules of the language are in ``docs/architecture.md`` ("The integer step"); a
+The rules of the language are in ``docs/integer-step.md``; a
 construct outside them is refused with the line and the reason (:class:`StepSyntaxError`).
 """
 from __future__ import annotations

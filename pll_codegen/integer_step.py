@@ -8,8 +8,7 @@
 #   * runs it as the golden model (pll_codegen.fixed_model), on the primitives' Python
 #     mirrors (pll_codegen.fixedpoint: checked, or their fast twins), and
 #   * prints it as C (the body of pllc_controller.c).
-# The language is a small subset of Python; its rules (docs/architecture.md,
-# "The integer step") in short:
+# The language is a small subset of Python; its rules (docs/integer-step.md) in short:
 #   * every value is an integer of a C type: i32, u32, i64, u64, u16, u8, bam (uint32
 #     binary angle), unsigned; a local takes the type of its first value (a primitive's
 #     result, a typed name) or an annotation (`x: i64 = ...`; `x: i32` alone declares
