@@ -315,6 +315,8 @@ class _Printer:
                 self.fns[node.name] = _Fn(node, params, ret, storage, when, templ)
             elif isinstance(node, ast.ImportFrom) and node.module == "__future__":
                 pass
+            elif isinstance(node, ast.Try):
+                pass                                      # the guard against a plain import
             elif isinstance(node, ast.Expr) and isinstance(node.value, ast.Call) \
                     and isinstance(node.value.func, ast.Name) and node.value.func.id == "static_assert":
                 self.asserts.append(node)
@@ -725,7 +727,11 @@ class _Printer:
                 self.out.append(f" * {ln}" if ln else " *")
             if len(lines) > 1:
                 self.out[-1] += " */"
-        self.out.append(f"{storage}{rtype} {cname}({', '.join(params) or 'void'})")
+        head = f"{storage}{rtype} {cname}("
+        sig = head + (", ".join(params) or "void") + ")"
+        if len(sig) > 110:                             # one parameter per line, aligned
+            sig = head + (",\n" + " " * len(head)).join(params) + ")"
+        self.out.append(sig)
         self.out.append("{")
         body = node.body
         for k, st in enumerate(body):

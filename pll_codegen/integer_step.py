@@ -27,6 +27,12 @@
 # Formats: Q(F) means int32 = value * 2^F (P.F_X, chosen by the range analysis).
 from __future__ import annotations
 
+try:
+    P  # noqa: B018,F821  (given by pll_codegen.cprinter.load_step)
+except NameError:
+    raise ImportError("pll_codegen.integer_step is not imported: pll_codegen.cprinter runs it "
+                      "(load_step) and prints it as C (print_c)") from None
+
 
 # the constants the step relies on (checked here in Python, at compile time in C)
 static_assert(P.I_TRIP_LO >= 0 and P.I_TRIP_LO <= P.I_TRIP_HI,

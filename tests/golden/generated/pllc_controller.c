@@ -110,7 +110,10 @@ static inline void park(rot31_t r, int32_t al, int32_t be, int32_t *o0_, int32_t
  * Clarke transform: d = sat21(16 code - off16) (Q4 LSB; an off16 outside the 20 bits of
  * any zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
  * The integer sums are exact: |2 d0 - d1 - d2| 256 <= 2^30 and |d1 - d2| 512 <= 2^30. */
-static inline void clarke_codes_I_AL_I_BE(const uint16_t codes[3], const int32_t off[3], int32_t *o0_, int32_t *o1_)
+static inline void clarke_codes_I_AL_I_BE(const uint16_t codes[3],
+                                          const int32_t off[3],
+                                          int32_t *o0_,
+                                          int32_t *o1_)
 {
     int32_t d0 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[0] * 16, off[0]), 21);
     int32_t d1 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[1] * 16, off[1]), 21);
@@ -123,7 +126,10 @@ static inline void clarke_codes_I_AL_I_BE(const uint16_t codes[3], const int32_t
  * Clarke transform: d = sat21(16 code - off16) (Q4 LSB; an off16 outside the 20 bits of
  * any zero code clamps here), alpha = (2 d0 - d1 - d2) gain/3, beta = (d1 - d2) gain/sqrt(3).
  * The integer sums are exact: |2 d0 - d1 - d2| 256 <= 2^30 and |d1 - d2| 512 <= 2^30. */
-static inline void clarke_codes_V_AL_V_BE(const uint16_t codes[3], const int32_t off[3], int32_t *o0_, int32_t *o1_)
+static inline void clarke_codes_V_AL_V_BE(const uint16_t codes[3],
+                                          const int32_t off[3],
+                                          int32_t *o0_,
+                                          int32_t *o1_)
 {
     int32_t d0 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[0] * 16, off[0]), 21);
     int32_t d1 = PLLC_SSAT(pllc_sub_sat32((int32_t)codes[1] * 16, off[1]), 21);
@@ -189,7 +195,18 @@ static inline void dc_block(ctrl_state_t *s, int32_t x[4])
 #if PLLC_ADAPTIVE
 /* GPEBO dynamic extension, F(p) filters, least squares, x_hat: (e_phi [binary angle],
  * f_hat [Hz Q16], vg_hat [V Q16]). */
-static void observer(ctrl_state_t *st, int32_t s, int32_t c, rot31_t rot, const int32_t y[6], int32_t v_al, int32_t v_be, int32_t g_al, int32_t g_be, int32_t *o0_, int32_t *o1_, int32_t *o2_)
+static void observer(ctrl_state_t *st,
+                     int32_t s,
+                     int32_t c,
+                     rot31_t rot,
+                     const int32_t y[6],
+                     int32_t v_al,
+                     int32_t v_be,
+                     int32_t g_al,
+                     int32_t g_be,
+                     int32_t *o0_,
+                     int32_t *o1_,
+                     int32_t *o2_)
 {
     /* formats of high-word products: u1 y, Omega theta_hat, w theta_hat[0], Phi theta_hat[1:]
      * (Q31 Phi); the left shifts after them are within PLLC_SHL_SSAT's 30 (static_assert above) */
@@ -317,7 +334,13 @@ static void enter(ctrl_state_t *s, int32_t state)
     s->uv_count = 0;
 }
 
-static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32_t e, int32_t f_hat, int32_t vg_hat, uint64_t v_sq)
+static void state_machine(ctrl_state_t *s,
+                          uint32_t fault,
+                          uint32_t flags,
+                          int32_t e,
+                          int32_t f_hat,
+                          int32_t vg_hat,
+                          uint64_t v_sq)
 {
     if (s->state == CTRL_STATE_FAULT) {
         if ((flags & CTRL_IN_RESET) != 0 && fault == 0) {
@@ -410,7 +433,13 @@ static void state_machine(ctrl_state_t *s, uint32_t fault, uint32_t flags, int32
 }
 
 /* dq PI with feed-forward of v and decoupling at the nominal w: (ud, uq, 1 when limited). */
-static void current_pi(ctrl_state_t *s, int32_t ir1, int32_t ir2, const int32_t y[6], int32_t *o0_, int32_t *o1_, int32_t *o2_)
+static void current_pi(ctrl_state_t *s,
+                       int32_t ir1,
+                       int32_t ir2,
+                       const int32_t y[6],
+                       int32_t *o0_,
+                       int32_t *o1_,
+                       int32_t *o2_)
 {
     int32_t e1 = pllc_sub_sat32(ir1, y[4]);
     int32_t e2 = pllc_sub_sat32(ir2, y[5]);
