@@ -15,8 +15,8 @@ directory and are renamed into place, so concurrent test runs do not collide.
 :func:`build_exe` does the same for a plain compiler invocation (a standalone
 executable, e.g. with sanitizers, or a cross-compiled object).
 
-The cache lives in ``$XDG_CACHE_HOME/pll-codegen/cffi`` (``~/.cache/...``)
-unless the environment variable ``PLLC_BUILD_DIR`` names another directory.
+The cache lives in ``cffi`` under :func:`pll_codegen.provenance.cache_dir`
+(``$PLLC_BUILD_DIR``, else ``$XDG_CACHE_HOME/pll-codegen``, else ``~/.cache/pll-codegen``).
 """
 from __future__ import annotations
 
@@ -33,6 +33,8 @@ from typing import Iterable, Sequence
 
 import cffi
 
+from pll_codegen.provenance import cache_dir
+
 __all__ = ["build_cffi", "build_exe", "build_dir", "compiler_id"]
 
 _LOADED: dict[str, tuple[object, object]] = {}
@@ -40,8 +42,7 @@ _LOADED: dict[str, tuple[object, object]] = {}
 
 def build_dir() -> Path:
     """The cache directory (created if missing)."""
-    default = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pll-codegen"
-    d = Path(os.environ.get("PLLC_BUILD_DIR", default)) / "cffi"
+    d = cache_dir("cffi")
     d.mkdir(parents=True, exist_ok=True)
     return d
 

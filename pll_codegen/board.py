@@ -35,12 +35,12 @@ Examples
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import re
 from dataclasses import dataclass
 
-from pll_codegen.config import Config, ConfigError, config_to_toml
+from pll_codegen.config import Config, ConfigError
+from pll_codegen.provenance import banner, config_digest
 
 __all__ = [
     "BOARD_CONFIG_VERSION",
@@ -585,7 +585,7 @@ class BoardConstants:
     """All board constants of one configuration (what ``board_config.h`` holds)."""
 
     source: str
-    config_sha256: str
+    config_sha256: str          #: :func:`pll_codegen.provenance.config_digest` of the configuration
     clock: ClockTree
     tim: PwmTiming
     dead: DeadTime
@@ -629,8 +629,7 @@ def board_constants(cfg: Config, *, f_tol_rel: float = 1e-3, min_arr: int = 100,
     taken[pins.bkin] = "board.bkin_pin"
     adc = adc_layout(cfg, clock, taken=taken)
     iwdg = iwdg_config(b.iwdg_timeout_ms, period_s=1.0 / tim.f_hz)
-    digest = hashlib.sha256(config_to_toml(cfg).encode()).hexdigest()[:16]
-    return BoardConstants(source=cfg.source, config_sha256=digest, clock=clock, tim=tim,
+    return BoardConstants(source=cfg.source, config_sha256=config_digest(cfg), clock=clock, tim=tim,
                           dead=dead, bkp=int(b.bkin_active_high), pins=pins, adc=adc, iwdg=iwdg)
 
 
@@ -728,7 +727,7 @@ def render_board_config_h(cfg: Config, **kwargs) -> str:
     bc = board_constants(cfg, **kwargs)
     sections = _sections(bc)
     width = max(len(name) for _, defs in sections for name, _, _ in defs)
-    from .emit import comment_safe_name, template_environment
+    from .emit import template_environment
     return template_environment().get_template(TEMPLATE).render(
-        template=f"templates/{TEMPLATE}", source=comment_safe_name(bc.source), config_sha256=bc.config_sha256,
-        sections=sections, width=width, vwidth=max(len(v) for _, defs in sections for _, v, _ in defs))
+        banner=banner(TEMPLATE, cfg), sections=sections, width=width,
+        vwidth=max(len(v) for _, defs in sections for _, v, _ in defs))

@@ -9,7 +9,6 @@ sources, so the same configuration reuses its build.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -17,6 +16,7 @@ from pathlib import Path
 
 from .config import Config, ConfigError
 from .emit import firmware_dir, generate, render_sources
+from .provenance import cache_dir
 from .quantise import params_for
 
 __all__ = ["FirmwareBuild", "build_firmware", "toolchain_missing", "check_make_path"]
@@ -58,9 +58,7 @@ def check_make_path(path: Path, what: str = "--out") -> Path:
 
 
 def _default_root() -> Path:
-    base = os.environ.get("PLLC_BUILD_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "pll-codegen")
-    return Path(base) / "firmware"
+    return cache_dir("firmware")
 
 
 def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=None) -> FirmwareBuild:

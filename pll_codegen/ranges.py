@@ -169,8 +169,8 @@ def _cache_key(cfg: Config) -> str:
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "pll-codegen"
+    from .provenance import cache_dir
+    return cache_dir()
 
 
 def analyse(cfg: Config, use_cache: bool = True) -> dict[str, SignalRange]:
