@@ -105,19 +105,18 @@ import bisect
 import re
 import shutil
 import struct
-import subprocess
+import weakref
 from array import array
 from collections import Counter
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
 from pll_codegen.config import Config
-from pll_codegen.elfcheck import register_list
+from pll_codegen.elf import ElfImage, load_image, register_list
 from pll_codegen.emit import STATE_FIELDS
 from pll_codegen.fixed_model import FixedOutput
 
-__all__ = ["CycleModel", "FirmwareImage", "PilStep", "PilError", "make_pil_adapter", "pil_cost_summary",
+__all__ = ["CycleModel", "PilStep", "PilError", "make_pil_adapter", "pil_cost_summary",
            "pil_missing", "F_CPU_HZ"]
 
 F_CPU_HZ = 168e6
@@ -148,7 +147,6 @@ ADC_IRQ, BREAK_IRQ = 18, 24
 
 _COND = ("eq", "ne", "cs", "hs", "cc", "lo", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt", "le", "al")
 _COND_RE = "(?:" + "|".join(_COND) + ")"
-_INSN_RE = re.compile(r"^\s*([0-9a-f]+):\t((?:[0-9a-f]{4,8} ?)+)\s*\t(\S+)(?:\s+(.*))?$")
 
 
 class PilError(RuntimeError):
@@ -292,231 +290,19 @@ def classify(addr: int, size: int, mnemonic: str, operands: str, model: CycleMod
                 branch=branch, load=load, store=store, dest=dest, addr_reg=addr_reg, div=div)
 
 
-# --- the image ---------------------------------------------------------------------------
+# --- the cycle table of an image ------------------------------------------------------------
 
-@dataclass(frozen=True)
-class _Sym:
-    name: str
-    addr: int
-    size: int
-    kind: str
+_TABLES: "weakref.WeakKeyDictionary[ElfImage, dict]" = weakref.WeakKeyDictionary()
 
 
-class FirmwareImage:
-    """What the PIL needs from an ELF: sections to load, symbols, the instruction map,
-    the DWARF layout of the controller's types and its inline tree (for the profile)."""
-
-    def __init__(self, elf: str | Path, model: CycleModel | None = None):
-        from elftools.elf.elffile import ELFFile
-        self.path = Path(elf)
-        self.model = model or CycleModel()
-        self.loads: list[tuple[int, bytes]] = []     # (address, bytes): VMA images and .data LMA
-        self.symbols: dict[str, _Sym] = {}
-        self.sections: dict[str, tuple[int, int, bool]] = {}
-        with self.path.open("rb") as fh:
-            ef = ELFFile(fh)
-            for sec in ef.iter_sections():
-                if not sec["sh_flags"] & 0x2 or not sec["sh_size"]:       # SHF_ALLOC
-                    continue
-                nobits = sec["sh_type"] == "SHT_NOBITS"
-                self.sections[sec.name] = (sec["sh_addr"], sec["sh_size"], nobits)
-                if not nobits:
-                    self.loads.append((sec["sh_addr"], sec.data()))
-            for seg in ef.iter_segments():                  # load images (LMA) of .data
-                if seg["p_type"] == "PT_LOAD" and seg["p_filesz"] and seg["p_paddr"] != seg["p_vaddr"]:
-                    self.loads.append((seg["p_paddr"], seg.data()))
-            for s in ef.get_section_by_name(".symtab").iter_symbols():
-                if not s.name or s.name.startswith("$"):
-                    continue
-                kind = s["st_info"]["type"][4:].lower()
-                addr = s["st_value"] & ~1 if kind == "func" else s["st_value"]
-                old = self.symbols.get(s.name)
-                if old is None or s["st_info"]["bind"] == "STB_GLOBAL":
-                    self.symbols[s.name] = _Sym(s.name, addr, s["st_size"], kind)
-            self._dwarf_types = self._read_struct_layouts(ef) if ef.has_dwarf_info() else {}
-        self.insns: dict[int, Insn] = {}
-        self._disassemble()
-        self.funcs = sorted((s.addr, s.addr + s.size, s.name) for s in self.symbols.values()
-                            if s.kind == "func" and s.size)
-        self._inline: dict[int, tuple] | None = None
-
-    # symbols
-    def addr(self, name: str) -> int:
-        try:
-            return self.symbols[name].addr
-        except KeyError:
-            raise PilError(f"{self.path.name}: no symbol {name!r}") from None
-
-    def has(self, name: str) -> bool:
-        return name in self.symbols
-
-    def function_at(self, addr: int) -> str | None:
-        k = bisect.bisect_right(self.funcs, (addr, 1 << 40, "")) - 1
-        if k >= 0 and self.funcs[k][0] <= addr < self.funcs[k][1]:
-            return self.funcs[k][2]
-        return None
-
-    def word(self, addr: int) -> int:
-        for base, data in self.loads:
-            if base <= addr and addr + 4 <= base + len(data):
-                return int.from_bytes(data[addr - base:addr - base + 4], "little")
-        raise PilError(f"{addr:#010x} is not in a loaded section")
-
-    def vector(self, index: int) -> int:
-        """Word ``index`` of the vector table (0: initial SP, 1: reset, 16 + n: IRQ n)."""
-        base = self.sections.get(".isr_vector", (FLASH_BASE, 0, False))[0]
-        return self.word(base + 4 * index)
-
-    # disassembly
-    def _disassemble(self) -> None:
-        objdump = shutil.which("arm-none-eabi-objdump")
-        if not objdump:
-            raise PilError("arm-none-eabi-objdump not found (binutils-arm-none-eabi)")
-        text = subprocess.run([objdump, "-d", "--no-show-raw-insn", str(self.path)], capture_output=True,
-                              text=True, check=True).stdout
-        raw = subprocess.run([objdump, "-d", str(self.path)], capture_output=True, text=True,
-                             check=True).stdout
-        sizes = {}
-        for line in raw.splitlines():
-            m = _INSN_RE.match(line)
-            if m:
-                sizes[int(m.group(1), 16)] = sum(len(h) // 2 for h in m.group(2).split())
-        for line in text.splitlines():
-            m = re.match(r"^\s*([0-9a-f]+):\t(\S+)(?:\t(.*))?$", line)
-            if not m or m.group(2).startswith("."):
-                continue                                    # literal pools (.word, .short)
-            a = int(m.group(1), 16)
-            if a not in sizes:
-                continue
-            self.insns[a] = classify(a, sizes[a], m.group(2), m.group(3) or "", self.model)
-
-    # DWARF
-    @staticmethod
-    def _read_struct_layouts(ef) -> dict[str, tuple[int, dict[str, int]]]:
-        """typedef name -> (byte size, member -> offset) for the controller's structs."""
-        out = {}
-        want = {"ctrl_state_t", "ctrl_input_t", "ctrl_output_t"}
-        dw = ef.get_dwarf_info()
-        for cu in dw.iter_CUs():
-            for die in cu.iter_DIEs():
-                if die.tag != "DW_TAG_typedef" or "DW_AT_name" not in die.attributes:
-                    continue
-                name = die.attributes["DW_AT_name"].value.decode()
-                if name not in want or name in out or "DW_AT_type" not in die.attributes:
-                    continue
-                st = die.get_DIE_from_attribute("DW_AT_type")
-                if st.tag != "DW_TAG_structure_type" or "DW_AT_byte_size" not in st.attributes:
-                    continue
-                members = {}
-                for m in st.iter_children():
-                    if m.tag == "DW_TAG_member" and "DW_AT_data_member_location" in m.attributes:
-                        members[m.attributes["DW_AT_name"].value.decode()] = \
-                            m.attributes["DW_AT_data_member_location"].value
-                out[name] = (st.attributes["DW_AT_byte_size"].value, members)
-            if len(out) == len(want):
-                break
-        return out
-
-    def struct_layout(self, name: str):
-        return self._dwarf_types.get(name)
-
-    def inline_chain(self, addr: int) -> tuple:
-        """``((function, line in it), ...)`` from the outermost function to the innermost
-        inlined one at ``addr`` (DWARF inline tree and line table)."""
-        if self._inline is None:
-            self._inline = self._read_inline_tree()
-        return self._inline.get(addr, ((self.function_at(addr) or "?", 0),))
-
-    def _read_inline_tree(self) -> dict[int, tuple]:
-        from elftools.elf.elffile import ELFFile
-        with self.path.open("rb") as fh:
-            ef = ELFFile(fh)
-            if not ef.has_dwarf_info():
-                return {}
-            dw = ef.get_dwarf_info()
-            rl = dw.range_lists()
-            addrs = sorted(self.insns)
-            frames: dict[int, list] = {}             # addr -> [(depth, name, call_line)]
-            lines: dict[int, int] = {}
-
-            def name_of(die):
-                for _ in range(8):
-                    if "DW_AT_name" in die.attributes:
-                        return die.attributes["DW_AT_name"].value.decode()
-                    for a in ("DW_AT_abstract_origin", "DW_AT_specification"):
-                        if a in die.attributes:
-                            die = die.get_DIE_from_attribute(a)
-                            break
-                    else:
-                        return "?"
-                return "?"
-
-            def ranges(die, cu, cu_base):
-                at = die.attributes
-                if "DW_AT_low_pc" in at and "DW_AT_high_pc" in at:
-                    lo, hi = at["DW_AT_low_pc"].value, at["DW_AT_high_pc"]
-                    return [(lo, hi.value if hi.form == "DW_FORM_addr" else lo + hi.value)]
-                if "DW_AT_ranges" in at and rl is not None:
-                    out, base = [], cu_base
-                    for e in rl.get_range_list_at_offset(at["DW_AT_ranges"].value, cu=cu):
-                        if hasattr(e, "base_address"):
-                            base = e.base_address
-                        elif e.is_absolute:
-                            out.append((e.begin_offset, e.end_offset))
-                        else:
-                            out.append((base + e.begin_offset, base + e.end_offset))
-                    return out
-                return []
-
-            for cu in dw.iter_CUs():
-                top = cu.get_top_DIE()
-                cu_base = top.attributes["DW_AT_low_pc"].value if "DW_AT_low_pc" in top.attributes else 0
-
-                def walk(die, depth):
-                    for child in die.iter_children():
-                        d = depth
-                        if child.tag in ("DW_TAG_subprogram", "DW_TAG_inlined_subroutine"):
-                            call_line = child.attributes["DW_AT_call_line"].value \
-                                if "DW_AT_call_line" in child.attributes else 0
-                            nm = name_of(child)
-                            for lo, hi in ranges(child, cu, cu_base):
-                                for k in range(bisect.bisect_left(addrs, lo), bisect.bisect_left(addrs, hi)):
-                                    frames.setdefault(addrs[k], []).append((depth, nm, call_line))
-                            d = depth + 1
-                        if child.has_children:
-                            walk(child, d)
-                walk(top, 0)
-                lp = dw.line_program_for_CU(cu)
-                if lp is None:
-                    continue
-                for ent in lp.get_entries():
-                    st = ent.state
-                    if st is not None and not st.end_sequence:
-                        lines[st.address] = st.line
-        laddrs = sorted(lines)
-        out = {}
-        for a, fr in frames.items():
-            fr.sort()
-            k = bisect.bisect_right(laddrs, a) - 1
-            line = lines[laddrs[k]] if k >= 0 else 0
-            chain = []
-            for i, (_, nm, _) in enumerate(fr):
-                at_line = fr[i + 1][2] if i + 1 < len(fr) else line   # where the next frame is inlined
-                chain.append((nm, at_line))
-            out[a] = tuple(chain)
-        return out
-
-
-@lru_cache(maxsize=8)
-def _image(elf: str, mtime_ns: int) -> FirmwareImage:
-    return FirmwareImage(elf)
-
-
-def load_image(elf: str | Path) -> FirmwareImage:
-    """The parsed image (cached per path and modification time)."""
-    p = Path(elf)
-    return _image(str(p), p.stat().st_mtime_ns)
-
+def cycle_table(img: ElfImage, model: CycleModel) -> dict[int, Insn]:
+    """Every instruction of ``img`` (literal pools excluded) classified for ``model``,
+    by address; computed once per image and model."""
+    per_image = _TABLES.setdefault(img, {})
+    if model not in per_image:
+        per_image[model] = {i.addr: classify(i.addr, i.size, i.mnemonic, i.operands, model)
+                            for i in img.instructions if not i.is_data}
+    return per_image[model]
 
 
 # --- native accounting: the block hook in C ----------------------------------------------
@@ -835,7 +621,8 @@ class PilStep:
             elf = build_firmware(cfg).elf
         self.elf = Path(elf)
         self.img = load_image(self.elf)
-        self.model = model or self.img.model
+        self.model = model or CycleModel()
+        self.insns = cycle_table(self.img, self.model)
         if cfg is not None:
             self.f_pwm_hz = 1.0 / cfg.ts_s
         else:
@@ -915,18 +702,28 @@ class PilStep:
                     dr(addr)
                 uc.hook_add(U.UC_HOOK_MEM_READ, rhook, begin=FLASH_BASE, end=FLASH_BASE + FLASH_SIZE - 1)
         if self.level == "step":
-            ends = [a + s for n, (a, s, _) in self.img.sections.items()
-                    if SRAM_BASE <= a < SRAM_BASE + SRAM_SIZE and n != ".stack_reserve"]
+            ends = [s.vma + s.size for s in self.img.sections
+                    if s.size and SRAM_BASE <= s.vma < SRAM_BASE + SRAM_SIZE and s.name != ".stack_reserve"]
             base = (max(ends, default=SRAM_BASE) + 63) & ~63
             self.p_state = base
             self.p_in = (self.p_state + self.ffi.sizeof("ctrl_state_t") + 7) & ~7
             self.p_out = (self.p_in + self.ffi.sizeof("ctrl_input_t") + 7) & ~7
             self.sp0 = SRAM_BASE + SRAM_SIZE
         else:
-            self.p_state = self.img.addr("ctrl_state")
-            self.p_out = self.img.addr("fw_ctrl_out")
-        self.f_step = self.img.addr("ctrl_step")
-        self.f_init = self.img.addr("ctrl_init")
+            self.p_state = self._addr("ctrl_state")
+            self.p_out = self._addr("fw_ctrl_out")
+        self.f_step = self._addr("ctrl_step")
+        self.f_init = self._addr("ctrl_init")
+
+    def _addr(self, name: str) -> int:
+        try:
+            return self.img.addr(name)
+        except KeyError:
+            raise PilError(f"{self.elf.name}: no symbol {name!r}") from None
+
+    def _function_at(self, addr: int) -> str | None:
+        f = self.img.function_at(addr)
+        return f.name if f is not None else None
 
     def _install_native(self) -> None:
         """Tables over the code and the compiled block hook (see ``_ACCT_SRC``)."""
@@ -934,7 +731,7 @@ class PilStep:
 
         from unicorn.unicorn_py3.unicorn import uclib
         ffi, lib = self.native
-        ins = self.img.insns
+        ins = self.insns
         lo = min(a for a in ins if FLASH_BASE <= a < FLASH_BASE + FLASH_SIZE)
         hi = max(a + i.size for a, i in ins.items() if FLASH_BASE <= a < FLASH_BASE + FLASH_SIZE)
         nh = (hi - lo) // 2
@@ -1009,10 +806,10 @@ class PilStep:
             self.uc.emu_start(stub[0] | 1, stub[1], count=self.MAX_INSNS)
         except self._U.UcError as e:
             pc = self.uc.reg_read(self._A.UC_ARM_REG_PC)
-            raise PilError(f"emulation fault at pc={pc:#010x} ({self.img.function_at(pc)}): {e}") from None
+            raise PilError(f"emulation fault at pc={pc:#010x} ({self._function_at(pc)}): {e}") from None
         pc = self.uc.reg_read(self._A.UC_ARM_REG_PC)
         if pc != stub[1]:
-            raise PilError(f"did not return: stopped at pc={pc:#010x} ({self.img.function_at(pc)}), "
+            raise PilError(f"did not return: stopped at pc={pc:#010x} ({self._function_at(pc)}), "
                            f"limit {self.MAX_INSNS} instructions")
         if self.native is not None and self._acct.bad:
             raise PilError(f"executed code outside the disassembled image at {self._acct.bad_addr:#010x}")
@@ -1055,10 +852,10 @@ class PilStep:
             uc.emu_start(entry | 1, until, count=self.MAX_INSNS)
         except self._U.UcError as e:
             pc = uc.reg_read(A.UC_ARM_REG_PC)
-            raise PilError(f"emulation fault at pc={pc:#010x} ({self.img.function_at(pc)}): {e}") from None
+            raise PilError(f"emulation fault at pc={pc:#010x} ({self._function_at(pc)}): {e}") from None
         pc = uc.reg_read(A.UC_ARM_REG_PC)
         if pc != until:
-            raise PilError(f"did not return: stopped at pc={pc:#010x} ({self.img.function_at(pc)}), "
+            raise PilError(f"did not return: stopped at pc={pc:#010x} ({self._function_at(pc)}), "
                            f"limit {self.MAX_INSNS} instructions")
         if self.native is not None and self._acct.bad:
             raise PilError(f"executed code outside the disassembled image at {self._acct.bad_addr:#010x}")
@@ -1069,7 +866,7 @@ class PilStep:
         last instruction, first line, last line) of the block ``key`` = addr << 16 | size."""
         addr, size = key >> 16, key & 0xFFFF
         end = addr + size
-        insns = self.img.insns
+        insns = self.insns
         n = cyc = ndiv = 0
         prev = last = None
         a = addr
@@ -1193,7 +990,7 @@ class PilStep:
             cnt = np.cumsum(diff)[:nh]
             tk = np.frombuffer(ffi.buffer(self._acct_keep["taken"]), dtype=np.uint64)
             lo = self._code_lo
-            execd = {lo + 2 * int(h): int(cnt[h]) for h in np.nonzero(cnt)[0] if lo + 2 * int(h) in self.img.insns}
+            execd = {lo + 2 * int(h): int(cnt[h]) for h in np.nonzero(cnt)[0] if lo + 2 * int(h) in self.insns}
             taken = {lo + 2 * int(h): int(tk[h]) for h in np.nonzero(tk)[0]}
             return execd, taken
         execd: Counter = Counter()
@@ -1201,7 +998,7 @@ class PilStep:
             a, end = key >> 16, (key >> 16) + (key & 0xFFFF)
             while a < end:
                 execd[a] += h
-                a += self.img.insns[a].size
+                a += self.insns[a].size
         return dict(execd), dict(self.taken_hits)
 
     # --- stack --------------------------------------------------------------------------
@@ -1269,8 +1066,8 @@ class PilStep:
         self.sp_isr = (self.boot["sp"] - 32) & ~7
         self.h_adc = self.img.vector(16 + ADC_IRQ) & ~1
         self.h_brk = self.img.vector(16 + BREAK_IRQ) & ~1
-        if self.img.function_at(self.h_adc) != "ADC_IRQHandler":
-            raise PilError(f"IRQ {ADC_IRQ} vector points at {self.img.function_at(self.h_adc)}, not ADC_IRQHandler")
+        if self._function_at(self.h_adc) != "ADC_IRQHandler":
+            raise PilError(f"IRQ {ADC_IRQ} vector points at {self._function_at(self.h_adc)}, not ADC_IRQHandler")
         self.regs.iwdg_reloads = 0
         self._stub_adc = self._trampoline(1, self.h_adc)
         self._stub_brk = self._trampoline(2, self.h_brk)
@@ -1278,19 +1075,19 @@ class PilStep:
 
     def _idle_loop(self) -> int:
         """Address of main's ``for (;;) {}``: a branch to itself."""
-        m = self.img.symbols.get("main")
-        if m is None:
+        if not self.img.has_symbol("main"):
             raise PilError("no main in the image")
+        m = self.img.symbol("main")
         for a in range(m.addr, m.addr + m.size, 2):
-            ins = self.img.insns.get(a)
+            ins = self.insns.get(a)
             if ins is not None and ins.base == "b" and not ins.cond and ins.operands.split()[0] == f"{a:x}":
                 return a
         raise PilError("main has no idle loop (b .)")
 
     def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
-        if self.img.has("ctrl_set_reference"):
+        if self.img.has_symbol("ctrl_set_reference"):
             sp = self.sp0 if self.level == "step" else self.sp_isr
-            self._run(self.img.addr("ctrl_set_reference"), sp, (self.p_state, id_q, iq_q, phi_bam))
+            self._run(self._addr("ctrl_set_reference"), sp, (self.p_state, id_q, iq_q, phi_bam))
             self.uc.reg_write(self._A.UC_ARM_REG_SP, sp)
             return
         # not linked (the firmware never calls it): the same three stores
@@ -1332,7 +1129,7 @@ class PilStep:
                 self._call(self._stub_brk)
                 self._end(self.model.exception_cycles)
         if flags & CTRL_IN_RESET:
-            self.uc.mem_write(self.img.addr("fw_reset_request"), (1).to_bytes(4, "little"))
+            self.uc.mem_write(self._addr("fw_reset_request"), (1).to_bytes(4, "little"))
         self._paint(self.sp_isr)
         self._begin()
         self._call(self._stub_adc)
@@ -1370,7 +1167,7 @@ class PilStep:
 
     def firmware_telemetry(self) -> dict:
         """The firmware's ``fw_telemetry`` (ISR level): its own DWT cycle measurement etc."""
-        a = self.img.addr("fw_telemetry")
+        a = self._addr("fw_telemetry")
         w = [int.from_bytes(self.uc.mem_read(a + 4 * k, 4), "little") for k in range(5)]
         out = dict(zip(("isr_cycles", "isr_cycles_max", "isr_count", "isr_overruns", "break_count"), w))
         out["iwdg_reloads"] = self.regs.iwdg_reloads
@@ -1460,7 +1257,7 @@ class PilStep:
         sections: Counter = Counter()
         labels = self._observer_labels()
         for a, h in execd.items():
-            cyc = h * img.insns[a].cycles + P * taken.get(a, 0)
+            cyc = h * self.insns[a].cycles + P * taken.get(a, 0)
             chain = img.inline_chain(a)
             seen = set()
             for nm, _ in chain:

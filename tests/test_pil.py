@@ -135,7 +135,7 @@ def test_layout_and_symbols(pil_step, pil_isr):
     assert pil_step.img.struct_layout("ctrl_state_t") is not None, "no DWARF: layout unchecked"
     assert pil_step.ffi.sizeof("ctrl_state_t") == pil_step.img.struct_layout("ctrl_state_t")[0]
     assert pil_isr.boot["instructions"] > 0
-    assert pil_isr.img.function_at(pil_isr.h_adc) == "ADC_IRQHandler"
+    assert pil_isr.img.function_at(pil_isr.h_adc).name == "ADC_IRQHandler"
     assert pil_isr.boot["flash_acr"] & 0x7 == 5, "5 flash wait states at 168 MHz"
 
 
@@ -289,7 +289,7 @@ def test_native_accounting_equals_python_and_unicorn(cfg):
         d = ea.get(addr, 0) - seen.get(addr, 0)
         assert d >= 0, hex(addr)
         if d:
-            assert a.img.insns[addr].cond, f"{addr:#x} {a.img.insns[addr].mnemonic}: not an IT-skipped instruction"
+            assert a.insns[addr].cond, f"{addr:#x} {a.insns[addr].mnemonic}: not an IT-skipped instruction"
 
 
 def test_cost_figures(sil_closed_loop, pil_isr):
