@@ -1,582 +1,35 @@
-"""Processor in the loop: the firmware ELF's own code on an emulated Cortex-M4.
+"""The emulated machine and its runner: :class:`PilStep` (see :mod:`host_sim.pil`).
 
-:class:`PilStep` loads the image that :func:`pll_codegen.firmware_build.build_firmware`
-linked for a configuration into `unicorn <https://www.unicorn-engine.org>`_ (ARM,
-Thumb, M-class, CPU model Cortex-M4) and offers the interface of
-:class:`host_sim.sil.CStep` (``step``, ``set_reference``, ``reset``,
-``state_tuple``), so :class:`host_sim.adapters.IntegerAdapter` drives it in the
-closed loop like the host build. Two levels:
-
-``level="step"``
-    ``ctrl_step(state, in, out)`` is called as a function (AAPCS: r0-r2, return to
-    a trampoline) on a ``ctrl_state_t`` / ``ctrl_input_t`` / ``ctrl_output_t`` that
-    this module allocates in SRAM. ``ctrl_init`` starts it. The layouts come from
-    the cffi declaration of :mod:`host_sim.sil` (plain integer types: the x86-64
-    and the ARM EABI layouts agree) and are checked against the ELF's DWARF.
-
-``level="isr"``
-    The whole firmware runs: the reset handler from the vector table (``.data``
-    copy, ``.bss`` clear, clock, DWT, ``control_init`` -> ``ctrl_init``, GPIO,
-    TIM1, ADC, IWDG) up to ``main``'s idle loop, then, once per sample, the
-    handler of IRQ 18 (``ADC_IRQHandler``, taken from the vector table) against
-    a model of the registers it touches: ``ADCx_SR`` reads JEOC set (rc_w0),
-    ``ADCx_JDR1..3`` hold the sample's codes (rank 1 converter current, 2 grid
-    current, 3 PCC voltage; ADC1..3 = phases a..c), writes of ``TIM1_CCR1..3`` and
-    ``TIM1_BDTR`` are the outputs (``enable`` = MOE). The state, fault word and
-    telemetry are read from the firmware's ``fw_ctrl_out``. A ``CTRL_IN_BREAK``
-    input flag is BKIN held active for the sample: ``TIM1_SR.BIF`` is set, MOE is
-    forced off, and the break handler (IRQ 24, higher priority) runs first, as on
-    the chip; ``CTRL_IN_RESET`` is the operator's ``fw_reset_request``.
-    ``set_reference`` writes the firmware's ``ctrl_state`` (the firmware itself
-    never changes its references: ``ctrl_set_reference`` is not even linked).
-
-Cost
-----
-A ``UC_HOOK_BLOCK`` over flash sees every translation block an invocation executes
-(start, size); a table built from ``arm-none-eabi-objdump -d`` gives every address
-its instruction, hence per block the instruction count and an estimated cycle count
-(:class:`CycleModel`). A taken branch is recognised when the next block does not
-start at the branch's fall-through address. Reported per invocation: instructions,
-estimated cycles; over a run: mean, worst case and the CPU load
-``worst cycles / (f_cpu / f_pwm)`` (:meth:`PilStep.cost_summary`).
-:meth:`PilStep.profile` attributes the executed instructions to the (inlined) C
-functions through the DWARF inline tree.
-
-"Instructions" are the instructions issued, including those of IT blocks whose
-condition failed (each takes a cycle on the M4); unicorn's per-instruction hook
-skips those, so its count is a little lower (tests/test_pil.py checks that this is
-the only difference).
-
-Speed: a Python block hook costs about 0.5 us per block (a ctypes call) and a control
-step executes about 550 blocks. The default hook is therefore compiled (the source
-is ``_ACCT_SRC``, built with the host compiler through cffi like the SIL) and
-registered with ``uc_hook_add`` directly: a few nanoseconds per block. Measured on
-the development machine: about 60-100 us per step, i.e. a PIL closed-loop run of
-0.5 s (15000 samples) in about 2-3 s, the 2.5 s ``paper_vg_step`` at the ISR level in
-about 11 s (real-time factor about 0.23). ``native=False`` keeps the Python hook
-(the reference the compiled one is tested against); ``count=False`` removes the hook.
-``flash_stats=True`` adds a memory-read hook on flash (data reads: literal pools,
-the sin/atan tables) for the D-cache model; it roughly doubles the time per step.
-
-Cycle model (Cortex-M4 TRM r0p1, table 3-1)
-----------------------------------------------------------------------------
-* data processing, shifts, MOV/MVN, CMP/TST, CLZ, UBFX/SBFX, UXT/SXT, SSAT/USAT,
-  MUL, SMULL/UMULL/SMLAL/UMLAL (single cycle on the M4), IT, NOP, CPSID/CPSIE: 1;
-  MLA/MLS: 2;
-* SDIV/UDIV: 2-12 with early termination; counted as the worst case, 12
-  (``division_cycles``). The number of divisions per invocation is reported, so
-  the overestimate is bounded by 10 cycles per division;
-* single loads (LDR, LDRB/H, LDRSB/H): 2, or 1 when the previous instruction of
-  the block is a single load/store whose destination is not this load's base
-  register (address/data phase pipelining); single stores: 1 (write buffer);
-  LDRD: 3, STRD: 2; LDM/STM/PUSH/POP: 1 + N registers;
-* branches (B, BL, BX, BLX, CBZ/CBNZ, POP/LDM with PC, LDR PC): 1 when not
-  taken, 1 + P when taken, P = pipeline refill, 1-3 cycles; ``branch_refill``
-  = 2 is the nominal value, the low/high bounds use 1 and 3; TBB/TBH 2 + P;
-* exception entry 12 and return 10 cycles (basic frame; the fixed-point ISR
-  never touches the FPU, so lazy stacking writes no FP registers), added to
-  every ISR-level invocation (``exception_cycles``);
-* zero wait states in the main figures (``isr_cycles_est_*``, ``cpu_load_est_pct``).
-  The STM32F407 flash needs 5 wait states at 168 MHz. The ART accelerator hides
-  them when the fetch hits its I-cache (64 lines of 128 bits = 1 KiB) or the
-  prefetch buffer (sequential code: the next 128-bit line, 5-8 Thumb instructions,
-  is fetched while the current one executes; PRFTEN is set by the firmware on
-  revision Z only, and the emulated DBGMCU_IDCODE says revision Z), and its D-cache
-  (8 lines of 128 bits) serves literal pools and constant tables. A miss costs up to
-  5 cycles per 128-bit line. ``ctrl_step`` is about 16 KiB of straight-line code and
-  one ISR fetches several hundred distinct lines, far more than the I-cache holds, so
-  every ISR starts mostly cold. The compiled hook therefore also runs a model of the
-  ART caches (fully associative, LRU, kept across invocations; the associativity is
-  an assumption): ``isr_cycles_art_noprefetch_*`` = cycles + 5 x every I-cache miss
-  (prefetch off); ``isr_cycles_art_prefetch_*`` = cycles + 5 x the misses that do not
-  continue the previous line (prefetch on, sequential misses fully hidden: optimistic);
-  with ``flash_stats`` the D-cache misses are added to both. The truth on the chip lies
-  between ``isr_cycles_est`` and these; measure with the firmware's own DWT counter
-  (``fw_telemetry.isr_cycles_max``) on the board.
-
-The ISR level also reads the firmware's own cycle measurement: ``DWT_CYCCNT``
-returns the running estimate (cycles of the blocks executed so far, up to the end
-of the current block), so ``fw_telemetry.isr_cycles`` is the model's figure
-between the ISR's two reads.
+The firmware image is loaded into unicorn (Thumb, M-class, Cortex-M4) with the memory
+map and register model of :mod:`host_sim.pil.regs`; ``ctrl_step`` is called through a
+trampoline (step level) or the firmware boots from its reset vector and its ADC
+interrupt handler runs once per sample (ISR level). Costs come from the block hook
+(:mod:`host_sim.pil.hook`, or a Python hook) over the cycle table of
+:mod:`host_sim.pil.cycles`.
 """
 from __future__ import annotations
 
 import bisect
 import re
-import shutil
-import struct
-import weakref
 from array import array
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 
 from pll_codegen.config import Config
-from pll_codegen.elf import ElfImage, load_image, register_list
+from pll_codegen.elf import load_image
 from pll_codegen.emit import STATE_FIELDS
 from pll_codegen.fixed_model import FixedOutput
 
-__all__ = ["CycleModel", "PilStep", "PilError", "make_pil_adapter", "pil_cost_summary",
-           "pil_missing", "F_CPU_HZ"]
+from .common import F_CPU_HZ, PilError
+from .cycles import CycleModel, cycle_table
+from .hook import native as native_hook
+from .layout import _IN, _OUT, CTRL_IN_BREAK, CTRL_IN_RESET, check_layout
+from .regs import (ADC_BASES, ADC_IRQ, ADC_SR_JEOC, ADC_SR_JSTRT, BREAK_IRQ, CCM_BASE, CCM_SIZE, FLASH_ACR,
+                   FLASH_BASE, FLASH_SIZE, PERIPH_BASE, PERIPH_SIZE, PPB_BASE, PPB_SIZE, SRAM_BASE, SRAM_SIZE,
+                   STOP, TIM1_BDTR, TIM1_CCR1, TIM1_DIER, TIM1_SR, TIM_BDTR_MOE, TIM_DIER_BIE, TIM_SR_BIF,
+                   TRAMP_BASE, TRAMP_SIZE, RegisterModel)
 
-F_CPU_HZ = 168e6
-
-FLASH_BASE, FLASH_SIZE = 0x0800_0000, 0x10_0000
-SRAM_BASE, SRAM_SIZE = 0x2000_0000, 0x2_0000
-CCM_BASE, CCM_SIZE = 0x1000_0000, 0x1_0000
-PERIPH_BASE, PERIPH_SIZE = 0x4000_0000, 0x3_0000      # APB1, APB2, AHB1 (up to 0x4002_FFFF)
-PPB_BASE, PPB_SIZE = 0xE000_0000, 0x10_0000           # ITM, DWT, SCS (NVIC, SCB), DBGMCU
-TRAMP_BASE, TRAMP_SIZE = 0x1FFF_0000, 0x1000          # system memory: the return trampoline
-STOP = TRAMP_BASE + 0x100                             # magic return address (nop; nop)
-
-# registers the model gives a behaviour (RM0090; stm32f407_regs.h)
-RCC_CR, RCC_PLLCFGR, RCC_CFGR = 0x4002_3800, 0x4002_3804, 0x4002_3808
-FLASH_ACR = 0x4002_3C00
-IWDG_KR, IWDG_SR = 0x4000_3000, 0x4000_300C
-TIM1 = 0x4001_0000
-TIM1_DIER, TIM1_SR, TIM1_CCR1, TIM1_BDTR = TIM1 + 0x0C, TIM1 + 0x10, TIM1 + 0x34, TIM1 + 0x44
-ADC_BASES = (0x4001_2000, 0x4001_2100, 0x4001_2200)   # ADC1..3: phases a, b, c
-ADC_SR_JEOC, ADC_SR_JSTRT = 1 << 2, 1 << 3
-TIM_SR_BIF, TIM_DIER_BIE, TIM_BDTR_MOE = 1 << 7, 1 << 7, 1 << 15
-DWT_CYCCNT = 0xE000_1004
-DBGMCU_IDCODE = 0xE004_2000
-#: DEV_ID 0x413 (STM32F405/407), REV_ID 0x1001 (revision Z: the firmware turns the prefetch on)
-IDCODE_VALUE = 0x1001_6413
-CTRL_IN_BREAK, CTRL_IN_RESET = 1 << 0, 1 << 1
-ADC_IRQ, BREAK_IRQ = 18, 24
-
-_COND = ("eq", "ne", "cs", "hs", "cc", "lo", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt", "le", "al")
-_COND_RE = "(?:" + "|".join(_COND) + ")"
-
-
-class PilError(RuntimeError):
-    """The emulated firmware did something the PIL cannot go on from (fault, runaway)."""
-
-
-def pil_missing() -> str | None:
-    """None when the PIL can run here, else the reason (for skips and messages)."""
-    try:
-        import unicorn  # noqa: F401
-        import elftools  # noqa: F401
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        return f"PIL needs unicorn and pyelftools (pip install 'pll-codegen[pil]'): {e}"
-    from pll_codegen.firmware_build import toolchain_missing
-    missing = toolchain_missing()
-    if missing:
-        return missing
-    if not shutil.which("arm-none-eabi-objdump"):
-        return "arm-none-eabi-objdump not found (binutils-arm-none-eabi)"
-    return None
-
-
-# --- the cycle table ------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class CycleModel:
-    """Per-instruction cycle estimates of the Cortex-M4 (see the module docstring)."""
-    branch_refill: int = 2        #: P, pipeline refill of a taken branch (1-3)
-    division_cycles: int = 12     #: SDIV/UDIV (2-12, early termination): worst case
-    load_cycles: int = 2
-    load_pipelined_cycles: int = 1
-    store_cycles: int = 1
-    exception_entry_cycles: int = 12
-    exception_exit_cycles: int = 10
-    flash_wait_states: int = 5    #: at 168 MHz, cost of an ART miss per 128-bit line
-
-    @property
-    def exception_cycles(self) -> int:
-        return self.exception_entry_cycles + self.exception_exit_cycles
-
-
-_MUL1 = {"mul", "smull", "umull", "smlal", "umlal", "umaal", "smulbb", "smulbt", "smultb", "smultt",
-         "smulwb", "smulwt", "smmul", "smmulr", "smlabb", "smlabt", "smlatb", "smlatt", "smlawb", "smlawt",
-         "smlad", "smladx", "smlsd", "smuad", "smusd", "smmla", "smmls", "smlald", "smlsld", "smlalbb"}
-_LOADS = {"ldr", "ldrb", "ldrh", "ldrsb", "ldrsh", "ldrex", "ldrexb", "ldrexh", "ldrt", "ldrbt", "ldrht"}
-_STORES = {"str", "strb", "strh", "strex", "strexb", "strexh", "strt", "strbt", "strht"}
-_MULTI = {"ldm", "ldmia", "ldmfd", "ldmdb", "ldmea", "stm", "stmia", "stmea", "stmdb", "stmfd", "push", "pop"}
-_BASES = sorted(_MUL1 | _LOADS | _STORES | _MULTI | {
-    "ldrd", "strd", "mla", "mls", "sdiv", "udiv", "b", "bl", "blx", "bx", "cbz", "cbnz", "tbb", "tbh",
-    "adc", "add", "addw", "adr", "and", "asr", "bfc", "bfi", "bic", "clz", "cmn", "cmp", "eor", "lsl", "lsr",
-    "mov", "movw", "movt", "mvn", "neg", "nop", "orn", "orr", "rbit", "rev", "rev16", "revsh", "ror", "rrx",
-    "rsb", "sbc", "sbfx", "ssat", "sub", "subw", "sxtb", "sxth", "teq", "tst", "ubfx", "usat", "uxtb",
-    "uxth", "cpsid", "cpsie", "dmb", "dsb", "isb", "mrs", "msr", "svc", "bkpt", "wfi", "wfe", "sev",
-    "qadd", "qsub", "qdadd", "qdsub", "sxtab", "sxtah", "uxtab", "uxtah", "pld"}, key=len, reverse=True)
-_SPLIT_RE = re.compile(r"^(" + "|".join(_BASES) + r")(s)?(" + _COND_RE + r")?$")
-
-
-@dataclass(frozen=True)
-class Insn:
-    """One instruction of the image, classified for the cycle model."""
-    addr: int
-    size: int
-    mnemonic: str          #: as disassembled (``ldr.w``, ``movcs.w`` ...)
-    base: str              #: without width, flags and condition (``ldr``, ``mov`` ...)
-    operands: str
-    cond: bool             #: carries a condition (IT block or conditional branch)
-    cycles: int            #: not-taken / non-pipelined cost
-    branch: str | None     #: None, "u" (always taken when executed) or "c" (conditional)
-    load: bool             #: single load (pipelining candidate)
-    store: bool            #: single store
-    dest: str | None
-    addr_reg: str | None
-    div: bool
-
-
-def classify(addr: int, size: int, mnemonic: str, operands: str, model: CycleModel) -> Insn:
-    """The cycle-model view of one disassembled instruction."""
-    mn = mnemonic.lower()
-    core = mn.split(".")[0]
-    ops = operands.split("@")[0].strip()
-    cond = False
-    base = core
-    m = re.fullmatch(r"(b|bl|blx|bx)(" + _COND_RE + ")?", core)
-    if re.fullmatch(r"it[te]{0,3}", core):
-        base = "it"
-    elif m:
-        base, cond = m.group(1), bool(m.group(2)) and m.group(2) != "al"
-    elif core.startswith("v"):
-        base = core                                            # FP: handled below
-    else:
-        m = _SPLIT_RE.match(core)
-        if m:
-            base, cond = m.group(1), bool(m.group(3)) and m.group(3) != "al"
-    dest = addr_reg = None
-    first = ops.split(",")[0].strip() if ops else ""
-    cyc, branch, load, store, div = 1, None, False, False, False
-    if base in ("b", "bl", "blx", "bx"):
-        branch = "c" if cond else "u"
-    elif base in ("cbz", "cbnz"):
-        branch = "c"
-    elif base in ("tbb", "tbh"):
-        cyc, branch = 2, "u"
-    elif base in _LOADS:
-        load = True
-        dest = first
-        mm = re.search(r"\[(\w+)", ops)
-        addr_reg = mm.group(1) if mm else None
-        cyc = model.load_cycles
-        if dest == "pc":
-            branch, load = ("c" if cond else "u"), False
-    elif base in _STORES:
-        store = True
-        cyc = model.store_cycles
-    elif base == "ldrd":
-        cyc = 3
-    elif base == "strd":
-        cyc = 2
-    elif base in _MULTI:
-        regs = register_list(ops)
-        cyc = 1 + len(regs)
-        if "pc" in regs:
-            branch = "c" if cond else "u"
-    elif base in ("mla", "mls"):
-        cyc = 2
-    elif base in ("sdiv", "udiv"):
-        cyc, div = model.division_cycles, True
-    elif base in ("isb",):
-        cyc = 1 + model.branch_refill
-    elif base.startswith("v"):
-        if base.startswith(("vdiv", "vsqrt")):
-            cyc = 14
-        elif base.startswith(("vmla", "vmls", "vfma", "vfms", "vnmla", "vnmls", "vfnma", "vfnms")):
-            cyc = 3
-        elif base.startswith(("vldr", "vstr")):
-            cyc = 2
-        elif base.startswith(("vpush", "vpop", "vldm", "vstm")):
-            cyc = 1 + len(register_list(ops))
-    elif base in ("mov", "add") and first == "pc":
-        branch = "c" if cond else "u"
-    return Insn(addr=addr, size=size, mnemonic=mnemonic, base=base, operands=ops, cond=cond, cycles=cyc,
-                branch=branch, load=load, store=store, dest=dest, addr_reg=addr_reg, div=div)
-
-
-# --- the cycle table of an image ------------------------------------------------------------
-
-_TABLES: "weakref.WeakKeyDictionary[ElfImage, dict]" = weakref.WeakKeyDictionary()
-
-
-def cycle_table(img: ElfImage, model: CycleModel) -> dict[int, Insn]:
-    """Every instruction of ``img`` (literal pools excluded) classified for ``model``,
-    by address; computed once per image and model."""
-    per_image = _TABLES.setdefault(img, {})
-    if model not in per_image:
-        per_image[model] = {i.addr: classify(i.addr, i.size, i.mnemonic, i.operands, model)
-                            for i in img.instructions if not i.is_data}
-    return per_image[model]
-
-
-# --- native accounting: the block hook in C ----------------------------------------------
-#
-# A Python block hook costs about 0.5 us per translation block (a ctypes call) and the
-# controller executes about 550 blocks per step. The same accounting compiled with the
-# host compiler (cffi, like the SIL) and registered with uc_hook_add directly costs a few
-# nanoseconds per block. Per code halfword it reads prefix sums of the instruction count,
-# the static cycle count and the divisions, the cycle correction of a block's first
-# instruction (a load is never pipelined there), the start of the instruction that ends
-# at that halfword and its branch kind; it keeps the running counts, a pending branch
-# (taken when the next block does not start at its fall-through), a difference array of
-# executed instructions (profile), taken-branch counts per branch, and the distinct
-# 128-bit flash lines fetched (code) and read (data) in the current invocation.
-
-_ACCT_STRUCT = """
-typedef struct {
-    uint64_t n, cyc, taken, ndiv, nblocks, ilines, dlines, dreads, bad, bad_addr;
-    uint32_t epoch;
-    int32_t pend_kind;
-    uint32_t pend_ft, pend_idx;
-    uint64_t base;
-    uint32_t nhalf;
-    const uint32_t *cum_n, *cum_c, *cum_div;
-    const int32_t *corr, *last_start;
-    const uint8_t *kind;
-    int64_t *diff;
-    uint64_t *taken_hits;
-    uint32_t *imark, *dmark;
-    uint64_t flash_base;
-    uint32_t nlines;
-    /* ART accelerator model: I-cache 64 x 128-bit lines, D-cache 8 lines, LRU, persistent */
-    int32_t *where;            /* flash line -> I-cache node, or -1 */
-    uint32_t inode_line[64];
-    int32_t inode_prev[64], inode_next[64];
-    int32_t ihead, itail;
-    uint32_t dtag[8];
-    uint64_t dage[8];
-    uint64_t tick;
-    int64_t last_line;
-    uint64_t imiss, imiss_jump, dmiss;
-} pil_acct_t;
-"""
-_ACCT_CDEF = _ACCT_STRUCT + """
-int pil_install(uintptr_t hook_add, uintptr_t uc, pil_acct_t *a, int type_block, int type_read,
-                uint64_t begin, uint64_t end, int with_reads);
-void pil_begin(pil_acct_t *a);
-void pil_end(pil_acct_t *a);
-"""
-_ACCT_SRC = "#include <stddef.h>\n#include <stdint.h>\n" + _ACCT_STRUCT + r"""
-typedef int (*uc_hook_add_t)(void *uc, size_t *hh, int type, void *callback, void *user_data,
-                             uint64_t begin, uint64_t end, ...);
-
-static void mark(uint32_t *marks, uint32_t epoch, uint64_t *count, uint64_t first, uint64_t last,
-                 uint32_t nlines)
-{
-    for (uint64_t l = first; l <= last && l < nlines; l++) {
-        if (marks[l] != epoch) {
-            marks[l] = epoch;
-            (*count)++;
-        }
-    }
-}
-
-/* 1 on a hit; on a miss the least recently used line is replaced (tags are line + 1) */
-static int lru(uint32_t *tag, uint64_t *age, int ways, uint32_t line, uint64_t *tick)
-{
-    int victim = 0;
-    for (int i = 0; i < ways; i++) {
-        if (tag[i] == line + 1u) {
-            age[i] = ++*tick;
-            return 1;
-        }
-        if (age[i] < age[victim]) {
-            victim = i;
-        }
-    }
-    tag[victim] = line + 1u;
-    age[victim] = ++*tick;
-    return 0;
-}
-
-/* the I-cache: 64 lines, fully associative, LRU (a list over 64 nodes and a line index) */
-static void to_front(pil_acct_t *a, int32_t k)
-{
-    if (k == a->ihead) {
-        return;
-    }
-    int32_t p = a->inode_prev[k], n = a->inode_next[k];
-    a->inode_next[p] = n;              /* k is not the head: p exists */
-    if (n >= 0) {
-        a->inode_prev[n] = p;
-    } else {
-        a->itail = p;
-    }
-    a->inode_prev[k] = -1;
-    a->inode_next[k] = a->ihead;
-    a->inode_prev[a->ihead] = k;
-    a->ihead = k;
-}
-
-static int icache(pil_acct_t *a, uint32_t line)
-{
-    int32_t k = a->where[line];
-    if (k >= 0) {
-        to_front(a, k);
-        return 1;
-    }
-    k = a->itail;                      /* evict the least recently used line */
-    if (a->inode_line[k] != UINT32_MAX) {
-        a->where[a->inode_line[k]] = -1;
-    }
-    a->inode_line[k] = line;
-    a->where[line] = k;
-    to_front(a, k);
-    return 0;
-}
-
-static void fetch(pil_acct_t *a, uint64_t first, uint64_t last)
-{
-    for (uint64_t l = first; l <= last; l++) {
-        if ((int64_t)l == a->last_line) {
-            continue;                  /* the most recent line: a hit, already the newest */
-        }
-        if (l >= a->nlines) {
-            break;
-        }
-        if (!icache(a, (uint32_t)l)) {
-            a->imiss++;
-            if ((int64_t)l != a->last_line + 1) {
-                a->imiss_jump++;       /* not the line after the previous one: no prefetch */
-            }
-        }
-        a->last_line = (int64_t)l;
-    }
-}
-
-static void block_cb(void *uc, uint64_t address, uint32_t size, void *ud)
-{
-    (void)uc;
-    pil_acct_t *a = (pil_acct_t *)ud;
-    uint64_t off = address - a->base;
-    uint64_t s = off >> 1, e = (off + size) >> 1;
-    if (address < a->base || e > a->nhalf || a->last_start[e] < 0) {
-        a->bad++;
-        a->bad_addr = address;
-        a->pend_kind = 0;
-        return;
-    }
-    if (a->pend_kind == 1 || (a->pend_kind == 2 && s != a->pend_ft)) {
-        a->taken++;
-        a->taken_hits[a->pend_idx]++;
-    }
-    a->n += a->cum_n[e] - a->cum_n[s];
-    a->cyc += (uint64_t)((int64_t)(a->cum_c[e] - a->cum_c[s]) + a->corr[s]);
-    a->ndiv += a->cum_div[e] - a->cum_div[s];
-    uint32_t l = (uint32_t)a->last_start[e];
-    a->pend_kind = a->kind[l];
-    a->pend_ft = (uint32_t)e;
-    a->pend_idx = l;
-    a->diff[s]++;
-    a->diff[e]--;
-    a->nblocks++;
-    mark(a->imark, a->epoch, &a->ilines, (address - a->flash_base) >> 4,
-         (address + size - 1 - a->flash_base) >> 4, a->nlines);
-    fetch(a, (address - a->flash_base) >> 4, (address + size - 1 - a->flash_base) >> 4);
-}
-
-static void read_cb(void *uc, int type, uint64_t address, int size, int64_t value, void *ud)
-{
-    (void)uc; (void)type; (void)value;
-    pil_acct_t *a = (pil_acct_t *)ud;
-    a->dreads++;
-    mark(a->dmark, a->epoch, &a->dlines, (address - a->flash_base) >> 4,
-         (address + (uint64_t)size - 1 - a->flash_base) >> 4, a->nlines);
-    for (uint64_t l = (address - a->flash_base) >> 4; l <= (address + (uint64_t)size - 1 - a->flash_base) >> 4; l++) {
-        if (!lru(a->dtag, a->dage, 8, (uint32_t)l, &a->tick)) {
-            a->dmiss++;
-        }
-    }
-}
-
-int pil_install(uintptr_t hook_add, uintptr_t uc, pil_acct_t *a, int type_block, int type_read,
-                uint64_t begin, uint64_t end, int with_reads)
-{
-    uc_hook_add_t add = (uc_hook_add_t)hook_add;
-    size_t hh = 0;
-    int err = add((void *)uc, &hh, type_block, (void *)block_cb, a, begin, end);
-    if (err == 0 && with_reads) {
-        err = add((void *)uc, &hh, type_read, (void *)read_cb, a, begin, end);
-    }
-    return err;
-}
-
-void pil_begin(pil_acct_t *a)
-{
-    a->n = a->cyc = a->taken = a->ndiv = a->nblocks = a->ilines = a->dlines = a->dreads = 0;
-    a->imiss = a->imiss_jump = a->dmiss = 0;
-    a->pend_kind = 0;
-    a->epoch++;
-}
-
-void pil_end(pil_acct_t *a)
-{
-    if (a->pend_kind != 0) {           /* the return to the trampoline: always taken */
-        a->taken++;
-        a->taken_hits[a->pend_idx]++;
-        a->pend_kind = 0;
-    }
-}
-"""
-
-
-def _native():
-    """(ffi, lib) of the compiled accounting, or None when it cannot be built here."""
-    from .cbuild import build_cffi
-    return build_cffi(_ACCT_CDEF, _ACCT_SRC, name="pil_acct", extra_compile_args=["-O2", "-std=c99"])
-
-
-# --- the machine --------------------------------------------------------------------------
-
-class _Regs:
-    """A register file behind ``uc.mmio_map``: words with reset values and behaviours."""
-
-    def __init__(self, pil: "PilStep"):
-        self.pil = pil
-        self.reset()
-
-    def reset(self) -> None:
-        self.v: dict[int, int] = {RCC_CR: 0x0000_0083, RCC_PLLCFGR: 0x2400_3010, DBGMCU_IDCODE: IDCODE_VALUE}
-        self.bkin = False
-        self.iwdg_reloads = 0
-        self.cyccnt_offset = 0
-
-    def get(self, word: int) -> int:
-        v = self.v.get(word, 0)
-        if word == RCC_CR:                                  # HSERDY follows HSEON, PLLRDY follows PLLON
-            v |= ((v >> 16) & 1) << 17 | ((v >> 24) & 1) << 25
-        elif word == RCC_CFGR:                              # SWS follows SW
-            v = (v & ~0xC) | ((v & 0x3) << 2)
-        elif word == IWDG_SR:
-            v = 0                                           # PVU/RVU: updates done at once
-        elif word == TIM1_SR and self.bkin:
-            v |= TIM_SR_BIF
-        elif word == DWT_CYCCNT:
-            v = (self.pil._cycles_now() - self.cyccnt_offset) & 0xFFFF_FFFF
-        return v
-
-    def put(self, word: int, old: int, new: int, written: int, mask: int) -> int:
-        if word == TIM1_SR or word in ADC_BASES:   # rc_w0 status bits
-            new = old & (written | ~mask)
-        if word == TIM1_BDTR and self.bkin:
-            new &= ~TIM_BDTR_MOE                            # MOE cannot be set while BKIN is active
-        elif word == IWDG_KR and (written & mask) == 0xAAAA:
-            self.iwdg_reloads += 1
-        elif word == DWT_CYCCNT:
-            self.cyccnt_offset = (self.pil._cycles_now() - new) & 0xFFFF_FFFF
-        elif word == DBGMCU_IDCODE:
-            new = old                                       # read-only
-        return new & 0xFFFF_FFFF
-
-    def read_cb(self, uc, offset, size, base):
-        a = base + offset
-        v = self.get(a & ~3)
-        return (v >> (8 * (a & 3))) & ((1 << (8 * size)) - 1)
-
-    def write_cb(self, uc, offset, size, value, base):
-        a = base + offset
-        w = a & ~3
-        sh = 8 * (a & 3)
-        mask = ((1 << (8 * size)) - 1) << sh
-        old = self.v.get(w, 0)
-        written = (value << sh) & mask
-        self.v[w] = self.put(w, old, (old & ~mask) | written, written, mask)
+__all__ = ["PilStep", "make_pil_adapter", "pil_cost_summary"]
 
 
 class PilStep:
@@ -612,7 +65,7 @@ class PilStep:
         import unicorn
         from unicorn import arm_const as A
 
-        from .sil import CDEF
+        from host_sim.sil import CDEF
         if level not in ("step", "isr"):
             raise ValueError(f"level must be 'step' or 'isr', not {level!r}")
         self.level = level
@@ -629,7 +82,7 @@ class PilStep:
             self.f_pwm_hz = 30e3
         self.ffi = cffi.FFI()
         self.ffi.cdef(CDEF)
-        self._check_layout()
+        check_layout(self.ffi, self.img)
         self._U, self._A = unicorn, A
         self.count = count
         self.measure_stack = measure_stack
@@ -638,7 +91,7 @@ class PilStep:
         self._native_required = bool(native)
         if count and native is not False:
             try:
-                self.native = _native()
+                self.native = native_hook()
             except Exception as e:  # noqa: BLE001 - no host compiler: the Python hook
                 if native:
                     raise PilError(f"native block hook: {e}") from e
@@ -649,24 +102,6 @@ class PilStep:
         self._clear_stats()
         self.reset()
 
-    # --- layout -----------------------------------------------------------------------
-    def _check_layout(self) -> None:
-        """The cffi layout (x86-64) must be the ARM one: compared with the ELF's DWARF."""
-        ffi = self.ffi
-        for t in ("ctrl_state_t", "ctrl_input_t", "ctrl_output_t"):
-            dw = self.img.struct_layout(t)
-            if dw is None:
-                continue                                    # no debug info: trust the EABI rule
-            size, members = dw
-            if size != ffi.sizeof(t):
-                raise PilError(f"{t}: {size} bytes on the target, {ffi.sizeof(t)} in host_sim.sil.CDEF")
-            for name, off in members.items():
-                if ffi.offsetof(t, name) != off:
-                    raise PilError(f"{t}.{name}: offset {off} on the target, {ffi.offsetof(t, name)} on the host")
-        if (_IN.size, _OUT.size) != (ffi.sizeof("ctrl_input_t"), ffi.sizeof("ctrl_output_t")) or \
-                ffi.offsetof("ctrl_input_t", "flags") != 20 or ffi.offsetof("ctrl_output_t", "telemetry") != 12:
-            raise PilError("ctrl_input_t / ctrl_output_t changed: update host_sim.pil._IN/_OUT")
-
     # --- the machine --------------------------------------------------------------------
     def _make_machine(self) -> None:
         U, A = self._U, self._A
@@ -675,7 +110,7 @@ class PilStep:
         for base, size in ((FLASH_BASE, FLASH_SIZE), (SRAM_BASE, SRAM_SIZE), (CCM_BASE, CCM_SIZE),
                            (TRAMP_BASE, TRAMP_SIZE)):
             uc.mem_map(base, size)
-        self.regs = _Regs(self)
+        self.regs = RegisterModel(self._cycles_now)
         for base, size in ((PERIPH_BASE, PERIPH_SIZE), (PPB_BASE, PPB_SIZE)):
             uc.mmio_map(base, size, self.regs.read_cb, base, self.regs.write_cb, base)
         uc.mem_write(STOP, b"\x00\xbf\x00\xbf")                  # nop; nop
@@ -1175,7 +610,7 @@ class PilStep:
 
     # --- costs ----------------------------------------------------------------------------
     def cost_summary(self) -> dict:
-        """Instructions and estimated cycles per recorded invocation (see the module docstring)."""
+        """Instructions and estimated cycles per recorded invocation (see :mod:`host_sim.pil`)."""
         n = len(self.s_insns)
         if n == 0:
             return {"level": self.level, "invocations": 0}
@@ -1302,13 +737,10 @@ class PilStep:
         return out
 
 
-_IN = struct.Struct("<9H2xI")                       # ctrl_input_t (checked against the DWARF layout)
-_OUT = struct.Struct("<3HBBI8i")                    # ctrl_output_t
-
 
 def make_pil_adapter(cfg: Config, p_ref_w: float, level: str = "step"):
     """The PIL behind the closed-loop runner's adapter interface."""
-    from .adapters import IntegerAdapter
+    from host_sim.adapters import IntegerAdapter
     return IntegerAdapter(cfg, p_ref_w, PilStep(cfg, level))
 
 
@@ -1318,3 +750,4 @@ def pil_cost_summary(step) -> dict:
     ``isr_cycles_est_mean``, ``cpu_load_est_pct``, ``invocations`` and more."""
     step = getattr(step, "impl", step)
     return step.cost_summary()
+

@@ -1,0 +1,40 @@
+"""The controller's interface structs as the PIL writes and reads them in the target's memory.
+
+``ctrl_input_t`` and ``ctrl_output_t`` (``pllc_controller.h``) are packed and unpacked
+with :data:`_IN` and :data:`_OUT`, the one place of their layouts in the PIL;
+:func:`check_layout` compares them, and the cffi declaration of
+:mod:`host_sim.sil` (plain integer types: the x86-64 and the ARM EABI layouts agree),
+with the ELF's DWARF.
+"""
+from __future__ import annotations
+
+import struct
+
+from .common import PilError
+
+__all__ = ["CTRL_IN_BREAK", "CTRL_IN_RESET", "check_layout"]
+
+_IN = struct.Struct("<9H2xI")                       # ctrl_input_t: 9 ADC codes, pad, flags
+_OUT = struct.Struct("<3HBBI8i")                    # ctrl_output_t: ccr[3], enable, state, fault, telemetry[8]
+
+#: ctrl_input_t.flags: BKIN active during the sample; the operator's reset request
+CTRL_IN_BREAK, CTRL_IN_RESET = 1 << 0, 1 << 1
+
+
+def check_layout(ffi, img) -> None:
+    """The cffi layout (x86-64) must be the ARM one: compared with the ELF's DWARF
+    (:meth:`pll_codegen.elf.ElfImage.struct_layout`), and :data:`_IN` / :data:`_OUT`
+    with the cffi layout. Raises :class:`PilError` on a difference."""
+    for t in ("ctrl_state_t", "ctrl_input_t", "ctrl_output_t"):
+        dw = img.struct_layout(t)
+        if dw is None:
+            continue                                    # no debug info: trust the EABI rule
+        size, members = dw
+        if size != ffi.sizeof(t):
+            raise PilError(f"{t}: {size} bytes on the target, {ffi.sizeof(t)} in host_sim.sil.CDEF")
+        for name, off in members.items():
+            if ffi.offsetof(t, name) != off:
+                raise PilError(f"{t}.{name}: offset {off} on the target, {ffi.offsetof(t, name)} on the host")
+    if (_IN.size, _OUT.size) != (ffi.sizeof("ctrl_input_t"), ffi.sizeof("ctrl_output_t")) or \
+            ffi.offsetof("ctrl_input_t", "flags") != 20 or ffi.offsetof("ctrl_output_t", "telemetry") != 12:
+        raise PilError("ctrl_input_t / ctrl_output_t changed: update host_sim.pil.layout._IN/_OUT")
