@@ -1,6 +1,6 @@
-"""cppcheck over the generated C and the hand-written firmware: zero findings.
+"""cppcheck over the generated C, the hand-written firmware and the PIL's hook: zero findings.
 
-Two runs:
+Two runs over the firmware:
 
 1. the translation units: the generated ``pllc_controller.c`` and every
    ``firmware_stm32f407/src/*.c``, with the include paths of the real build, so
@@ -24,6 +24,9 @@ Suppressions, each needed and nothing more:
 
 ``--platform=unix32``: the target's data model (ILP32: int, long and pointers
 32 bits), so the portability checks judge the code for the Cortex-M4, not the host.
+
+A third run checks the PIL's compiled block hook (``host_sim/pil/pil_hook.c`` with
+its header), host code: with the host's data model, ``--platform=unix64`` (LP64).
 """
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ CPPCHECK = shutil.which("cppcheck")
 pytestmark = pytest.mark.skipif(CPPCHECK is None, reason="cppcheck not installed (apt-get install cppcheck)")
 
 FW = Path(__file__).resolve().parent.parent / "firmware_stm32f407"
+PIL_HOOK = Path(__file__).resolve().parent.parent / "host_sim" / "pil"
 TEMPLATE = "{file}:{line}:{column}: {severity}: {id}: {message}"
 BASE = [
     "--enable=warning,style,performance,portability",
@@ -47,16 +51,17 @@ BASE = [
     "--inline-suppr",
     "--std=c99",
     "--language=c",
-    "--platform=unix32",          # ILP32, as arm-none-eabi
+    "--platform={platform}",      # unix32: ILP32, as arm-none-eabi
     "--suppress=missingIncludeSystem",
     "--quiet",
     f"--template={TEMPLATE}",
 ]
 
 
-def cppcheck(args: list[str], files: list[Path]) -> tuple[int, list[str]]:
+def cppcheck(args: list[str], files: list[Path], platform: str = "unix32") -> tuple[int, list[str]]:
     """Run cppcheck; (exit code, one line per finding)."""
-    r = subprocess.run([CPPCHECK, *BASE, *args, *map(str, files)], capture_output=True, text=True)
+    base = [a.format(platform=platform) if a.startswith("--platform") else a for a in BASE]
+    r = subprocess.run([CPPCHECK, *base, *args, *map(str, files)], capture_output=True, text=True)
     findings = [ln for ln in (r.stdout + r.stderr).splitlines() if ": " in ln and ln.strip()]
     return r.returncode, findings
 
@@ -85,6 +90,16 @@ def test_headers_alone_have_no_findings(generated):
     assert {p.name for p in files} >= {"board_config.h", "pllc_params.h", "pllc_controller.h",
                                        "firmware.h", "stm32f407_regs.h", "pllc_fixed.h"}
     rc, findings = cppcheck(includes(generated) + ["--suppress=unusedStructMember"], files)
+    assert findings == [] and rc == 0, "\n".join(findings)
+
+
+def test_pil_hook_has_no_findings():
+    """The PIL's block hook, host C: the translation unit with its header, and the header alone."""
+    files = [PIL_HOOK / "pil_hook.c"]
+    assert files[0].is_file() and (PIL_HOOK / "pil_hook.h").is_file()
+    rc, findings = cppcheck([f"-I{PIL_HOOK}"], files, platform="unix64")
+    assert findings == [] and rc == 0, "\n".join(findings)
+    rc, findings = cppcheck(["--suppress=unusedStructMember"], [PIL_HOOK / "pil_hook.h"], platform="unix64")
     assert findings == [] and rc == 0, "\n".join(findings)
 
 

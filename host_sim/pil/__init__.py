@@ -49,7 +49,7 @@ the only difference).
 
 Speed: a Python block hook costs about 0.5 us per block (a ctypes call) and a control
 step executes about 550 blocks. The default hook is therefore compiled (the source
-is ``_ACCT_SRC``, built with the host compiler through cffi like the SIL) and
+is ``host_sim/pil/pil_hook.c``, built with the host compiler through cffi like the SIL) and
 registered with ``uc_hook_add`` directly: a few nanoseconds per block. Measured on
 the development machine: about 60-100 us per step, i.e. a PIL closed-loop run of
 0.5 s (15000 samples) in about 2-3 s, the 2.5 s ``paper_vg_step`` at the ISR level in

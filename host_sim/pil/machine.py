@@ -161,7 +161,7 @@ class PilStep:
         return f.name if f is not None else None
 
     def _install_native(self) -> None:
-        """Tables over the code and the compiled block hook (see ``_ACCT_SRC``)."""
+        """Tables over the code and the compiled block hook (see ``pil_hook.c``)."""
         import ctypes
 
         from unicorn.unicorn_py3.unicorn import uclib
