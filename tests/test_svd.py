@@ -1,11 +1,14 @@
-"""The firmware's register header against ST's SVD (cmsis-svd 0.4: STM32F40x.svd v1.5).
+"""The firmware's register header, and the PIL's register map taken from it, against ST's SVD
+(cmsis-svd 0.4: STM32F40x.svd v1.5).
 
 Every ``#define`` in ``firmware_stm32f407/include/stm32f407_regs.h`` must be either
 checked here (base address, register address, bit position, field shift/mask, a named
 value inside its field, an interrupt number) or listed in ``NOT_IN_SVD`` (Cortex-M core
 registers, which the SVD does not describe). A macro the checker cannot map fails the
 test, so a new definition cannot slip in unchecked. The vector table in ``startup.c``
-is checked against the SVD's interrupt numbers too.
+is checked against the SVD's interrupt numbers too, and so is every register address,
+bit and interrupt number the PIL's register model (``host_sim.pil.regs``) derives from
+the header.
 """
 from __future__ import annotations
 
@@ -15,6 +18,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+
+from pll_codegen.reg_header import evaluate, mmio_address, parse_header
 
 FW = Path(__file__).resolve().parent.parent / "firmware_stm32f407"
 HEADER = FW / "include" / "stm32f407_regs.h"
@@ -105,43 +110,8 @@ def svd():
 
 # --- header ---------------------------------------------------------------------------
 
-DEF = re.compile(r"^\s*#define\s+(\w+)(\(([\w\s,]*)\))?\s*(.*?)\s*$")
-
-
-def parse_header(text: str) -> dict:
-    """name -> (params or None, body), comments removed."""
-    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
-    out = {}
-    for line in text.splitlines():
-        m = DEF.match(line)
-        if m:
-            params = tuple(p.strip() for p in m.group(3).split(",")) if m.group(2) else None
-            out[m.group(1)] = (params, m.group(4))
-    return out
-
-
-def evaluate(expr: str, macros: dict, args: dict | None = None) -> int:
-    """Evaluate a constant C expression, expanding object-like macros."""
-    expr = re.sub(r"\b(0[xX][0-9A-Fa-f]+|\d+)[uU]\b", r"\1", expr)
-    for k, v in (args or {}).items():
-        expr = re.sub(rf"\b{k}\b", f"({v})", expr)
-
-    def sub(m):
-        name = m.group(0)
-        if name in macros and macros[name][0] is None:
-            return f"({evaluate(macros[name][1], macros)})"
-        raise KeyError(name)
-    expr = re.sub(r"\b[A-Za-z_]\w*\b", sub, expr)
-    return int(eval(expr, {"__builtins__": {}}))  # noqa: S307 - digits and operators only
-
-
-MMIO = re.compile(r"^MMIO(?:32|8)\((.*)\)$")
-
-
-def mmio_address(body: str, macros: dict, args: dict | None = None) -> int:
-    m = MMIO.match(body)
-    assert m, body
-    return evaluate(m.group(1), macros, args)
+# The parser (parse_header, evaluate, mmio_address) is the package's, pll_codegen.reg_header:
+# the PIL's register model reads the header with it too.
 
 
 # --- the checker ----------------------------------------------------------------------
@@ -316,3 +286,66 @@ def test_vector_table_matches_svd_interrupts(svd):
     assert len(irqs) > 70
     for name, n in irqs.items():
         assert entries[16 + n] == name + "Handler", (n, name, entries[16 + n])
+
+
+# --- the PIL's register map -------------------------------------------------------------
+
+#: host_sim.pil.regs name prefix -> (SVD peripheral, SVD register name prefix)
+PIL_PERIPH = {"RCC": ("RCC", ""), "FLASH": ("FLASH", ""), "IWDG": ("IWDG", ""), "TIM1": ("TIM1", ""),
+              "ADC1": ("ADC1", ""), "ADC2": ("ADC2", ""), "ADC3": ("ADC3", ""), "DBGMCU": ("DBG", "DBGMCU_")}
+#: Cortex-M4 core registers (ARMv7-M ARM: DWT, SCB), not in the SVD
+PIL_CORE = {"DWT_CYCCNT": 0xE000_1004, "SCB_CPACR": 0xE000_ED88}
+#: host_sim.pil.regs bit constant -> (SVD peripheral, register, field)
+PIL_BITS = {"ADC_SR_JEOC": ("ADC1", "SR", "JEOC"), "ADC_SR_JSTRT": ("ADC1", "SR", "JSTRT"),
+            "TIM_SR_BIF": ("TIM1", "SR", "BIF"), "TIM_DIER_BIE": ("TIM1", "DIER", "BIE"),
+            "TIM_BDTR_MOE": ("TIM1", "BDTR", "MOE"), "RCC_CR_HSEON": ("RCC", "CR", "HSEON"),
+            "RCC_CR_HSERDY": ("RCC", "CR", "HSERDY"), "RCC_CR_PLLON": ("RCC", "CR", "PLLON"),
+            "RCC_CR_PLLRDY": ("RCC", "CR", "PLLRDY"), "RCC_CFGR_SW_MASK": ("RCC", "CFGR", "SW"),
+            "RCC_CFGR_SWS_MASK": ("RCC", "CFGR", "SWS")}
+
+
+def test_pil_register_map_matches_svd(svd):
+    """Every register address the PIL models (host_sim.pil.regs.ADDRESSES, read from the
+    firmware's header), its bits and interrupt numbers are the SVD's."""
+    from host_sim.pil import regs
+    from pll_codegen.reg_header import header_path
+    assert header_path().read_text() == HEADER.read_text(), "the PIL must read the header the firmware compiles"
+    errors, checked = [], []
+    for name, addr in regs.ADDRESSES.items():
+        if name in PIL_CORE:
+            want = PIL_CORE[name]
+        else:
+            group, _, reg = name.partition("_")
+            if group not in PIL_PERIPH:
+                errors.append(f"{name}: not mapped to the SVD (add it to PIL_PERIPH)")
+                continue
+            periph, prefix = PIL_PERIPH[group]
+            regs_svd = svd[periph]["regs"]
+            if prefix + reg not in regs_svd:
+                errors.append(f"{name}: no register {prefix + reg} in {periph}")
+                continue
+            want = svd[periph]["base"] + regs_svd[prefix + reg][0]
+        if addr != want:
+            errors.append(f"{name}: PIL 0x{addr:08X}, SVD 0x{want:08X}")
+        checked.append(name)
+    for name, (periph, reg, fld) in PIL_BITS.items():
+        off, width = svd[periph]["regs"][reg][1][fld]
+        if getattr(regs, name) != ((1 << width) - 1) << off:
+            errors.append(f"{name}: PIL 0x{getattr(regs, name):X}, SVD {reg}.{fld} at {off}, {width} bits")
+    irqs = {n: v for p in svd.values() for n, v in p["irqs"].items()}
+    for name, svd_name in (("ADC_IRQ", "ADC_IRQ"), ("BREAK_IRQ", "TIM1_BRK_TIM9_IRQ")):
+        if getattr(regs, name) != irqs[svd_name]:
+            errors.append(f"{name}: PIL {getattr(regs, name)}, SVD {irqs[svd_name]}")
+    assert regs.ADC_BASES == tuple(svd[f"ADC{k}"]["base"] for k in (1, 2, 3))
+    assert regs.TIM1 == svd["TIM1"]["base"]
+    assert regs.IDCODE_VALUE & 0xFFF == 0x413 and regs.IDCODE_VALUE >> 16 == 0x1001   # STM32F407, revision Z
+    assert not errors, "\n".join(errors)
+    assert len(checked) == len(regs.ADDRESSES) > 20
+
+
+def test_pil_register_map_check_catches_a_mismatch(svd, monkeypatch):
+    """The check above is not a silent pass: a wrong address fails it."""
+    from host_sim.pil import regs
+    monkeypatch.setitem(regs.ADDRESSES, "TIM1_SR", regs.TIM1_SR + 4)
+    with pytest.raises(AssertionError, match="TIM1_SR"):
+        test_pil_register_map_matches_svd(svd)

@@ -24,10 +24,10 @@ from .common import F_CPU_HZ, PilError
 from .cycles import CycleModel, cycle_table
 from .hook import native as native_hook
 from .layout import _IN, _OUT, CTRL_IN_BREAK, CTRL_IN_RESET, check_layout
-from .regs import (ADC_BASES, ADC_IRQ, ADC_SR_JEOC, ADC_SR_JSTRT, BREAK_IRQ, CCM_BASE, CCM_SIZE, FLASH_ACR,
-                   FLASH_BASE, FLASH_SIZE, PERIPH_BASE, PERIPH_SIZE, PPB_BASE, PPB_SIZE, SRAM_BASE, SRAM_SIZE,
-                   STOP, TIM1_BDTR, TIM1_CCR1, TIM1_DIER, TIM1_SR, TIM_BDTR_MOE, TIM_DIER_BIE, TIM_SR_BIF,
-                   TRAMP_BASE, TRAMP_SIZE, RegisterModel)
+from .regs import (ADC_IRQ, ADC_JDR, ADC_SR, ADC_SR_JEOC, ADC_SR_JSTRT, BREAK_IRQ, CCM_BASE, CCM_SIZE,
+                   FLASH_ACR, FLASH_BASE, FLASH_SIZE, PERIPH_BASE, PERIPH_SIZE, PPB_BASE, PPB_SIZE, SCB_CPACR,
+                   SRAM_BASE, SRAM_SIZE, STOP, TIM1_BDTR, TIM1_CCR, TIM1_DIER, TIM1_SR, TIM_BDTR_MOE, TIM_DIER_BIE,
+                   TIM_SR_BIF, TRAMP_BASE, TRAMP_SIZE, RegisterModel)
 
 __all__ = ["PilStep", "make_pil_adapter", "pil_cost_summary"]
 
@@ -253,7 +253,7 @@ class PilStep:
         A = self._A
         self.uc.reg_write(A.UC_ARM_REG_C1_C0_2, 0xF << 20)      # CPACR: CP10, CP11 full access
         self.uc.reg_write(A.UC_ARM_REG_FPEXC, 1 << 30)          # FPEXC.EN
-        self.regs.v[0xE000_ED88] = 0xF << 20                    # and its memory-mapped copy
+        self.regs.v[SCB_CPACR] = 0xF << 20                      # and its memory-mapped copy
 
     def _load(self) -> None:
         uc = self.uc
@@ -550,11 +550,11 @@ class PilStep:
     def _step_isr(self, i_abc, ig_abc, v_abc, flags: int) -> FixedOutput:
         regs = self.regs
         v = regs.v
-        for k, base in enumerate(ADC_BASES):               # the injected sequence has completed
-            v[base + 0x3C] = int(i_abc[k]) & 0xFFF          # JDR1: rank 1, converter current
-            v[base + 0x40] = int(ig_abc[k]) & 0xFFF         # JDR2: rank 2, grid current
-            v[base + 0x44] = int(v_abc[k]) & 0xFFF          # JDR3: rank 3, PCC voltage
-            v[base] = v.get(base, 0) | ADC_SR_JEOC | ADC_SR_JSTRT
+        for k, (sr, jdr) in enumerate(zip(ADC_SR, ADC_JDR)):   # the injected sequence has completed
+            v[jdr[0]] = int(i_abc[k]) & 0xFFF               # JDR1: rank 1, converter current
+            v[jdr[1]] = int(ig_abc[k]) & 0xFFF              # JDR2: rank 2, grid current
+            v[jdr[2]] = int(v_abc[k]) & 0xFFF               # JDR3: rank 3, PCC voltage
+            v[sr] = v.get(sr, 0) | ADC_SR_JEOC | ADC_SR_JSTRT
         regs.bkin = bool(flags & CTRL_IN_BREAK)
         if regs.bkin:
             v[TIM1_SR] = v.get(TIM1_SR, 0) | TIM_SR_BIF    # break: BIF, MOE cleared asynchronously
@@ -572,7 +572,7 @@ class PilStep:
             self._record(self._end(self.model.exception_cycles))
         self._stack_used(self.sp_isr)
         regs.bkin = False
-        ccr = (v.get(TIM1_CCR1, 0), v.get(TIM1_CCR1 + 4, 0), v.get(TIM1_CCR1 + 8, 0))
+        ccr = (v.get(TIM1_CCR[0], 0), v.get(TIM1_CCR[1], 0), v.get(TIM1_CCR[2], 0))
         enable = 1 if v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
         return self._read_out(enable=enable, ccr=ccr)
 

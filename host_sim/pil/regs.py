@@ -17,30 +17,61 @@ from __future__ import annotations
 
 from typing import Callable
 
-__all__ = ["RegisterModel"]
+from pll_codegen.elf import STM32F407VG_REGIONS
+from pll_codegen.reg_header import RegisterHeader
 
-FLASH_BASE, FLASH_SIZE = 0x0800_0000, 0x10_0000
-SRAM_BASE, SRAM_SIZE = 0x2000_0000, 0x2_0000
-CCM_BASE, CCM_SIZE = 0x1000_0000, 0x1_0000
+__all__ = ["RegisterModel", "ADDRESSES"]
+
+# --- memory map: the chip's memories (pll_codegen.elf), the buses, the trampoline page --------
+_MEM = {r.name: r for r in STM32F407VG_REGIONS}
+FLASH_BASE, FLASH_SIZE = _MEM["flash"].origin, _MEM["flash"].length
+SRAM_BASE, SRAM_SIZE = _MEM["sram"].origin, _MEM["sram"].length
+CCM_BASE, CCM_SIZE = _MEM["ccm"].origin, _MEM["ccm"].length
 PERIPH_BASE, PERIPH_SIZE = 0x4000_0000, 0x3_0000      # APB1, APB2, AHB1 (up to 0x4002_FFFF)
 PPB_BASE, PPB_SIZE = 0xE000_0000, 0x10_0000           # ITM, DWT, SCS (NVIC, SCB), DBGMCU
 TRAMP_BASE, TRAMP_SIZE = 0x1FFF_0000, 0x1000          # system memory: the return trampoline
 STOP = TRAMP_BASE + 0x100                             # magic return address (nop; nop)
 
-# registers the model gives a behaviour (RM0090; stm32f407_regs.h)
-RCC_CR, RCC_PLLCFGR, RCC_CFGR = 0x4002_3800, 0x4002_3804, 0x4002_3808
-FLASH_ACR = 0x4002_3C00
-IWDG_KR, IWDG_SR = 0x4000_3000, 0x4000_300C
-TIM1 = 0x4001_0000
-TIM1_DIER, TIM1_SR, TIM1_CCR1, TIM1_BDTR = TIM1 + 0x0C, TIM1 + 0x10, TIM1 + 0x34, TIM1 + 0x44
-ADC_BASES = (0x4001_2000, 0x4001_2100, 0x4001_2200)   # ADC1..3: phases a, b, c
-ADC_SR_JEOC, ADC_SR_JSTRT = 1 << 2, 1 << 3
-TIM_SR_BIF, TIM_DIER_BIE, TIM_BDTR_MOE = 1 << 7, 1 << 7, 1 << 15
-DWT_CYCCNT = 0xE000_1004
-DBGMCU_IDCODE = 0xE004_2000
-#: DEV_ID 0x413 (STM32F405/407), REV_ID 0x1001 (revision Z: the firmware turns the prefetch on)
-IDCODE_VALUE = 0x1001_6413
-ADC_IRQ, BREAK_IRQ = 18, 24
+# --- the registers the model gives a behaviour: from the firmware's own stm32f407_regs.h ------
+_H = RegisterHeader.load()
+RCC_CR, RCC_PLLCFGR, RCC_CFGR = (_H.address(n) for n in ("RCC_CR", "RCC_PLLCFGR", "RCC_CFGR"))
+FLASH_ACR = _H.address("FLASH_ACR")
+IWDG_KR, IWDG_SR = _H.address("IWDG_KR"), _H.address("IWDG_SR")
+TIM1 = _H.value("TIM1_BASE")
+TIM1_DIER, TIM1_SR, TIM1_BDTR = (_H.address(n, base=TIM1) for n in ("TIM_DIER", "TIM_SR", "TIM_BDTR"))
+TIM1_CCR = tuple(_H.address(f"TIM_CCR{k}", base=TIM1) for k in (1, 2, 3))
+ADC_BASES = tuple(_H.value(f"ADC{k}_BASE") for k in (1, 2, 3))           # ADC1..3: phases a, b, c
+ADC_SR = tuple(_H.address("ADC_SR", base=b) for b in ADC_BASES)
+#: ADCx_JDR1..3: ranks 1 (converter current), 2 (grid current), 3 (PCC voltage) of ADC1..3
+ADC_JDR = tuple(tuple(_H.address("ADC_JDR", base=b, n=n) for n in (1, 2, 3)) for b in ADC_BASES)
+DWT_CYCCNT = _H.address("DWT_CYCCNT")
+SCB_CPACR = _H.address("SCB_CPACR")
+DBGMCU_IDCODE = _H.address("DBGMCU_IDCODE")
+
+ADC_SR_JEOC, ADC_SR_JSTRT = _H.value("ADC_SR_JEOC"), _H.value("ADC_SR_JSTRT")
+TIM_SR_BIF, TIM_DIER_BIE, TIM_BDTR_MOE = _H.value("TIM_SR_BIF"), _H.value("TIM_DIER_BIE"), _H.value("TIM_BDTR_MOE")
+RCC_CR_HSEON, RCC_CR_HSERDY = _H.value("RCC_CR_HSEON"), _H.value("RCC_CR_HSERDY")
+RCC_CR_PLLON, RCC_CR_PLLRDY = _H.value("RCC_CR_PLLON"), _H.value("RCC_CR_PLLRDY")
+RCC_CFGR_SW_MASK, RCC_CFGR_SWS_MASK = _H.value("RCC_CFGR_SW_MASK"), _H.value("RCC_CFGR_SWS_MASK")
+RCC_CFGR_SW_SHIFT, RCC_CFGR_SWS_SHIFT = _H.value("RCC_CFGR_SW_SHIFT"), _H.value("RCC_CFGR_SWS_SHIFT")
+IWDG_KR_KEY_RELOAD = _H.value("IWDG_KR_KEY_RELOAD")
+ADC_IRQ, BREAK_IRQ = _H.value("ADC_IRQn"), _H.value("TIM1_BRK_TIM9_IRQn")
+#: REV_ID of revision Z (the firmware turns the prefetch on only there) and the low half as
+#: the chip reads it: DEV_ID 0x413 (STM32F405/407) in bits 11:0, the reserved bits 15:12 = 6
+IDCODE_VALUE = _H.value("DBGMCU_IDCODE_REV_ID_Z") | 0x6413
+#: reset values (RM0090 7.3.1, 7.3.2): HSION, HSIRDY, HSITRIM = 16; PLLCFGR's documented reset
+RCC_CR_RESET, RCC_PLLCFGR_RESET = 0x0000_0083, 0x2400_3010
+
+#: every register address above by name (``tests/test_svd.py`` checks each against the SVD)
+ADDRESSES: dict[str, int] = {
+    "RCC_CR": RCC_CR, "RCC_PLLCFGR": RCC_PLLCFGR, "RCC_CFGR": RCC_CFGR, "FLASH_ACR": FLASH_ACR,
+    "IWDG_KR": IWDG_KR, "IWDG_SR": IWDG_SR, "TIM1_DIER": TIM1_DIER, "TIM1_SR": TIM1_SR, "TIM1_BDTR": TIM1_BDTR,
+    **{f"TIM1_CCR{k + 1}": a for k, a in enumerate(TIM1_CCR)},
+    **{f"ADC{k + 1}_SR": a for k, a in enumerate(ADC_SR)},
+    **{f"ADC{k + 1}_JDR{n + 1}": a for k, row in enumerate(ADC_JDR) for n, a in enumerate(row)},
+    "DWT_CYCCNT": DWT_CYCCNT, "SCB_CPACR": SCB_CPACR, "DBGMCU_IDCODE": DBGMCU_IDCODE,
+}
+del _H
 
 
 class RegisterModel:
@@ -54,7 +85,7 @@ class RegisterModel:
         self.reset()
 
     def reset(self) -> None:
-        self.v: dict[int, int] = {RCC_CR: 0x0000_0083, RCC_PLLCFGR: 0x2400_3010, DBGMCU_IDCODE: IDCODE_VALUE}
+        self.v: dict[int, int] = {RCC_CR: RCC_CR_RESET, RCC_PLLCFGR: RCC_PLLCFGR_RESET, DBGMCU_IDCODE: IDCODE_VALUE}
         self.bkin = False
         self.iwdg_reloads = 0
         self.cyccnt_offset = 0
@@ -62,9 +93,10 @@ class RegisterModel:
     def get(self, word: int) -> int:
         v = self.v.get(word, 0)
         if word == RCC_CR:                                  # HSERDY follows HSEON, PLLRDY follows PLLON
-            v |= ((v >> 16) & 1) << 17 | ((v >> 24) & 1) << 25
+            v |= (RCC_CR_HSERDY if v & RCC_CR_HSEON else 0) | (RCC_CR_PLLRDY if v & RCC_CR_PLLON else 0)
         elif word == RCC_CFGR:                              # SWS follows SW
-            v = (v & ~0xC) | ((v & 0x3) << 2)
+            sw = (v & RCC_CFGR_SW_MASK) >> RCC_CFGR_SW_SHIFT
+            v = (v & ~RCC_CFGR_SWS_MASK) | (sw << RCC_CFGR_SWS_SHIFT)
         elif word == IWDG_SR:
             v = 0                                           # PVU/RVU: updates done at once
         elif word == TIM1_SR and self.bkin:
@@ -74,11 +106,11 @@ class RegisterModel:
         return v
 
     def put(self, word: int, old: int, new: int, written: int, mask: int) -> int:
-        if word == TIM1_SR or word in ADC_BASES:   # rc_w0 status bits
+        if word == TIM1_SR or word in ADC_SR:      # rc_w0 status bits
             new = old & (written | ~mask)
         if word == TIM1_BDTR and self.bkin:
             new &= ~TIM_BDTR_MOE                            # MOE cannot be set while BKIN is active
-        elif word == IWDG_KR and (written & mask) == 0xAAAA:
+        elif word == IWDG_KR and (written & mask) == IWDG_KR_KEY_RELOAD:
             self.iwdg_reloads += 1
         elif word == DWT_CYCCNT:
             self.cyccnt_offset = (self.cycles_now() - new) & 0xFFFF_FFFF
