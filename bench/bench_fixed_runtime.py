@@ -11,17 +11,11 @@ Run: ``.venv/bin/python bench/bench_fixed_runtime.py``
 from __future__ import annotations
 
 import random
-import sys
 import timeit
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
-
-import test_fixed_runtime as T  # noqa: E402  (wrapper table, builds, ARM runner)
-from _cbuild import build_cffi  # noqa: E402
-
-from pll_codegen import fixedpoint as fx  # noqa: E402
+from host_sim import fixed_runtime as T     # the wrapper table, the ARM build and runner
+from host_sim.cbuild import build_cffi
+from pll_codegen import fixedpoint as fx
 
 N = 1 << 20
 BENCH = {  # name: C loop body over the input arrays (i: int32, j: int32, u: uint32, w: uint64)

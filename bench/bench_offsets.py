@@ -11,16 +11,12 @@ Run: ``.venv/bin/python bench/bench_offsets.py [--controllers float,sil] [--dc-b
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from host_sim.runner import run_scenario  # noqa: E402
-from pll_codegen.config import load_config, with_overrides  # noqa: E402
-from pll_codegen.scenario import parse_scenario  # noqa: E402
+from host_sim.runner import run_scenario
+from pll_codegen.config import load_config, with_overrides
+from pll_codegen.scenario import parse_scenario
 
 OFFSETS = [("va", 2.0), ("vb", -2.0), ("vc", 2.0), ("ia", 0.05), ("ib", -0.05), ("iga", 0.05), ("igc", -0.05)]
 
