@@ -22,6 +22,7 @@ import numpy as np
 
 from .config import Config, ConfigError, with_overrides
 from .emit import comment_safe_name
+from .provenance import config_digest
 
 __all__ = ["SECTIONS", "build_report"]
 
@@ -169,7 +170,9 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
     say = echo or (lambda *_: None)
     doc = _Doc()
     doc.h(1, "pll-codegen report")
-    doc.p(f"Configuration {comment_safe_name(cfg.source)}. Control and PWM at {cfg.converter.f_pwm_hz:g} Hz, one period of "
+    doc.p(f"Configuration {comment_safe_name(cfg.source)} (sha256 of the effective configuration: "
+          f"{config_digest(cfg)}, as in the generated sources' banners). "
+          f"Control and PWM at {cfg.converter.f_pwm_hz:g} Hz, one period of "
           "delay. Every figure below comes from runs made for this report; their metrics.json files are in runs/.")
 
     # 1. configuration and operating point

@@ -5,6 +5,7 @@ from pathlib import Path
 
 from .config import Config, with_overrides
 from .emit import comment_safe_name
+from .provenance import config_digest
 from .powerflow import operating_point
 from .stability import conventional_pll_radius, current_loop_radius, pll_loop_radius
 
@@ -42,7 +43,9 @@ def write_summary(cfg: Config, results: list[tuple[dict, dict]], out: Path, firm
     """Write ``out/summary.md`` from the demo's (run, metrics) pairs and the firmware build."""
     op = operating_point(cfg, cfg.reference.p_ref_w)
     lines = ["# pll-codegen demo: the paper's scenarios in closed loop", "",
-             f"Configuration: `{comment_safe_name(cfg.source)}`. Controllers at {cfg.converter.f_pwm_hz:g} Hz with one period "
+             f"Configuration: `{comment_safe_name(cfg.source)}` (sha256 of the effective configuration: "
+             f"`{config_digest(cfg)}`, as in the generated sources' banners). "
+             f"Controllers at {cfg.converter.f_pwm_hz:g} Hz with one period "
              "of delay: `float` (float64 reference), `sil` (the generated fixed-point C compiled for the host, "
              "fed with 12-bit ADC codes); exact plant between samples.", "",
              f"Operating point at {cfg.reference.p_ref_w:g} W: phi_ref = {op.phi_ref_deg:.2f} deg, "

@@ -52,3 +52,9 @@ def test_every_cache_uses_the_one_root(monkeypatch, tmp_path):
     assert firmware_build._default_root() == tmp_path / "root" / "firmware"
     assert ranges._cache_dir() == tmp_path / "root"
     assert Path(cache_dir()) == tmp_path / "root"
+
+
+def test_the_demo_summary_names_the_same_digest(cfg, tmp_path):
+    from pll_codegen.summary import write_summary
+    text = write_summary(cfg, [], tmp_path).read_text()
+    assert f"`{config_digest(cfg)}`" in text
