@@ -1,0 +1,134 @@
+"""The emulated STM32F407's address space and the registers the PIL gives a behaviour.
+
+The memory map (flash, SRAM, CCM, the peripheral and private peripheral buses, the
+system-memory page that holds the call trampolines) and the register model behind
+``uc.mmio_map``: every word of the peripheral space reads what was last written,
+with reset values and these behaviours (RM0090):
+
+* ``RCC_CR``: HSERDY follows HSEON, PLLRDY follows PLLON; ``RCC_CFGR``: SWS follows SW;
+* ``IWDG_SR`` reads 0 (updates done at once); a write of the reload key to
+  ``IWDG_KR`` counts a watchdog reload;
+* ``TIM1_SR`` and ``ADCx_SR``: status bits are rc_w0; ``TIM1_SR.BIF`` reads set while
+  BKIN is held active, and ``TIM1_BDTR.MOE`` cannot be set then;
+* ``DWT_CYCCNT`` reads the running cycle estimate (writable: an offset);
+* ``DBGMCU_IDCODE`` is read-only: an STM32F407 of revision Z.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from pll_codegen.elf import STM32F407VG_REGIONS
+from pll_codegen.reg_header import RegisterHeader
+
+__all__ = ["RegisterModel", "ADDRESSES"]
+
+# --- memory map: the chip's memories (pll_codegen.elf), the buses, the trampoline page --------
+_MEM = {r.name: r for r in STM32F407VG_REGIONS}
+FLASH_BASE, FLASH_SIZE = _MEM["flash"].origin, _MEM["flash"].length
+SRAM_BASE, SRAM_SIZE = _MEM["sram"].origin, _MEM["sram"].length
+CCM_BASE, CCM_SIZE = _MEM["ccm"].origin, _MEM["ccm"].length
+PERIPH_BASE, PERIPH_SIZE = 0x4000_0000, 0x3_0000      # APB1, APB2, AHB1 (up to 0x4002_FFFF)
+PPB_BASE, PPB_SIZE = 0xE000_0000, 0x10_0000           # ITM, DWT, SCS (NVIC, SCB), DBGMCU
+TRAMP_BASE, TRAMP_SIZE = 0x1FFF_0000, 0x1000          # system memory: the return trampoline
+STOP = TRAMP_BASE + 0x100                             # magic return address (nop; nop)
+
+# --- the registers the model gives a behaviour: from the firmware's own stm32f407_regs.h ------
+_H = RegisterHeader.load()
+RCC_CR, RCC_PLLCFGR, RCC_CFGR = (_H.address(n) for n in ("RCC_CR", "RCC_PLLCFGR", "RCC_CFGR"))
+FLASH_ACR = _H.address("FLASH_ACR")
+IWDG_KR, IWDG_SR = _H.address("IWDG_KR"), _H.address("IWDG_SR")
+TIM1 = _H.value("TIM1_BASE")
+TIM1_DIER, TIM1_SR, TIM1_BDTR = (_H.address(n, base=TIM1) for n in ("TIM_DIER", "TIM_SR", "TIM_BDTR"))
+TIM1_CCR = tuple(_H.address(f"TIM_CCR{k}", base=TIM1) for k in (1, 2, 3))
+ADC_BASES = tuple(_H.value(f"ADC{k}_BASE") for k in (1, 2, 3))           # ADC1..3: phases a, b, c
+ADC_SR = tuple(_H.address("ADC_SR", base=b) for b in ADC_BASES)
+#: ADCx_JDR1..3: ranks 1 (converter current), 2 (grid current), 3 (PCC voltage) of ADC1..3
+ADC_JDR = tuple(tuple(_H.address("ADC_JDR", base=b, n=n) for n in (1, 2, 3)) for b in ADC_BASES)
+DWT_CYCCNT = _H.address("DWT_CYCCNT")
+SCB_CPACR = _H.address("SCB_CPACR")
+DBGMCU_IDCODE = _H.address("DBGMCU_IDCODE")
+
+ADC_SR_JEOC, ADC_SR_JSTRT = _H.value("ADC_SR_JEOC"), _H.value("ADC_SR_JSTRT")
+TIM_SR_BIF, TIM_DIER_BIE, TIM_BDTR_MOE = _H.value("TIM_SR_BIF"), _H.value("TIM_DIER_BIE"), _H.value("TIM_BDTR_MOE")
+RCC_CR_HSEON, RCC_CR_HSERDY = _H.value("RCC_CR_HSEON"), _H.value("RCC_CR_HSERDY")
+RCC_CR_PLLON, RCC_CR_PLLRDY = _H.value("RCC_CR_PLLON"), _H.value("RCC_CR_PLLRDY")
+RCC_CFGR_SW_MASK, RCC_CFGR_SWS_MASK = _H.value("RCC_CFGR_SW_MASK"), _H.value("RCC_CFGR_SWS_MASK")
+RCC_CFGR_SW_SHIFT, RCC_CFGR_SWS_SHIFT = _H.value("RCC_CFGR_SW_SHIFT"), _H.value("RCC_CFGR_SWS_SHIFT")
+IWDG_KR_KEY_RELOAD = _H.value("IWDG_KR_KEY_RELOAD")
+ADC_IRQ, BREAK_IRQ = _H.value("ADC_IRQn"), _H.value("TIM1_BRK_TIM9_IRQn")
+#: REV_ID of revision Z (the firmware turns the prefetch on only there) and the low half as
+#: the chip reads it: DEV_ID 0x413 (STM32F405/407) in bits 11:0, the reserved bits 15:12 = 6
+IDCODE_VALUE = _H.value("DBGMCU_IDCODE_REV_ID_Z") | 0x6413
+#: reset values (RM0090 7.3.1, 7.3.2): HSION, HSIRDY, HSITRIM = 16; PLLCFGR's documented reset
+RCC_CR_RESET, RCC_PLLCFGR_RESET = 0x0000_0083, 0x2400_3010
+
+#: every register address above by name (``tests/test_svd.py`` checks each against the SVD)
+ADDRESSES: dict[str, int] = {
+    "RCC_CR": RCC_CR, "RCC_PLLCFGR": RCC_PLLCFGR, "RCC_CFGR": RCC_CFGR, "FLASH_ACR": FLASH_ACR,
+    "IWDG_KR": IWDG_KR, "IWDG_SR": IWDG_SR, "TIM1_DIER": TIM1_DIER, "TIM1_SR": TIM1_SR, "TIM1_BDTR": TIM1_BDTR,
+    **{f"TIM1_CCR{k + 1}": a for k, a in enumerate(TIM1_CCR)},
+    **{f"ADC{k + 1}_SR": a for k, a in enumerate(ADC_SR)},
+    **{f"ADC{k + 1}_JDR{n + 1}": a for k, row in enumerate(ADC_JDR) for n, a in enumerate(row)},
+    "DWT_CYCCNT": DWT_CYCCNT, "SCB_CPACR": SCB_CPACR, "DBGMCU_IDCODE": DBGMCU_IDCODE,
+}
+del _H
+
+
+class RegisterModel:
+    """A register file behind ``uc.mmio_map``: words with reset values and behaviours.
+
+    ``cycles_now`` gives the running cycle estimate that ``DWT_CYCCNT`` reads.
+    """
+
+    def __init__(self, cycles_now: Callable[[], int]):
+        self.cycles_now = cycles_now
+        self.reset()
+
+    def reset(self) -> None:
+        self.v: dict[int, int] = {RCC_CR: RCC_CR_RESET, RCC_PLLCFGR: RCC_PLLCFGR_RESET, DBGMCU_IDCODE: IDCODE_VALUE}
+        self.bkin = False
+        self.iwdg_reloads = 0
+        self.cyccnt_offset = 0
+
+    def get(self, word: int) -> int:
+        v = self.v.get(word, 0)
+        if word == RCC_CR:                                  # HSERDY follows HSEON, PLLRDY follows PLLON
+            v |= (RCC_CR_HSERDY if v & RCC_CR_HSEON else 0) | (RCC_CR_PLLRDY if v & RCC_CR_PLLON else 0)
+        elif word == RCC_CFGR:                              # SWS follows SW
+            sw = (v & RCC_CFGR_SW_MASK) >> RCC_CFGR_SW_SHIFT
+            v = (v & ~RCC_CFGR_SWS_MASK) | (sw << RCC_CFGR_SWS_SHIFT)
+        elif word == IWDG_SR:
+            v = 0                                           # PVU/RVU: updates done at once
+        elif word == TIM1_SR and self.bkin:
+            v |= TIM_SR_BIF
+        elif word == DWT_CYCCNT:
+            v = (self.cycles_now() - self.cyccnt_offset) & 0xFFFF_FFFF
+        return v
+
+    def put(self, word: int, old: int, new: int, written: int, mask: int) -> int:
+        if word == TIM1_SR or word in ADC_SR:      # rc_w0 status bits
+            new = old & (written | ~mask)
+        if word == TIM1_BDTR and self.bkin:
+            new &= ~TIM_BDTR_MOE                            # MOE cannot be set while BKIN is active
+        elif word == IWDG_KR and (written & mask) == IWDG_KR_KEY_RELOAD:
+            self.iwdg_reloads += 1
+        elif word == DWT_CYCCNT:
+            self.cyccnt_offset = (self.cycles_now() - new) & 0xFFFF_FFFF
+        elif word == DBGMCU_IDCODE:
+            new = old                                       # read-only
+        return new & 0xFFFF_FFFF
+
+    def read_cb(self, uc, offset, size, base):
+        a = base + offset
+        v = self.get(a & ~3)
+        return (v >> (8 * (a & 3))) & ((1 << (8 * size)) - 1)
+
+    def write_cb(self, uc, offset, size, value, base):
+        a = base + offset
+        w = a & ~3
+        sh = 8 * (a & 3)
+        mask = ((1 << (8 * size)) - 1) << sh
+        old = self.v.get(w, 0)
+        written = (value << sh) & mask
+        self.v[w] = self.put(w, old, (old & ~mask) | written, written, mask)
+
