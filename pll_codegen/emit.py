@@ -23,8 +23,8 @@ from pathlib import Path
 
 import jinja2
 
-from . import __version__, abi
-from .config import Config, config_to_toml
+from . import abi
+from .config import Config
 from .cprinter import print_c
 from .fixedpoint import FIXED_VERSION
 from .quantise import FixedParams
