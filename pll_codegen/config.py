@@ -45,6 +45,7 @@ __all__ = [
     "CurrentSensorConfig",
     "AdcConfig",
     "BoardConfig",
+    "BudgetConfig",
     "PLL_KINDS",
     "default_config_text",
     "load_config",
@@ -300,6 +301,29 @@ class BoardConfig:
     bkin_pin: str = _f("PE15", "", "TIM1 BKIN pin (AF1)")
 
 
+@dataclass(frozen=True)
+class BudgetConfig:
+    """What the firmware may cost on the target: ``pll-codegen bench`` and the report judge
+    the measured figures against these (docs/design.md, "Budgets").
+
+    The ISR figures are executed instructions per control interrupt (``ADC_IRQHandler``
+    and everything it calls) in the processor-in-the-loop run, the worst case over the
+    bench's two runs (``paper_vg_step`` and the run in which the voltage limit acts).
+    The defaults are the project's budget: at most 1500 instructions, 800 the aim; the
+    CPU load, flash and RAM default to what the STM32F407VG has.
+    """
+    isr_instructions_max: int = _f(1500, "instructions", "worst-case executed instructions per control ISR "
+                                   "(PIL, both bench runs)", ge=1, le=168_000)  # bounds: the cycles of one period at the slowest control rate (168 MHz / 1 kHz), at least one per instruction
+    isr_instructions_aim: int = _f(800, "instructions", "the aim for the worst-case ISR (reported, not a limit)",
+                                   ge=1, le=168_000)  # bounds: as isr_instructions_max, and <= it (cross check)
+    cpu_load_max_pct: float = _f(100.0, "%", "worst-case estimated ISR cycles per control period "
+                                 "(zero flash wait states)", gt=0.0, le=100.0)  # bounds: an ISR longer than its period overruns
+    flash_bytes_max: int = _f(1048576, "B", "flash image (vector table, code, rodata, .data image)",
+                              ge=1, le=1048576)  # bounds: the STM32F407VG's 1 MiB flash
+    ram_bytes_max: int = _f(131072, "B", "SRAM: .data + .bss + the linker's stack reserve",
+                            ge=1, le=131072)  # bounds: the STM32F407VG's 128 KiB SRAM (SRAM1 + SRAM2)
+
+
 _SECTIONS: dict[str, type] = {
     "plant": PlantConfig,
     "grid": GridConfig,
@@ -315,6 +339,7 @@ _SECTIONS: dict[str, type] = {
     "current_sensor": CurrentSensorConfig,
     "adc": AdcConfig,
     "board": BoardConfig,
+    "budget": BudgetConfig,
 }
 
 
@@ -335,6 +360,7 @@ class Config:
     current_sensor: CurrentSensorConfig = field(default_factory=CurrentSensorConfig)
     adc: AdcConfig = field(default_factory=AdcConfig)
     board: BoardConfig = field(default_factory=BoardConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
     source: str = "<default>"
 
     @property
@@ -443,6 +469,10 @@ def _check_cross(cfg: Config) -> None:
     if cfg.ls.beta * cfg.ts_s >= math.log(2.0):   # 1 - exp(-beta Ts) is a Q32 factor below 1/2
         raise ConfigError("ls.beta", cfg.ls.beta, f"must be < ln 2 x converter.f_pwm_hz = "
                           f"{math.log(2.0) * cfg.converter.f_pwm_hz:.0f} [1/s] (forgetting within one period)")
+    if cfg.budget.isr_instructions_aim > cfg.budget.isr_instructions_max:
+        raise ConfigError("budget.isr_instructions_aim", cfg.budget.isr_instructions_aim,
+                          f"must be <= budget.isr_instructions_max = {cfg.budget.isr_instructions_max} "
+                          "[instructions] (the aim lies within the budget)")
     nyq = cfg.converter.f_pwm_hz / 2.0
     if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
         raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,
