@@ -30,7 +30,15 @@ the PIL run saw (painted stack, without the hardware frame).
 ISR. A second, short PIL run (:data:`LIMIT_SCENARIO`: a cold start at 600 W and a phase
 jump, where the limit acts during the current ramp) gives ``isr_instructions_max_limit``,
 ``isr_cycles_est_max_limit`` and ``limit_samples`` (samples with the output limited);
-``isr_instructions_max_all`` is the larger of the two worst cases.
+``isr_instructions_max_all`` is the larger of the two worst cases, ``cpu_load_est_pct_all``
+the larger of the two loads.
+
+Budget: the ``[budget]`` section of the configuration states what the firmware may
+cost (:class:`pll_codegen.config.BudgetConfig`). ``budget`` in the result holds it,
+``budget_checks`` judges each field against its figure (:func:`budget_checks`: the
+worst-case ISR over both runs, the worst load, flash and RAM), ``budget_met`` says
+whether every limit holds (None when a figure was not measured); the table ends with
+one line per field (:func:`budget_text`). The aim is reported, never a failure.
 
 CLI: ``pll-codegen bench [--out FILE]`` calls ``run_bench(cfg, out=FILE)``.
 """
@@ -44,9 +52,10 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from .config import Config
+from .config import BudgetConfig, Config
 
-__all__ = ["run_bench", "format_bench", "BENCH_KEYS", "LIMIT_SCENARIO"]
+__all__ = ["run_bench", "format_bench", "BENCH_KEYS", "LIMIT_SCENARIO", "BUDGET_FIGURES", "budget_checks",
+           "budget_text"]
 
 #: the keys every result has (values may be None when a part could not run)
 BENCH_KEYS = ("isr_instructions_max", "isr_instructions_mean", "isr_cycles_est_max", "cpu_load_est_pct",
@@ -63,6 +72,64 @@ LIMIT_SCENARIO = {
     "grid": {"frequency": 50.0, "amplitude": 310.2687},
     "event": [{"t": 0.2, "grid_phase_jump": 20.0}],
 }
+
+
+#: each ``[budget]`` field: (the result keys of its figure, best first; what it is; its unit; limit or aim)
+BUDGET_FIGURES = {
+    "isr_instructions_max": (("isr_instructions_max_all", "isr_instructions_max"), "worst-case ISR", "instructions",
+                             "limit"),
+    "isr_instructions_aim": (("isr_instructions_max_all", "isr_instructions_max"), "worst-case ISR", "instructions",
+                             "aim"),
+    "cpu_load_max_pct": (("cpu_load_est_pct_all", "cpu_load_est_pct"), "worst-case CPU load", "%", "limit"),
+    "flash_bytes_max": (("flash_bytes",), "flash", "B", "limit"),
+    "ram_bytes_max": (("ram_bytes",), "RAM", "B", "limit"),
+}
+
+
+def budget_checks(res: dict, budget: BudgetConfig) -> list[dict]:
+    """Judge a bench result against the configured budget, one entry per ``[budget]`` field.
+
+    Each entry: ``field`` (``budget.<name>``), ``kind`` (``limit`` or ``aim``), ``budget`` (the
+    configured value), ``figure`` (the result key measured, None if none was) and ``measured``,
+    ``met`` (None when not measured) and ``excess`` (measured minus budget when over, else 0).
+    """
+    out = []
+    for name, (keys, what, unit, kind) in BUDGET_FIGURES.items():
+        limit = getattr(budget, name)
+        figure = next((k for k in keys if res.get(k) is not None), None)
+        measured = None if figure is None else res[figure]
+        met = None if measured is None else measured <= limit
+        excess = 0 if not measured or met else measured - limit
+        out.append({"field": f"budget.{name}", "kind": kind, "what": what, "unit": unit, "budget": limit,
+                    "figure": figure, "measured": measured, "met": met,
+                    "excess": round(excess, 3) if isinstance(excess, float) else excess})
+    return out
+
+
+def budget_text(check: dict) -> str:
+    """One line for an entry of :func:`budget_checks`, e.g. ``worst-case ISR 1265 instructions
+    (isr_instructions_max_all): within the configured budget ([budget] isr_instructions_max = 1500)``."""
+    name = check["field"].split(".", 1)[1]
+    conf = f"[budget] {name} = {check['budget']!r}"            # as the TOML file writes it
+    unit = check["unit"]
+    val = lambda v: f"{v:.1f} {unit}" if isinstance(v, float) else f"{v} {unit}"  # noqa: E731
+    if check["measured"] is None:
+        return f"{check['what']}: not measured (the configured {'aim' if check['kind'] == 'aim' else 'budget'}: {conf})"
+    head = f"{check['what']} {val(check['measured'])} ({check['figure']})"
+    if check["kind"] == "aim":
+        return (f"{head}: the configured aim ({conf}) is reached" if check["met"] else
+                f"{head}: the configured aim ({conf}) is not reached ({val(check['excess'])} over)")
+    return (f"{head}: within the configured budget ({conf})" if check["met"] else
+            f"{head}: EXCEEDS the configured budget ({conf}) by {val(check['excess'])}")
+
+
+def _judge(res: dict, cfg: Config) -> None:
+    """Add ``budget``, ``budget_checks`` and ``budget_met`` to a bench result."""
+    res["budget"] = dataclasses.asdict(cfg.budget)
+    checks = budget_checks(res, cfg.budget)
+    res["budget_checks"] = checks
+    limits = [c["met"] for c in checks if c["kind"] == "limit"]
+    res["budget_met"] = False if False in limits else (None if None in limits else True)
 
 
 @contextlib.contextmanager
@@ -204,6 +271,11 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         res["isr_cycles_est_max_limit"] = lim["isr_cycles_est_max"]
         res["limit_samples"] = int(sum(1 for v in r.data["saturated"] if v > 0))
         res["isr_instructions_max_all"] = max(res["isr_instructions_max"], lim["isr_instructions_max"])
+        if res.get("cycle_budget") and res.get("cpu_load_est_pct") is not None:
+            res["cpu_load_est_pct_all"] = max(res["cpu_load_est_pct"],
+                                              100.0 * lim["isr_cycles_est_max"] / res["cycle_budget"])
+
+    _judge(res, cfg)
 
     if echo is not None:
         echo(format_bench(res))
@@ -243,6 +315,7 @@ def format_bench(res: dict) -> str:
     ]
     w = max(len(k) for k, _ in rows)
     lines = [f"{k:<{w}}  {v}" for k, v in rows]
+    lines += [f"budget: {budget_text(c)}" for c in res.get("budget_checks", ())]
     if res.get("isr_profile_inclusive"):
         lines.append("ISR profile (instructions per ISR, inclusive): " + ", ".join(
             f"{k} {v:.0f}" for k, v in list(res["isr_profile_inclusive"].items())[:10]))
