@@ -151,6 +151,16 @@ def _plot_compare(runs: dict, title: str, path: Path, labels: dict, by_run: bool
     plt.close(fig)
 
 
+def _budget_paragraph(bench: dict) -> str:
+    """The ISR cost and memory judged against the configured budget (``[budget]``, the bench's
+    ``budget_checks``): the verdict, then one sentence per field."""
+    from .bench import budget_text
+    met = bench.get("budget_met")
+    head = {True: "met", False: "NOT met", None: "not judged (a figure was not measured)"}[met]
+    lines = [budget_text(c) for c in bench.get("budget_checks") or []]
+    return " ".join([f"Against the configured budget: {head}."] + [t[0].upper() + t[1:] + "." for t in lines])
+
+
 def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "pil"), battery: bool = True,
                  scenarios=PAPER, echo=print, battery_cases=None, envelope: bool = True,
                  envelope_points: int = 2) -> dict:
@@ -251,10 +261,11 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
             ["CPU load at the PWM rate, 168 MHz", f"{bench['cpu_load_est_pct']:.1f} %"],
             ["worst-case ISR stack", f"{bench['stack_bytes_isr']} B"],
             ["flash, RAM", f"{bench['flash_bytes']} B, {bench['ram_bytes']} B"]])
-        doc.p("The issue's budget is 1500 instructions per ISR (target 800): "
-              + ("met." if bench["isr_instructions_max"] <= 1500 else "NOT met."))
+        doc.p(_budget_paragraph(bench))
     else:
-        doc.p("Not measured: the report was made without PIL.")
+        doc.p("Not measured: the report was made without PIL (the configured budget: [budget] "
+              f"isr_instructions_max = {cfg.budget.isr_instructions_max}, "
+              f"isr_instructions_aim = {cfg.budget.isr_instructions_aim}).")
 
     # 6. paper scenarios
     doc.h(2, SECTIONS[5])
