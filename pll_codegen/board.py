@@ -6,7 +6,7 @@ the pins and the watchdog. Each function checks its inputs and raises
 :class:`~pll_codegen.config.ConfigError` naming the configuration field, the
 value and the reason.
 
-Sampling and timing (DESIGN.md section 6). The injected conversions are
+Sampling and timing (docs/design.md, "Sampling and timing"). The injected conversions are
 triggered by TIM1 TRGO with ``TIM1_CR2.MMS = update``: with ``RCR = 1`` the
 centre-aligned counter produces one update per PWM period, at a turning point
 of the counter (at the overflow, because RCR is loaded before the counter

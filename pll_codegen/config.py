@@ -123,7 +123,7 @@ def _check_field(name: str, value: Any, f: dataclasses.Field) -> Any:
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """LC filter and Thevenin grid impedance (paper, Tables I and II)."""
+    """LC filter and Thevenin grid impedance (paper, Tables I and II; docs/design.md, "Plant and operating point")."""
     l_h: float = _f(9.5e-3, "H", "converter-side filter inductance L", gt=0.0, ge=1e-5, le=1.0)  # bounds: 10 uH..1 H, filter chokes of 100 W..1 MW converters; beyond, the 30 kHz loop has no stable gain and expm under/overflows
     r_ohm: float = _f(0.64, "ohm", "resistance of L", ge=0.0, le=100.0)  # bounds: a choke of more than 100 ohm is no filter
     c_f: float = _f(4.6e-6, "F", "filter capacitance C (per phase, star)", gt=0.0, ge=1e-9, le=1e-2)  # bounds: 1 nF..10 mF (film/electrolytic range)

@@ -5,7 +5,8 @@ sampled measurements (converter current ``i``, grid current ``i_g`` and PCC
 voltage ``v``, each in abc [A], [V]) and returns the three TIM1 compare values
 that take effect one period later, the output enable, the state and telemetry.
 
-The adaptive PLL (paper, Proposition 1), discretised at ``Ts``:
+The adaptive PLL (paper, Proposition 1), discretised at ``Ts`` (docs/design.md, "The
+adaptive PLL as implemented"):
 
 * frame: ``x_dq = T(theta - pi/2) x_abc`` (see :mod:`pll_codegen.frames`);
 * dynamic extension ``z``: integrated in the stationary frame, where
@@ -22,7 +23,8 @@ The adaptive PLL (paper, Proposition 1), discretised at ``Ts``:
   ``gam = alpha (1 - lam)/beta``; ``theta+ = theta + gam R+^-1 Omega^T (Y - Omega theta)``.
   ``R >= I/M`` always, i.e. ``||F|| <= M``, without a test, and ``R(0) = f0 I``;
 * ``x_hat = [w | Phi] theta_hat``; ATAN detector ``e = wrap(phi_ref - atan2(x2, x1))``
-  (the paper's typeset sign is positive feedback in this frame: DESIGN.md section 9);
+  (the paper's typeset sign is positive feedback in this frame: docs/design.md, "Where the
+  paper is silent or inconsistent");
   SRF detector ``(sin(phi_ref) x1 - cos(phi_ref) x2)/(Vg/Lg)`` (normalised so the
   gains mean the same); ``u1 = w_ff + Kp e + Ki xc``, ``xc+ = xc + Ts e``, ``theta+ = theta + Ts u1``.
 

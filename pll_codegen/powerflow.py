@@ -1,4 +1,5 @@
-"""References from the power flow at nominal parameters (paper, Section IV).
+"""References from the power flow at nominal parameters (paper, Section IV; docs/design.md,
+"Plant and operating point").
 
 The frame has the PCC voltage on the d axis, ``v_dq = [V, 0]`` with ``V`` the
 reference amplitude (380 V line-to-line RMS = 310.27 V phase peak). Given the

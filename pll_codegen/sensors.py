@@ -1,6 +1,6 @@
 """Measurement chains from the converter's terminals to the ADC codes.
 
-Two chains, the same on every phase (see ``HARDWARE.md``):
+Two chains, the same on every phase (see ``docs/hardware.md``, "Measurement chains"):
 
 * voltage: resistive divider (``r_top`` over ``r_bottom`` in parallel with the
   AMC1301 input impedance) -> AMC1301 (gain, clipping at +-``amc_clip_v`` at
@@ -202,7 +202,7 @@ def current_chain(cfg: Config, *, lem_range_at: float = 150.0) -> LinearChain:
     cfg : Config
     lem_range_at : float, optional
         Measuring range of the transducer in primary ampere-turns [A]; the LA
-        100-P measures +-150 A (HARDWARE.md). Not a config field yet.
+        100-P measures +-150 A (docs/hardware.md, "Measurement chains"). Not a config field yet.
     """
     cs, adc = cfg.current_sensor, cfg.adc
     if lem_range_at <= 0:

@@ -1,4 +1,4 @@
-"""The paper's scenarios in closed loop with the float64 reference (issue 2)."""
+"""The paper's scenarios in closed loop with the float64 reference (requirement R2, docs/design.md)."""
 import numpy as np
 import pytest
 
@@ -47,7 +47,8 @@ def test_compare_values_stay_in_range(cfg):
 
 
 def test_conventional_pll_does_not_hold_lock_after_the_amplitude_step():
-    # paper Fig. "comparison": same gains as the adaptive PLL. In this weak grid
+    # the paper's comparison (docs/design.md, "Where the paper is silent or inconsistent",
+    # conventional PLL): same gains as the adaptive PLL. In this weak grid
     # it is already unstable at nominal (see test_stability), so it oscillates
     # before the step too; after the step it loses lock or trips.
     res, m = cached_run("paper_vg_step", "conventional_atan")

@@ -1,4 +1,5 @@
-"""Issue 12: a fuzzer of the command line, in-process through ``cli.main(argv)``.
+"""Requirement R12 (docs/design.md, "Requirements"): a fuzzer of the command line, in-process
+through ``cli.main(argv)``.
 
 Four generators (hypothesis, structure-aware):
 

@@ -1,4 +1,5 @@
-"""Issue 12: nothing from an input reaches generated C, a Makefile or a shell unescaped.
+"""Requirement R12 (docs/design.md, "Requirements"): nothing from an input reaches generated C,
+a Makefile or a shell unescaped.
 
 A file name is an input: the configuration's path goes into the banner of every
 generated file, and ``firmware --out`` becomes make's BUILD folder.
@@ -54,7 +55,7 @@ def test_preprocessor_sees_no_injected_token(crafted_cfg, tmp_path):
 
 
 def test_sil_build_of_a_crafted_name_runs_nothing(crafted_cfg, tmp_path, monkeypatch):
-    """The path the issue found: cffi compiled the banner's payload into the host process."""
+    """The path the hardening work found: cffi compiled the banner's payload into the host process."""
     pytest.importorskip("cffi")
     from host_sim.sil import build_controller
     monkeypatch.chdir(tmp_path)

@@ -1,5 +1,6 @@
-"""Issue 5: processor in the loop. The firmware ELF's code on an emulated Cortex-M4
-(unicorn) against the same interface as the SIL (host build of the generated C).
+"""Requirement R5 (docs/design.md, "Requirements"): processor in the loop. The firmware ELF's
+code on an emulated Cortex-M4 (unicorn) against the same interface as the SIL (host build of
+the generated C).
 
 (a) step level (``ctrl_step`` called directly) equals the SIL bit for bit on random
     ADC codes and flags: outputs and the whole state after every step;
@@ -9,7 +10,8 @@
     against modelled ADC/TIM1 registers) gives the step level's outputs;
 (d) the cost accounting (native block hook == Python hook; == unicorn's per-instruction
     count plus the IT-skipped instructions) gives positive figures, reported here, and
-    the worst-case ISR stays within the issue's hard limit of 1500 instructions.
+    the worst-case ISR stays within the budget of 1500 instructions ([budget] isr_instructions_max,
+    docs/design.md, "Budgets").
 """
 from __future__ import annotations
 
@@ -25,8 +27,8 @@ from host_sim.pil import pil_missing
 MISSING = pil_missing()
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"PIL not available: {MISSING}")
 
-ISR_HARD_LIMIT = 1500     # instructions per control ISR (issue 5)
-ISR_TARGET = 800          # the issue's aim: not reached, see the README
+ISR_HARD_LIMIT = 1500     # instructions per control ISR ([budget] isr_instructions_max; docs/design.md, "Budgets")
+ISR_TARGET = 800          # the aim ([budget] isr_instructions_aim): not reached, see the README
 #: regression guard at the measured worst case (1216 instructions in this short run, a sample in which the
 #: voltage limit acts; 1138 in the bench, paper_vg_step) plus 7 %: the control ISR must not grow unnoticed
 ISR_MEASURED_MAX = 1300
@@ -326,7 +328,7 @@ def test_cost_figures(sil_closed_loop, pil_isr):
 
 
 def test_isr_instruction_budget(sil_closed_loop, pil_isr):
-    """The ISR's worst case is within the issue's hard limit of 1500 instructions, and within
+    """The ISR's worst case is within the budget of 1500 instructions (docs/design.md, "Budgets"), and within
     7 % of the measured 1216 (a regression guard). The run covers INIT with the offset
     calibration, SYNC, RUN with the voltage limit acting (the costliest path) and a phase jump."""
     if not hasattr(pil_isr, "_last_cost"):

@@ -40,7 +40,7 @@ def test_one_period_is_exact_against_fine_rk4(cfg):
 def test_open_circuit_steady_state_is_steady(cfg):
     pl = Plant(cfg.plant, cfg.ts_s, 50.0, cfg.grid.vg_v)
     v0 = math.hypot(pl.x[2], pl.x[3])
-    assert v0 / cfg.grid.vg_v == pytest.approx(1.146, abs=0.001)   # DESIGN.md section 9
+    assert v0 / cfg.grid.vg_v == pytest.approx(1.146, abs=0.001)   # docs/design.md, "Plant and operating point"
     amps = []
     for _ in range(600):
         pl.advance(None)

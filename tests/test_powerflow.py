@@ -7,7 +7,7 @@ from pll_codegen.powerflow import operating_point
 
 
 @pytest.mark.parametrize("p, phi_deg, i_ref, ig_ref", [
-    (600.0, 21.46, (1.289, -0.392), (1.289, 0.056)),     # DESIGN.md section 9
+    (600.0, 21.46, (1.289, -0.392), (1.289, 0.056)),     # docs/design.md, "Plant and operating point"
     (300.0, 10.68, (0.645, -0.481), None),
 ])
 def test_operating_points_match_the_independent_simulation(cfg, p, phi_deg, i_ref, ig_ref):

@@ -1,4 +1,5 @@
-"""Issue 7: the report has every section and its numbers come from the runs."""
+"""Requirement R7 (docs/design.md, "Requirements"): the report has every section and its numbers
+come from the runs."""
 from __future__ import annotations
 
 import json

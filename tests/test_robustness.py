@@ -1,4 +1,5 @@
-"""Issue 6: disturbances, faults, sensor errors, protection and its state machine."""
+"""Requirement R6 (docs/design.md, "Requirements"): disturbances, faults, sensor errors, protection
+and its state machine."""
 from __future__ import annotations
 
 import functools

@@ -1,4 +1,5 @@
-"""Issue 3: the integer golden model and the generated C agree bit for bit; SIL in closed loop."""
+"""Requirement R3 (docs/design.md, "Requirements"): the integer golden model and the generated C
+agree bit for bit; SIL in closed loop."""
 from __future__ import annotations
 
 import os

@@ -6,7 +6,7 @@ from pll_codegen.stability import (check_gains, conventional_pll_radius, current
 
 
 def test_papers_current_gains_are_unstable_when_sampled(cfg):
-    # DESIGN.md section 9: spectral radius about 2.1
+    # docs/design.md, "Where the paper is silent or inconsistent": spectral radius about 2.1
     assert current_loop_radius(cfg, 1250.0, 50000.0) == pytest.approx(2.1, abs=0.05)
 
 
@@ -16,7 +16,7 @@ def test_default_current_gains_are_stable(cfg):
 
 def test_stable_range_upper_end(cfg):
     lo, hi = current_stable_range(cfg)
-    assert 270.0 < hi < 290.0          # DESIGN.md: roughly [1.2, 280]
+    assert 270.0 < hi < 290.0          # docs/design.md: stable for Kp up to 282 V/A
     assert current_loop_radius(cfg, hi * 0.99, 40 * hi * 0.99) < 1.0
     assert current_loop_radius(cfg, hi * 1.01, 40 * hi * 1.01) > 1.0
 
@@ -38,8 +38,8 @@ def test_pll_loop(cfg):
 
 
 def test_conventional_pll_weak_grid_thresholds(cfg):
-    # DESIGN.md section 9: unstable for gains >= 0.61 x the paper's at nominal,
-    # >= 0.50 x after the -20 % amplitude step
+    # docs/design.md, "Where the paper is silent or inconsistent": unstable for gains >= 0.61 x
+    # the paper's at nominal, >= 0.50 x after the -20 % amplitude step
     assert conventional_pll_radius(cfg, 1.0) > 1.0
     assert conventional_pll_radius(cfg, 0.65) > 1.0
     assert conventional_pll_radius(cfg, 0.58) < 1.0

@@ -1,6 +1,7 @@
-"""Issue 12: every input of every command is checked before any work.
+"""Requirement R12 (docs/design.md, "Requirements"): every input of every command is checked
+before any work.
 
-Each class of bad input the issue found (not UTF-8, too deep, magnitudes that break
+Each class of bad input the hardening work found (not UTF-8, too deep, magnitudes that break
 the numerics, absurd hardware, what the F407 cannot build, unstable gains, output
 paths, a missing PIL) ends in exit 2 with one line naming the field, flag or file,
 and in well under the time the work would take.

@@ -2,7 +2,7 @@
  * tim1.c: TIM1 centre-aligned PWM on CH1..3 with complementary outputs and dead time,
  * break input, and TRGO on update for the ADC.
  *
- * Timing (DESIGN.md section 6): RCR = 1 gives one update per PWM period, on the counter's
+ * Timing (docs/design.md, "Sampling and timing"): RCR = 1 gives one update per PWM period, on the counter's
  * turning point at ARR (RCR is written before the counter starts). The update (1) copies
  * the preloaded CCR1..3, and (2) is TRGO, which starts the injected conversions. The
  * control ISR writes the next CCRs, which take effect at the next update: one period of
