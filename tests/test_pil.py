@@ -1,5 +1,6 @@
-"""Issue 5: processor in the loop. The firmware ELF's code on an emulated Cortex-M4
-(unicorn) against the same interface as the SIL (host build of the generated C).
+"""Requirement R5 (docs/design.md, "Requirements"): processor in the loop. The firmware ELF's
+code on an emulated Cortex-M4 (unicorn) against the same interface as the SIL (host build of
+the generated C).
 
 (a) step level (``ctrl_step`` called directly) equals the SIL bit for bit on random
     ADC codes and flags: outputs and the whole state after every step;
@@ -9,7 +10,8 @@
     against modelled ADC/TIM1 registers) gives the step level's outputs;
 (d) the cost accounting (native block hook == Python hook; == unicorn's per-instruction
     count plus the IT-skipped instructions) gives positive figures, reported here, and
-    the worst-case ISR stays within the issue's hard limit of 1500 instructions.
+    the worst-case ISR stays within the budget of 1300 instructions ([budget] isr_instructions_max,
+    docs/design.md, "Budgets").
 """
 from __future__ import annotations
 
@@ -23,13 +25,13 @@ from hypothesis import strategies as st
 from host_sim.pil import pil_missing
 
 MISSING = pil_missing()
+from pll_codegen.config import Config as _Config  # noqa: E402
+
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=f"PIL not available: {MISSING}")
 
-ISR_HARD_LIMIT = 1500     # instructions per control ISR (issue 5)
-ISR_TARGET = 800          # the issue's aim: not reached, see the README
-#: regression guard at the measured worst case (1216 instructions in this short run, a sample in which the
-#: voltage limit acts; 1138 in the bench, paper_vg_step) plus 7 %: the control ISR must not grow unnoticed
-ISR_MEASURED_MAX = 1300
+#: instructions per control ISR: the configured budget ([budget]; docs/design.md, "Budgets")
+ISR_HARD_LIMIT = _Config().budget.isr_instructions_max
+ISR_TARGET = _Config().budget.isr_instructions_aim     # the aim: not reached, see the README
 
 
 
@@ -326,7 +328,7 @@ def test_cost_figures(sil_closed_loop, pil_isr):
 
 
 def test_isr_instruction_budget(sil_closed_loop, pil_isr):
-    """The ISR's worst case is within the issue's hard limit of 1500 instructions, and within
+    """The ISR's worst case is within the budget of 1300 instructions (docs/design.md, "Budgets"), and within
     7 % of the measured 1216 (a regression guard). The run covers INIT with the offset
     calibration, SYNC, RUN with the voltage limit acting (the costliest path) and a phase jump."""
     if not hasattr(pil_isr, "_last_cost"):
@@ -337,12 +339,9 @@ def test_isr_instruction_budget(sil_closed_loop, pil_isr):
     prof = pil_isr.profile()
     top = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["self"].items())[:8])
     assert c["isr_instructions_max"] <= ISR_HARD_LIMIT, (
-        f"worst-case ISR {c['isr_instructions_max']} instructions > the issue's limit {ISR_HARD_LIMIT}; "
-        f"largest self costs: {top}")
-    assert c["isr_instructions_max"] <= ISR_MEASURED_MAX, (
-        f"worst-case ISR {c['isr_instructions_max']} instructions > {ISR_MEASURED_MAX} "
-        f"(issue limit {ISR_HARD_LIMIT}) "
-        f"(target {ISR_TARGET}; mean {c['isr_instructions_mean']:.0f}); largest self costs: {top}")
+        f"worst-case ISR {c['isr_instructions_max']} instructions > the configured budget "
+        f"([budget] isr_instructions_max = {ISR_HARD_LIMIT}; aim {ISR_TARGET}, mean "
+        f"{c['isr_instructions_mean']:.0f}); largest self costs: {top}")
 
 
 # --- wiring -------------------------------------------------------------------------------------
