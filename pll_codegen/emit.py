@@ -21,14 +21,13 @@ import os
 from importlib import resources
 from pathlib import Path
 
-import jinja2
-
 from . import __version__
 from .config import Config, config_to_toml
 from .fixed_model import TELEMETRY
 from .quantise import FixedParams
 from .fixedpoint import FIXED_VERSION
 from .model import FAULT_NAMES, State
+from .templating import comment_safe_name, template_environment  # noqa: F401  (re-exported)
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
            "generate", "GENERATED_FILES", "comment_safe_name", "write_text_atomic"]
@@ -74,14 +73,6 @@ STATE_FIELDS = (
 _FAULT_NAMES = tuple((bit.bit_length() - 1, name.upper()) for bit, name in FAULT_NAMES.items())
 
 
-def template_environment() -> jinja2.Environment:
-    """The strict Jinja environment over the shipped templates."""
-    root = resources.files("pll_codegen.templates")
-    loader = jinja2.FunctionLoader(lambda name: root.joinpath(name).read_text(encoding="utf-8"))
-    return jinja2.Environment(loader=loader, undefined=jinja2.StrictUndefined, trim_blocks=True,
-                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
-
-
 def firmware_dir() -> Path:
     """The hand-written firmware sources (shipped as ``pll_codegen.firmware``)."""
     return Path(str(resources.files("pll_codegen.firmware")))
@@ -90,30 +81,6 @@ def firmware_dir() -> Path:
 def runtime_dir() -> Path:
     """The folder of the hand-written runtime header ``pllc_fixed.h``."""
     return firmware_dir() / "runtime"
-
-
-#: characters a configuration's name may keep in a generated comment; anything else
-#: (``*/``, newlines, backslashes, quotes, non-ASCII) becomes ``_``
-_SAFE_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-+/<>@= ")
-
-
-def comment_safe_name(source: str, limit: int = 80) -> str:
-    """``source`` (a file name, i.e. an input) as text that cannot leave a C comment.
-
-    Characters outside a small set are replaced by ``_``; a name that had to change
-    or be shortened gets the start of the sha256 of the original, so two names do
-    not collapse silently. ``<default>`` and ordinary paths stay as they are.
-
-    >>> comment_safe_name("<default>")
-    '<default>'
-    >>> "*/" in comment_safe_name("x*/\\nint evil;/*.toml")
-    False
-    """
-    safe = "".join(c if c in _SAFE_NAME_CHARS else "_" for c in source)
-    if safe == source and len(source) <= limit:
-        return source
-    digest = hashlib.sha256(source.encode("utf-8", "surrogateescape")).hexdigest()[:12]
-    return f"{safe[:limit]} (name sanitised, sha256 {digest})"
 
 
 def _banner(template: str, cfg: Config) -> str:
@@ -135,7 +102,7 @@ def _int_literal(name: str, k: int) -> str:
 
 def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
     """The generated files' text, by file name."""
-    from .board import render_board_config_h
+    from .board_header import render_board_config_h
     env = template_environment()
     ints = [dict(name=i.name, value=i.value, doc=i.doc, literal=_int_literal(i.name, i.k))
             for i in params.ints.values()]

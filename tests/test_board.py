@@ -7,6 +7,7 @@ import jinja2
 import pytest
 
 from pll_codegen import board as B
+from pll_codegen import board_header as H
 from pll_codegen.config import ConfigError, load_config, with_overrides
 
 F_TIM = 168e6
@@ -226,7 +227,7 @@ def defines(text):
 
 
 def test_render_values_and_comments(cfg):
-    d = defines(B.render_board_config_h(cfg))
+    d = defines(H.render_board_config_h(cfg))
     assert d["PWM_ARR"][0] == "2800u" and "30000.000 Hz" in d["PWM_ARR"][1]
     assert d["TIM1_PSC"][0] == "0u" and d["TIM1_RCR"][0] == "1u"
     assert d["TIM1_BDTR_DTG"][0] == "0xBEu" and "1500.0 ns" in d["TIM1_BDTR_DTG"][1]
@@ -241,36 +242,36 @@ def test_render_values_and_comments(cfg):
 
 
 def test_render_bkin_active_high(cfg):
-    d = defines(B.render_board_config_h(with_overrides(cfg, board={"bkin_active_high": True})))
+    d = defines(H.render_board_config_h(with_overrides(cfg, board={"bkin_active_high": True})))
     assert d["TIM1_BDTR_BKP"] == ("1u", "BKIN active high")
 
 
 def test_render_reproducible_with_banner(cfg):
-    a = B.render_board_config_h(cfg)
-    b = B.render_board_config_h(load_config())
+    a = H.render_board_config_h(cfg)
+    b = H.render_board_config_h(load_config())
     assert a == b
     head = a.split("*/", 1)[0]
     assert "templates/board_config.h.jinja" in head and "<default>" in head
     assert "Do not edit by hand" in head
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", a)     # no time stamps
     assert a.endswith("#endif /* BOARD_CONFIG_H */\n")
-    c = B.render_board_config_h(with_overrides(cfg, board={"dead_time_ns": 1000.0}))
+    c = H.render_board_config_h(with_overrides(cfg, board={"dead_time_ns": 1000.0}))
     assert c != a
 
 
 def test_template_is_strict():
-    from pll_codegen.emit import template_environment
+    from pll_codegen.templating import template_environment
     env = template_environment()           # the environment render_board_config_h uses
     assert env.undefined is jinja2.StrictUndefined
     with pytest.raises(jinja2.UndefinedError):
-        env.get_template(B.TEMPLATE).render(sections=[])
+        env.get_template(H.TEMPLATE).render(sections=[])
 
 
 @pytest.mark.parametrize("cc", ["arm-none-eabi-gcc", "cc"])
 def test_header_compiles(cfg, tmp_path, cc):
     if shutil.which(cc) is None:
         pytest.skip(f"{cc} not installed")
-    (tmp_path / "board_config.h").write_text(B.render_board_config_h(cfg))
+    (tmp_path / "board_config.h").write_text(H.render_board_config_h(cfg))
     src = tmp_path / "t.c"
     src.write_text('#include "board_config.h"\n'
                    "_Static_assert(PWM_ARR == 2800u, \"ARR\");\n"
