@@ -83,7 +83,7 @@ class SignalRange:
 
 def range_scenarios(cfg: Config) -> list[Scenario]:
     """The paper's scenarios, the widening set and the envelope's share."""
-    from .envelope import range_scenarios as envelope_share
+    from .grid_envelope import range_scenarios as envelope_share
     out = [load_scenario(n) for n in ("paper_p_step", "paper_f_step", "paper_vg_step")]
     f0, v0, p0 = cfg.grid.f_hz, cfg.grid.vg_v, cfg.reference.p_ref_w
 
