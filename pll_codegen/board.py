@@ -610,10 +610,12 @@ class BoardConstants:
 
 
 def board_constants(cfg: Config, *, f_tol_rel: float = 1e-3, min_arr: int = 100,
-                    min_dead_time_ns: float = 500.0) -> BoardConstants:
+                    min_dead_time_ns: float = 500.0, config_toml: str | None = None) -> BoardConstants:
     """Derive and check every board constant of ``cfg``.
 
-    Keyword arguments are forwarded to :func:`tim1_timebase` and :func:`dead_time`.
+    Keyword arguments are forwarded to :func:`tim1_timebase` and :func:`dead_time`;
+    ``config_toml``: ``config_to_toml(cfg)`` when the caller has it (its digest names the
+    configuration in ``board_config.h``).
     """
     b = cfg.board
     clock = clock_tree(b.hse_hz, b.sysclk_hz)
@@ -626,6 +628,7 @@ def board_constants(cfg: Config, *, f_tol_rel: float = 1e-3, min_arr: int = 100,
     taken[pins.bkin] = "board.bkin_pin"
     adc = adc_layout(cfg, clock, taken=taken)
     iwdg = iwdg_config(b.iwdg_timeout_ms, period_s=1.0 / tim.f_hz)
-    digest = hashlib.sha256(config_to_toml(cfg).encode()).hexdigest()[:16]
+    toml = config_to_toml(cfg) if config_toml is None else config_toml
+    digest = hashlib.sha256(toml.encode()).hexdigest()[:16]
     return BoardConstants(source=cfg.source, config_sha256=digest, clock=clock, tim=tim,
                           dead=dead, bkp=int(b.bkin_active_high), pins=pins, adc=adc, iwdg=iwdg)

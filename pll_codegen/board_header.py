@@ -9,6 +9,7 @@ from __future__ import annotations
 from .board import (BOARD_CONFIG_VERSION, JEXTSEL_T1_TRGO, PWM_SIGNALS, TIM_MMS_UPDATE, BoardConstants, _pin,
                     board_constants)
 from .config import Config
+from .facts import facts_for
 from .templating import comment_safe_name, template_environment
 
 __all__ = ["TEMPLATE", "render_board_config_h"]
@@ -105,9 +106,13 @@ def render_board_config_h(cfg: Config, board: BoardConstants | None = None, **kw
 
     ``board``: the board constants of ``cfg`` when the caller has them already
     (:class:`pll_codegen.design.Design` carries them); else they are derived here, and
-    keyword arguments go to :func:`~pll_codegen.board.board_constants`.
+    keyword arguments go to :func:`~pll_codegen.board.board_constants` (without them, the
+    configuration's :class:`~pll_codegen.facts.Facts` hold them).
     """
-    bc = board if board is not None else board_constants(cfg, **kwargs)
+    if board is not None:
+        bc = board
+    else:
+        bc = board_constants(cfg, **kwargs) if kwargs else facts_for(cfg).board
     sections = _sections(bc)
     width = max(len(name) for _, defs in sections for name, _, _ in defs)
     return template_environment().get_template(TEMPLATE).render(

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .config import Config, ConfigError
 from .emit import firmware_dir, generate, render_sources
+from .facts import facts_for
 from .quantise import params_for
 
 __all__ = ["FirmwareBuild", "build_firmware", "toolchain_missing", "check_make_path"]
@@ -71,11 +72,10 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=
     ConfigError
         If the toolchain is missing or the build fails (the message has the tail of the log).
     """
-    from .board import board_constants
     root_given = root is not None
     if root_given:
         check_make_path(Path(root).resolve())   # before any work
-    board_constants(cfg)                 # refuse an impossible board before the range analysis
+    facts_for(cfg)                       # refuse an impossible board before the range analysis
     missing = toolchain_missing()
     if missing:
         raise ConfigError("toolchain", "arm-none-eabi-gcc", missing)

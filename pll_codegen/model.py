@@ -43,8 +43,9 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from .config import Config
+from .facts import Facts, facts_for
 from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
-from .powerflow import OperatingPoint, operating_point
+from .powerflow import OperatingPoint
 
 __all__ = [
     "State", "FLAG_BREAK", "FLAG_RESET", "FAULT_OVERCURRENT", "FAULT_BREAK",
@@ -191,13 +192,16 @@ class FloatController:
         Converter description.
     p_ref_w : float, optional
         Initial active-power reference [W]; default ``cfg.reference.p_ref_w``.
+    facts : Facts, optional
+        Those of ``cfg`` (:mod:`pll_codegen.facts`: the timer's ARR, the operating point),
+        when the caller has them; else :func:`~pll_codegen.facts.facts_for` gives them.
     """
 
-    def __init__(self, cfg: Config, p_ref_w: float | None = None):
+    def __init__(self, cfg: Config, p_ref_w: float | None = None, facts: Facts | None = None):
         self.cfg = cfg
         self.ts = cfg.ts_s
-        from .board import board_constants
-        self.arr = board_constants(cfg).tim.arr      # TIM1 auto-reload [counts]
+        self.facts = facts_for(cfg) if facts is None else facts
+        self.arr = self.facts.arr                    # TIM1 auto-reload [counts]
         self.kind = cfg.pll.kind
         self.adaptive = self.kind.startswith("adaptive")
         self.atan = self.kind.endswith("atan")
@@ -247,7 +251,7 @@ class FloatController:
     # -- references -------------------------------------------------------------------
     def set_power(self, p_w: float) -> None:
         """New active-power reference [W]: references from the nominal power flow."""
-        self.op: OperatingPoint = operating_point(self.cfg, p_w)
+        self.op: OperatingPoint = self.facts.operating_point(p_w)
         self.phi_ref = self.op.phi_ref_rad if self.adaptive else 0.0
         self.i_target = self.op.i_ref
 
