@@ -14,10 +14,9 @@ import math
 import numpy as np
 
 from pll_codegen.config import Config
+from pll_codegen.design import Design, design_for
+from pll_codegen.facts import Facts, facts_for
 from pll_codegen.fixed_model import FixedController, FixedOutput
-from pll_codegen.quantise import params_for
-from pll_codegen.powerflow import operating_point
-from pll_codegen.sensors import current_chain, voltage_chain
 
 __all__ = ["SensorFrontEnd", "IntegerAdapter"]
 
@@ -27,9 +26,10 @@ _BAM = 2.0 * math.pi / 2.0 ** 32
 class SensorFrontEnd:
     """Plant side of the measurement chains: physical values -> ADC codes."""
 
-    def __init__(self, cfg: Config):
-        self.ic = current_chain(cfg)
-        self.vc = voltage_chain(cfg)
+    def __init__(self, cfg: Config, facts: Facts | None = None):
+        facts = facts_for(cfg) if facts is None else facts
+        self.ic = facts.current_chain
+        self.vc = facts.voltage_chain
         self._i = self._coder(self.ic)
         self._v = self._coder(self.vc)
 
@@ -57,20 +57,26 @@ class SensorFrontEnd:
 
 
 class IntegerAdapter:
-    """Runs an integer step (the Python golden model, or the C through cffi)."""
+    """Runs an integer step (the Python golden model, or the C through cffi).
 
-    def __init__(self, cfg: Config, p_ref_w: float, step_impl=None):
+    ``design``: the :class:`~pll_codegen.design.Design` of ``cfg``; without it,
+    :func:`~pll_codegen.design.design_for` gives the one made before for ``cfg`` (or
+    reads its range file)."""
+
+    def __init__(self, cfg: Config, p_ref_w: float, step_impl=None, *, design: Design | None = None):
         self.cfg = cfg
-        self.params = params_for(cfg)
+        self.design = design_for(cfg) if design is None else design
+        self.params = self.design.params
         self.arr = self.params.arr
-        self.front = SensorFrontEnd(cfg)
+        self.front = SensorFrontEnd(cfg, self.design.facts)
         self.impl = step_impl if step_impl is not None else FixedController(self.params)
         self.set_power(p_ref_w)
 
     def set_power(self, p_w: float) -> None:
-        op = operating_point(self.cfg, p_w)
+        op = self.design.facts.operating_point(p_w)
         self.phi_ref = op.phi_ref_rad
-        self.impl.set_reference(*self.params.set_targets(op))
+        # the targets only: the parameters (their rated ID_REF, IQ_REF) are shared
+        self.impl.set_reference(*self.params.targets(op))
 
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
         """One period on the plant's values; returns the integer output as it is

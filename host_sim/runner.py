@@ -1,332 +1,61 @@
-"""Closed loop: controller at the control rate against the exact plant.
+"""Closed-loop runs by controller name: float, fixed, SIL, PIL.
 
-Timing (DESIGN.md section 6): at ``t_k`` the ADC samples the plant, the step
-computes compare values, and they take effect at the next timer update, so
-they drive the plant over ``[t_{k+1}, t_{k+2})``: one period of delay. The plant
-is integrated exactly between samples with the converter voltage held.
-Events happen on the sample grid (``t`` rounded to the nearest period).
+:func:`run_scenario` makes the controller named by ``controller`` for a
+configuration (:func:`make_controller`) and runs it against the plant in
+:func:`host_sim.closed_loop.run_closed_loop`, the loop itself (timing, events,
+faults, recorded columns). The integer controllers need the fixed-point design of
+the configuration (:class:`pll_codegen.design.Design`): pass it as ``design``, or
+it is looked up (:func:`pll_codegen.design.design_for`: made before in this
+process, else from the configuration's range file).
 """
 from __future__ import annotations
 
-import dataclasses
-import math
-import sys
-import time
-from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
-
 from pll_codegen.config import Config, ConfigError
-from pll_codegen.model import FLAG_BREAK, FLAG_RESET, FloatController
-from pll_codegen.powerflow import operating_point
-from pll_codegen.scenario import CHANNELS, Scenario
+from pll_codegen.model import FloatController
+from pll_codegen.scenario import Scenario
 
-from .plant import Plant
+# the loop's types, re-exported: callers of the runner use them
+from .closed_loop import COLUMNS, RunResult, run_closed_loop, terminal_progress  # noqa: F401
 
-__all__ = ["RunResult", "CONTROLLERS", "make_controller", "run_scenario", "COLUMNS"]
+__all__ = ["RunResult", "CONTROLLERS", "make_controller", "run_scenario", "COLUMNS", "terminal_progress"]
 
 CONTROLLERS = ("float", "fixed", "sil", "pil", "pil-isr")
 
-#: recorded signals: name -> unit
-COLUMNS = {
-    "t_s": "s",
-    "phi_err_deg": "deg",      # true grid-voltage angle in the controller frame minus phi_ref
-    "phi_deg": "deg",          # true grid-voltage angle in the controller frame
-    "phi_ref_deg": "deg",      # its reference
-    "id_a": "A", "iq_a": "A",  # converter current in the controller frame (true plant value)
-    "id_ref_a": "A", "iq_ref_a": "A",          # reference given to the current PI
-    "id_target_a": "A", "iq_target_a": "A",    # steady-state reference (power flow)
-    "f_hat_hz": "Hz", "vg_hat_v": "V",
-    "f_true_hz": "Hz", "vg_true_v": "V",
-    "e_phi_deg": "deg",        # phase-detector output (the controller's own estimate)
-    "ccr1": "counts", "ccr2": "counts", "ccr3": "counts",
-    "state": "", "enable": "", "fault": "", "saturated": "",
-    "i_phase_peak_a": "A",     # largest |converter phase current| at the sample
-    "sync_tries": "",          # synchronisation attempts since the cold start or the last reset
-}
 
-
-@dataclass
-class RunResult:
-    """Everything a closed-loop run recorded, one row per control period."""
-    cfg: Config
-    scenario: Scenario
-    controller: str
-    pll: str
-    data: dict[str, np.ndarray]
-    event_samples: list[int]     #: sample index of each scenario event
-    i_rated_a: float             #: magnitude of the current reference at rated power [A]
-    wall_s: float
-    tripped: bool
-    i_peak_a: float = 0.0        #: largest phase current of the converter, sub-steps included [A]
-
-
-def make_controller(kind: str, cfg: Config, p_ref_w: float):
+def make_controller(kind: str, cfg: Config, p_ref_w: float, design=None):
     """The controller implementation named ``kind``: ``float`` (float64
     reference), ``fixed`` (the Python integer model on ADC codes), ``sil`` (the
     generated C compiled for the host), ``pil`` (the firmware's ctrl_step on an
     emulated Cortex-M4), ``pil-isr`` (the firmware's control ISR, with its
-    registers mapped to the plant)."""
+    registers mapped to the plant). ``design``: the
+    :class:`~pll_codegen.design.Design` of ``cfg``, if the caller has it."""
     if kind == "float":
-        return FloatController(cfg, p_ref_w)
+        return FloatController(cfg, p_ref_w, facts=None if design is None else design.facts)
     if kind == "fixed":
         from .adapters import IntegerAdapter
-        return IntegerAdapter(cfg, p_ref_w)
+        return IntegerAdapter(cfg, p_ref_w, design=design)
+    # the C (SIL) and the firmware image (PIL) are rendered from the design of cfg that
+    # pll_codegen.design.design_for made (and keeps for cfg), the one passed here
     if kind == "sil":
         from .adapters import IntegerAdapter
         from .sil import CStep
-        return IntegerAdapter(cfg, p_ref_w, CStep(cfg))
+        return IntegerAdapter(cfg, p_ref_w, CStep(cfg), design=design)
     if kind in ("pil", "pil-isr"):
         from .pil import make_pil_adapter
         return make_pil_adapter(cfg, p_ref_w, "isr" if kind == "pil-isr" else "step")
     raise ConfigError("--controller", kind, "must be one of " + ", ".join(CONTROLLERS))
 
 
-class MeasurementFaults:
-    """Sensor faults and ADC noise between the plant and the controller, in
-    physical units (the integer controllers' ADC model then quantises them).
-
-    Channels ``ia ib ic iga igb igc va vb vc``. A fault is an offset [V or A],
-    a gain error [%], a stuck reading (held at its value when the fault began)
-    or a saturated one (at the chain's upper rail). Noise is Gaussian, given in
-    LSB rms of each chain, added before the ADC rounds; its generator is seeded
-    from the scenario's name, so a run is reproducible.
-    """
-
-    def __init__(self, cfg: Config, seed: int):
-        from pll_codegen.sensors import current_chain, voltage_chain
-        ic, vc = current_chain(cfg), voltage_chain(cfg)
-        self.lsb = [ic.phys_per_lsb] * 6 + [vc.phys_per_lsb] * 3
-        self.rail = [ic.rail_hi] * 6 + [vc.rail_hi] * 3
-        self.offset = [0.0] * 9
-        self.gain = [1.0] * 9
-        self.stuck: dict[int, float | None] = {}
-        self.saturate: set[int] = set()
-        self.noise_lsb = 0.0
-        self.rng = np.random.default_rng(seed)
-        self.last = [0.0] * 9
-
-    @property
-    def active(self) -> bool:
-        return bool(self.noise_lsb or self.stuck or self.saturate or any(self.offset) or
-                    any(g != 1.0 for g in self.gain))
-
-    def apply(self, i_abc, ig_abc, v_abc):
-        vals = [*i_abc, *ig_abc, *v_abc]
-        noise = self.rng.normal(0.0, self.noise_lsb, 9) if self.noise_lsb else None
-        for j in range(9):
-            x = vals[j] * self.gain[j] + self.offset[j]
-            if noise is not None:
-                x += noise[j] * self.lsb[j]
-            if j in self.saturate:
-                x = self.rail[j]
-            if j in self.stuck:
-                if self.stuck[j] is None:
-                    self.stuck[j] = self.last[j]
-                x = self.stuck[j]
-            vals[j] = x
-        self.last = vals
-        return tuple(vals[0:3]), tuple(vals[3:6]), tuple(vals[6:9])
-
-
-def _schedule(scn: Scenario, ts: float) -> tuple[dict[int, list], list[int]]:
-    """Sample index -> [(action, event)]: starts, and the ends of events with a duration."""
-    at: dict[int, list] = {}
-    samples = []
-    for ev in scn.events:
-        k = int(round(ev.t / ts))
-        at.setdefault(k, []).append(("start", ev))
-        samples.append(k)
-        if ev.duration is not None:
-            at.setdefault(int(round((ev.t + ev.duration) / ts)), []).append(("end", ev))
-    return at, samples
-
-
 def run_scenario(cfg: Config, scn: Scenario, controller: str = "float",
                  progress: Callable[[float], None] | None = None,
                  probe: Callable[[object], None] | None = None,
-                 on_step: Callable[[int, object], None] | None = None) -> RunResult:
-    """Run ``scn`` in closed loop with the controller ``controller``.
-
-    ``probe(ctrl)``, if given, is called after every step of a float controller
-    whose internal signals are then recorded in ``ctrl.sig`` (range analysis).
-    The hardware overcurrent trip (TLC372 -> BKIN) is modelled in the plant
-    (:meth:`Plant.advance`); once it trips, the outputs stay off and the
-    controller's input carries the break flag until a ``reset`` event.
-    ``on_step(k, ctrl)``, if given, is called before step ``k`` (tests use it to
-    put a controller into a chosen state).
-    """
-    ts = cfg.ts_s
-    n = int(round(scn.duration / ts))
-    ctrl = make_controller(controller, cfg, scn.p_ref)
-    if probe is not None:
-        ctrl.sig = {}
-    plant_cfg = dataclasses.replace(cfg.plant, lg_h=cfg.plant.lg_h * scn.lg_scale,
-                                    rg_ohm=cfg.plant.rg_ohm * scn.rg_scale)
-    plant = Plant(plant_cfg, ts, scn.grid_frequency, scn.grid_amplitude)
-    meas = MeasurementFaults(cfg, seed=int.from_bytes(scn.name.encode()[:8].ljust(8, b"\0"), "little"))
-    ev_at, ev_samples = _schedule(scn, ts)
-    # the grid-voltage angle of the power flow is the reference of phi for any
-    # PLL (the conventional one locks the PCC voltage to d instead)
-    op = operating_point(cfg, scn.p_ref)
-    phi_ref, target = op.phi_ref_rad, op.i_ref
-    i_rated = math.hypot(*operating_point(cfg, cfg.reference.p_ref_w).i_ref)
-    vdc = cfg.converter.vdc_v
-    arr = ctrl.arr
-    hw_limit = cfg.protection.i_hw_trip_a
-    pending = None              # pole voltages for the next period (None: outputs off)
-    hw_latched = False          # BKIN seen (BIF latched) until a reset
-    ramp_rate = 0.0             # grid frequency ramp [Hz/s], applied every millisecond
-    ramp_every = max(1, int(round(1e-3 / ts)))
-    sag = {}                    # active sags and swells: event -> factor
-    v_nominal = scn.grid_amplitude
-    # the loop only appends; the derived signals are computed afterwards, vectorised
-    outs = []                   # StepOutput per period
-    truth = []                  # (i_a, i_b, vg_a, vg_b, f_grid, vg_amp, phi_ref, id*, iq*)
-    t0 = time.perf_counter()
-    step_report = max(1, n // 100)
-    step = ctrl.step
-    measure = plant.measure
-    advance = plant.advance
-    faults_on = False
-    for k in range(n):
-        flags = 0
-        evs = ev_at.get(k)
-        if evs:
-            for action, ev in evs:
-                kind, val = ev.kind, ev.value
-                start = action == "start"
-                if kind == "p_ref":
-                    ctrl.set_power(val)
-                    op = operating_point(cfg, val)
-                    phi_ref, target = op.phi_ref_rad, op.i_ref
-                elif kind == "grid_frequency":
-                    plant.set_frequency(val)
-                elif kind == "grid_amplitude":
-                    v_nominal = val
-                    plant.set_amplitude(val * math.prod(sag.values()))
-                elif kind == "grid_phase_jump":
-                    plant.phase_jump(val)
-                elif kind in ("grid_sag_pct", "grid_swell_pct"):
-                    if start:
-                        sag[ev] = 1.0 - val / 100.0 if kind == "grid_sag_pct" else 1.0 + val / 100.0
-                    else:
-                        sag.pop(ev, None)
-                    plant.set_amplitude(v_nominal * math.prod(sag.values()))
-                elif kind == "grid_frequency_ramp":
-                    ramp_rate = val if start else 0.0
-                elif kind == "unbalance_pct":
-                    plant.set_distortion(unbalance_pct=val)
-                elif kind == "harmonics":
-                    plant.set_distortion(harmonics=list(val))
-                elif kind == "pcc_short_ohm":
-                    plant.set_short(val if start else None)
-                elif kind == "adc_noise_lsb":
-                    meas.noise_lsb = val
-                elif kind in ("sensor_offset", "sensor_gain_pct", "sensor_stuck", "sensor_saturate"):
-                    ch = CHANNELS.index(val[0] if isinstance(val, tuple) else val)
-                    if kind == "sensor_offset":
-                        meas.offset[ch] = val[1] if start else 0.0
-                    elif kind == "sensor_gain_pct":
-                        meas.gain[ch] = 1.0 + val[1] / 100.0 if start else 1.0
-                    elif kind == "sensor_stuck":
-                        if start:
-                            meas.stuck[ch] = None
-                        else:
-                            meas.stuck.pop(ch, None)
-                    elif start:
-                        meas.saturate.add(ch)
-                    else:
-                        meas.saturate.discard(ch)
-                elif kind == "reset":
-                    if plant._phase_peak() < hw_limit:
-                        hw_latched = False
-                    flags |= FLAG_RESET
-            faults_on = meas.active
-        if ramp_rate and k % ramp_every == 0:
-            plant.set_frequency(plant.f_hz + ramp_rate * ramp_every * ts)
-        i_abc, ig_abc, v_abc = measure()
-        if faults_on:
-            i_abc, ig_abc, v_abc = meas.apply(i_abc, ig_abc, v_abc)
-        if hw_latched:
-            flags |= FLAG_BREAK
-        if on_step is not None:
-            on_step(k, ctrl)
-        out = step(i_abc, ig_abc, v_abc, flags)
-        if probe is not None:
-            probe(ctrl)
-        x = plant.x
-        outs.append(out)
-        truth.append((x[0], x[1], x[6], x[7], plant.f_hz, plant.vg_amp, phi_ref, target[0], target[1]))
-        if advance(None if hw_latched else pending, hw_limit):
-            hw_latched = True
-        if out.enable and not hw_latched:
-            c1, c2, c3 = out.ccr
-            pending = (vdc * (c1 / arr - 0.5), vdc * (c2 / arr - 0.5), vdc * (c3 / arr - 0.5))
-        else:
-            pending = None
-        if progress is not None and k % step_report == 0:
-            progress(k / n)
-    if progress is not None:
-        progress(1.0)
-    cols = _columns(ctrl, outs, truth, ts)
-    wall = time.perf_counter() - t0
-    tripped = bool(np.any(cols["fault"] != 0))
-    return RunResult(cfg=cfg, scenario=scn, controller=controller, pll=cfg.pll.kind, data=cols,
-                     event_samples=ev_samples, i_rated_a=i_rated, wall_s=wall, tripped=tripped,
-                     i_peak_a=max(plant.i_peak, float(np.max(cols["i_phase_peak_a"]))))
-
-
-def _columns(ctrl, outs, truth, ts) -> dict[str, np.ndarray]:
-    """The recorded columns from the per-period outputs and plant truth."""
-    n = len(outs)
-    tr = np.array(truth, dtype=float).reshape(n, 9)
-    o = ctrl.decode(outs)
-    th = o["theta"]
-    s, c = np.sin(th), np.cos(th)
-    # the paper's dq transform: d = sin(th) a - cos(th) b, q = -cos(th) a - sin(th) b
-    idt = s * tr[:, 0] - c * tr[:, 1]
-    iqt = -c * tr[:, 0] - s * tr[:, 1]
-    vgd = s * tr[:, 2] - c * tr[:, 3]
-    vgq = -c * tr[:, 2] - s * tr[:, 3]
-    phi = np.arctan2(vgq, vgd)
-    # the largest of the three converter phase currents at each sample
-    ia = tr[:, 0]
-    h = 0.5 * np.sqrt(3.0) * tr[:, 1]
-    i_phase_peak = np.max(np.abs(np.stack([ia, -0.5 * ia + h, -0.5 * ia - h])), axis=0)
-    phi_ref = tr[:, 6]
-    err = (phi - phi_ref + np.pi) % (2 * np.pi) - np.pi
-    cols = {
-        "t_s": np.arange(n) * ts,
-        "phi_err_deg": np.degrees(err),
-        "phi_deg": np.degrees(phi),
-        "phi_ref_deg": np.degrees(phi_ref),
-        "id_a": idt, "iq_a": iqt,
-        "id_ref_a": o["id_ref"], "iq_ref_a": o["iq_ref"],
-        "id_target_a": tr[:, 7], "iq_target_a": tr[:, 8],
-        "f_hat_hz": o["f_hat"], "vg_hat_v": o["vg_hat"],
-        "f_true_hz": tr[:, 4], "vg_true_v": tr[:, 5],
-        "e_phi_deg": np.degrees(o["e_phi"]),
-        "ccr1": o["ccr"][:, 0], "ccr2": o["ccr"][:, 1], "ccr3": o["ccr"][:, 2],
-        "state": o["state"], "enable": o["enable"], "fault": o["fault"], "saturated": o["saturated"],
-        "i_phase_peak_a": i_phase_peak,
-        "sync_tries": o["sync_tries"],
-    }
-    assert set(cols) == set(COLUMNS)
-    return cols
-
-
-def terminal_progress(label: str) -> Callable[[float], None] | None:
-    """A progress callback that draws a bar on stderr, or None when not a terminal."""
-    if not sys.stderr.isatty():
-        return None
-
-    def cb(frac: float) -> None:
-        width = 30
-        fill = int(frac * width)
-        sys.stderr.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {frac * 100:5.1f}%")
-        if frac >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-    return cb
+                 on_step: Callable[[int, object], None] | None = None,
+                 design=None) -> RunResult:
+    """Run ``scn`` in closed loop with the controller ``controller``
+    (see :func:`host_sim.closed_loop.run_closed_loop` for ``progress``, ``probe``
+    and ``on_step``; ``design`` as in :func:`make_controller`)."""
+    ctrl = make_controller(controller, cfg, scn.p_ref, design=design)
+    return run_closed_loop(cfg, scn, ctrl, controller, progress=progress, probe=probe, on_step=on_step,
+                           facts=None if design is None else design.facts)

@@ -73,12 +73,12 @@ def _pil_in_runner(made: list):
     from host_sim.pil import make_pil_adapter
     orig = runner.make_controller
 
-    def make(kind, cfg, p_ref_w):
+    def make(kind, cfg, p_ref_w, design=None):
         if kind in ("pil", "pil-isr"):
             a = make_pil_adapter(cfg, p_ref_w, "isr" if kind == "pil-isr" else "step")
             made.append(a)
             return a
-        return orig(kind, cfg, p_ref_w)
+        return orig(kind, cfg, p_ref_w, design=design)
 
     runner.make_controller = make
     try:

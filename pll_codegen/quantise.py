@@ -4,17 +4,24 @@
 (:mod:`pll_codegen.ranges`) chose, and quantises every constant of the
 controller for them: multipliers (:class:`Const`, with the form of their
 product) and integer constants (:class:`Int`: thresholds, counts, offsets,
-references). :func:`params_for` is the pipeline's quantise stage.
+references). :func:`params_for` is the pipeline's quantise stage; it never
+simulates unless asked: the formats come from its argument, from an earlier call
+for the same configuration, or from the configuration's range file
+(:func:`pll_codegen.range_file.formats_for`).
 """
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 from .config import Config
+from .facts import Facts, facts_for
 from .model import dc_block_constants, estimate_bounds, modulator_reach
-from .powerflow import operating_point
+from .powerflow import OperatingPoint
+from .range_file import formats_for
 from .ranges import SignalRange
+from .sensors import software_trip
 
 __all__ = ["Const", "Int", "FixedParams", "params_for", "I32_MAX", "U32"]
 
@@ -67,8 +74,8 @@ class FixedParams:
     HI_MAX_M = 30
     HI_MAX_REL = 2.0 ** -20      # largest relative quantisation error of a "hi" constant
 
-    def __init__(self, cfg: Config, formats: dict[str, SignalRange]):
-        from .sensors import current_chain, software_trip, voltage_chain
+    def __init__(self, cfg: Config, formats: dict[str, SignalRange], facts: Facts | None = None):
+        facts = facts_for(cfg) if facts is None else facts
         self.cfg = cfg
         self.formats = formats
         F = {k: v.frac for k, v in formats.items()}
@@ -82,8 +89,8 @@ class FixedParams:
         w0 = cfg.omega_nom
         pl = cfg.plant
         bam = 2.0 ** 32 / (2.0 * math.pi)         # binary-angle LSB per rad
-        ic, vc = current_chain(cfg), voltage_chain(cfg)
-        self.arr = _board_arr(cfg)
+        ic, vc = facts.current_chain, facts.voltage_chain
+        self.arr = facts.arr             #: TIM1 auto-reload of the board (the prescaler may be above 1)
         # sensor scaling fused with the Clarke transform: d = (code << 4) - OFF16 (Q4 LSB),
         # alpha = (2 d0 - d1 - d2) gain / 3, beta = (d1 - d2) gain / sqrt(3); the integer
         # sums are pre-shifted by 8 and 9 bits (exact: |2 d0 - d1 - d2| <= 2^22) for the products
@@ -138,7 +145,7 @@ class FixedParams:
         self.i("R0", ls.f0, round(ls.f0 * 2 ** F["r"]), "initial R = f0 I")
         self.i("TH0_W", w0, round(w0 * 2 ** F["th"]), "initial theta_hat[0] = w_nom")
         # PLL
-        op = operating_point(cfg, cfg.reference.p_ref_w)
+        op = facts.op
         adaptive = cfg.pll.kind.startswith("adaptive")
         phi_ref = op.phi_ref_rad if adaptive else 0.0
         self.i("PHIREF", phi_ref, round(phi_ref * bam) & U32, "phi_ref [binary angle]")
@@ -209,13 +216,20 @@ class FixedParams:
         self.i("ATAN", float(cfg.pll.kind.endswith("atan")), int(cfg.pll.kind.endswith("atan")),
                "1: ATAN detector, 0: SRF")
 
-    def set_targets(self, op) -> tuple[int, int, int]:
-        """Integer references for an operating point: (id, iq [F_i], phi_ref [bam])."""
+    def targets(self, op: OperatingPoint) -> tuple[int, int, int]:
+        """Integer references for an operating point: (id, iq [F_i], phi_ref [bam]); the
+        constants (the rated ones, ``ID_REF`` and ``IQ_REF``) stay as they are."""
         F = self.F
         bam = 2.0 ** 32 / (2.0 * math.pi)
         adaptive = self.cfg.pll.kind.startswith("adaptive")
         phi = op.phi_ref_rad if adaptive else 0.0
-        t = (round(op.i_ref[0] * 2 ** F["i"]), round(op.i_ref[1] * 2 ** F["i"]), round(phi * bam) & U32)
+        return (round(op.i_ref[0] * 2 ** F["i"]), round(op.i_ref[1] * 2 ** F["i"]), round(phi * bam) & U32)
+
+    def set_targets(self, op: OperatingPoint) -> tuple[int, int, int]:
+        """:meth:`targets`, and the constants ``ID_REF``, ``IQ_REF`` set to them (the
+        constructor does it for the rated power; a run at another power must use
+        :meth:`targets`: these parameters are shared by every user of the configuration)."""
+        t = self.targets(op)
         self.i("ID_REF", op.i_ref[0], t[0], f"d current reference at {op.p_w:g} W [A]")
         self.i("IQ_REF", op.i_ref[1], t[1], f"q current reference at {op.p_w:g} W [A]")
         return t
@@ -272,20 +286,32 @@ class FixedParams:
         return self.ints[name].k
 
 
-def _board_arr(cfg: Config) -> int:
-    """TIM1 auto-reload of the board (the prescaler may be above 1 at low PWM rates)."""
-    from .board import board_constants
-    return board_constants(cfg).tim.arr
+_PARAMS: OrderedDict[Config, FixedParams] = OrderedDict()
+_PARAMS_SIZE = 256
 
 
-_PARAMS: dict = {}
+def params_for(cfg: Config, ranges: dict[str, SignalRange] | None = None, *,
+               facts: Facts | None = None) -> FixedParams:
+    """The quantised parameters of ``cfg``, made once and kept per configuration.
 
-
-def params_for(cfg: Config) -> FixedParams:
-    """Quantised parameters for ``cfg`` (range analysis cached, see :func:`ranges.analyse`)."""
-    from .config import config_to_toml
-    from .ranges import analyse
-    key = config_to_toml(cfg).split("\n", 1)[1]
-    if key not in _PARAMS:
-        _PARAMS[key] = FixedParams(cfg, analyse(cfg))
-    return _PARAMS[key]
+    ``ranges``: the Q formats (:func:`pll_codegen.ranges.analyse`, a range file's). Without
+    them: the parameters made for ``cfg`` before in this process (by
+    :func:`pll_codegen.design.design_for`, say), else the formats of the configuration's range
+    file, :func:`pll_codegen.range_file.formats_for`, which raises
+    :class:`~pll_codegen.range_file.RangesUnavailable` rather than simulate unless the process
+    opted in (:func:`pll_codegen.range_file.analyse_when_missing`).
+    """
+    p = _PARAMS.get(cfg)
+    if ranges is None:
+        if p is not None:
+            _PARAMS.move_to_end(cfg)
+            return p
+        ranges = formats_for(cfg)
+    elif p is not None and p.formats == ranges:
+        _PARAMS.move_to_end(cfg)
+        return p
+    p = FixedParams(cfg, ranges, facts)
+    _PARAMS[cfg] = p
+    if len(_PARAMS) > _PARAMS_SIZE:
+        _PARAMS.popitem(last=False)
+    return p

@@ -19,21 +19,34 @@ range ``+-2**(31 - n)``. The bound comes from one of two rules:
   its bounds, which the state machine detects (SYNC restarts, RUN loses lock).
 
 The trigonometric values (Q30) and the binary angles are fixed formats.
+
+What the result depends on is stated here, so that it can be kept and checked
+(:mod:`pll_codegen.range_file`): :func:`relevant_config` (every configuration
+field the analysis reads and whose value can change its result) and
+:func:`source_digests` (the modules it executes, :data:`ANALYSIS_MODULES`, and the
+built-in scenarios it runs). :func:`analyse` caches the simulated ranges on disk
+(``~/.cache/pll-codegen/ranges-*.json``) under :func:`analysis_key`, their digest.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import importlib.util
 import json
 import math
 import os
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
-from .config import Config, config_to_toml
-from .scenario import Event, Scenario, load_scenario
+from .config import Config, with_overrides
+from .model import modulator_reach
+from .grid_envelope import range_scenarios as envelope_share
+from .scenario import Event, Scenario, builtin_names, load_scenario
 
 __all__ = ["MARGIN", "GROUPS", "SignalRange", "range_scenarios", "simulate_ranges", "choose_formats",
-           "format_table", "analyse"]
+           "format_table", "analyse", "ANALYSIS_MODULES", "IRRELEVANT_FIELDS", "relevant_config",
+           "source_digests", "analysis_key", "analysed_config"]
 
 MARGIN = 2.0
 
@@ -83,7 +96,6 @@ class SignalRange:
 
 def range_scenarios(cfg: Config) -> list[Scenario]:
     """The paper's scenarios, the widening set and the envelope's share."""
-    from .grid_envelope import range_scenarios as envelope_share
     out = [load_scenario(n) for n in ("paper_p_step", "paper_f_step", "paper_vg_step")]
     f0, v0, p0 = cfg.grid.f_hz, cfg.grid.vg_v, cfg.reference.p_ref_w
 
@@ -102,14 +114,21 @@ def range_scenarios(cfg: Config) -> list[Scenario]:
     return out + envelope_share(cfg)
 
 
+def analysed_config(cfg: Config) -> Config:
+    """The configuration the analysis runs: the adaptive PLL of the configured detector
+    (the observer's formats are needed whatever PLL runs)."""
+    adaptive = "adaptive_" + cfg.pll.kind.split("_", 1)[1]
+    return cfg if cfg.pll.kind == adaptive else with_overrides(cfg, pll={"kind": adaptive})
+
+
 def simulate_ranges(cfg: Config) -> dict[str, float]:
     """Largest |x| of every signal group over :func:`range_scenarios`, with the
-    float64 reference (adaptive PLL of the configured detector)."""
-    from host_sim.runner import run_scenario
-    from .config import with_overrides
-    # the observer's formats are needed whatever PLL runs: analyse the adaptive one
-    detector = cfg.pll.kind.split("_", 1)[1]
-    cfg = with_overrides(cfg, pll={"kind": f"adaptive_{detector}"})
+    float64 reference (adaptive PLL of the configured detector) in closed loop."""
+    from host_sim.closed_loop import run_closed_loop
+    from .facts import facts_for
+    from .model import FloatController
+    cfg = analysed_config(cfg)
+    facts = facts_for(cfg)
     seen: dict[str, float] = {}
 
     def probe(ctrl):
@@ -118,14 +137,15 @@ def simulate_ranges(cfg: Config) -> dict[str, float]:
             if m > seen.get(name, 0.0):
                 seen[name] = m
     for scn in range_scenarios(cfg):
-        run_scenario(cfg, scn, "float", probe=probe)
+        run_closed_loop(cfg, scn, FloatController(cfg, scn.p_ref, facts=facts), "float", probe=probe, facts=facts)
     return seen
 
 
 def _derived_bounds(cfg: Config) -> dict[str, float]:
-    from .sensors import current_chain, voltage_chain
+    from .facts import facts_for
+    facts = facts_for(cfg)
     out = {}
-    for name, chain in (("i", current_chain(cfg)), ("v", voltage_chain(cfg))):
+    for name, chain in (("i", facts.current_chain), ("v", facts.voltage_chain)):
         code_max = chain.code_max
         fs = max(abs(0 - chain.code_zero), abs(code_max - chain.code_zero)) * chain.phys_per_lsb
         out[name] = 4.0 * fs
@@ -137,7 +157,6 @@ def _derived_bounds(cfg: Config) -> dict[str, float]:
 def _floors(cfg: Config) -> dict[str, float]:
     """Least bounds of simulated groups: the constants each must hold, whatever the runs
     showed (a configuration whose runs never reach RUN shows no voltage command)."""
-    from .model import modulator_reach
     w0 = cfg.omega_nom
     return {"u": modulator_reach(cfg), "u1": 2.0 * w0, "th": w0}
 
@@ -155,17 +174,71 @@ def choose_formats(cfg: Config, seen: dict[str, float]) -> dict[str, SignalRange
     return out
 
 
-def _cache_key(cfg: Config) -> str:
-    from .config import with_overrides
-    cfg = with_overrides(cfg, pll={"kind": "adaptive_" + cfg.pll.kind.split("_", 1)[1]})
+#: the modules the analysis executes (the closure of this module's imports, less the
+#: packages' __init__; ``tests/test_layers.py`` holds the list to it)
+ANALYSIS_MODULES = (
+    "pll_codegen.board", "pll_codegen.config", "pll_codegen.facts", "pll_codegen.frames",
+    "pll_codegen.grid_envelope", "pll_codegen.model", "pll_codegen.powerflow", "pll_codegen.ranges",
+    "pll_codegen.scenario", "pll_codegen.sensors", "host_sim.closed_loop", "host_sim.plant",
+)
+
+#: configuration fields the analysis does not depend on, and why; every other field is
+#: relevant (``tests/test_range_file.py`` checks that changing these leaves a run unchanged)
+IRRELEVANT_FIELDS = {
+    "board.dead_time_ns": "the plant's converter switches ideally: only TIM1's DTG register",
+    "board.bkin_active_high": "the break input's polarity: wiring",
+    "board.iwdg_timeout_ms": "the watchdog",
+    "board.pwm_pins": "wiring",
+    "board.bkin_pin": "wiring",
+    "adc.sample_cycles": "the ADC's sample time (the model samples at the turning point)",
+    **{f"adc.ch_{c}": "wiring (the ADC channel)" for c in ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc")},
+}
+
+
+def relevant_config(cfg: Config) -> dict[str, object]:
+    """``{"section.field": value}`` of every field the analysis's result depends on, in the
+    configuration's order; ``pll.kind`` as analysed (:func:`analysed_config`)."""
+    out: dict[str, object] = {}
+    for sec in dataclasses.fields(cfg):
+        if sec.name == "source":
+            continue
+        obj = getattr(analysed_config(cfg) if sec.name == "pll" else cfg, sec.name)
+        for f in dataclasses.fields(obj):
+            key = f"{sec.name}.{f.name}"
+            if key not in IRRELEVANT_FIELDS:
+                out[key] = getattr(obj, f.name)
+    return out
+
+
+def _module_path(name: str) -> Path:
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None:          # pragma: no cover - an installation without sources
+        raise RuntimeError(f"the source of {name} is not found")
+    return Path(spec.origin)
+
+
+def source_digests() -> dict[str, str]:
+    """``{"pll_codegen/model.py": sha256, ...}`` of the modules the analysis executes and of
+    the built-in scenarios it runs."""
+    out = {}
+    for name in ANALYSIS_MODULES:
+        out[name.replace(".", "/") + ".py"] = hashlib.sha256(_module_path(name).read_bytes()).hexdigest()
+    scenarios = resources.files("pll_codegen.data.scenarios")
+    for name in builtin_names():
+        out[f"pll_codegen/data/scenarios/{name}.toml"] = hashlib.sha256(
+            scenarios.joinpath(f"{name}.toml").read_bytes()).hexdigest()
+    return dict(sorted(out.items()))
+
+
+def analysis_key(cfg: Config, sources: dict[str, str] | None = None) -> str:
+    """Digest of everything the analysis of ``cfg`` depends on: :func:`relevant_config`
+    and :func:`source_digests`."""
     h = hashlib.sha256()
-    h.update(config_to_toml(cfg).split("\n", 1)[1].encode())
-    here = Path(__file__).resolve().parent
-    for name in ("model.py", "ranges.py", "powerflow.py", "envelope.py", "scenario.py"):
-        h.update((here / name).read_bytes())
-    h.update((here.parent / "host_sim" / "plant.py").read_bytes() if (here.parent / "host_sim" / "plant.py").exists()
-             else b"")
-    return h.hexdigest()[:16]
+    for k, v in relevant_config(cfg).items():
+        h.update(f"{k}={v!r}\n".encode())
+    for k, v in (source_digests() if sources is None else sources).items():
+        h.update(f"{k}:{v}\n".encode())
+    return h.hexdigest()
 
 
 def _cache_dir() -> Path:
@@ -173,10 +246,14 @@ def _cache_dir() -> Path:
     return Path(base) / "pll-codegen"
 
 
+def cache_path(cfg: Config) -> Path:
+    """Where :func:`analyse` keeps the simulated ranges of ``cfg``."""
+    return _cache_dir() / f"ranges-{analysis_key(cfg)[:16]}.json"
+
+
 def analyse(cfg: Config, use_cache: bool = True) -> dict[str, SignalRange]:
-    """Simulated ranges (cached on disk by a hash of the configuration and the
-    model's source) and the chosen formats."""
-    path = _cache_dir() / f"ranges-{_cache_key(cfg)}.json"
+    """Simulated ranges (cached on disk under :func:`analysis_key`) and the chosen formats."""
+    path = cache_path(cfg)
     seen = None
     if use_cache and path.is_file():
         try:

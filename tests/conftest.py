@@ -6,7 +6,14 @@ import functools
 import pytest
 
 from pll_codegen.config import load_config, with_overrides
+from pll_codegen.range_file import analyse_when_missing
 from pll_codegen.scenario import load_scenario
+
+# the tests run integer controllers on configurations of their own (derived from the default
+# with with_overrides, most of them): their range analyses run when first needed and are
+# cached on disk, instead of being refused for want of a range file (the command line never
+# does this without --analyse; tests/test_range_file.py checks both)
+analyse_when_missing(True)
 
 
 @pytest.fixture(scope="session")

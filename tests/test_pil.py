@@ -83,8 +83,8 @@ def _run_with(cfg, scn, kind, make_impl):
     made = []
     orig = runner.make_controller
 
-    def make(k, c, p):
-        a = IntegerAdapter(c, p, make_impl())
+    def make(k, c, p, design=None):
+        a = IntegerAdapter(c, p, make_impl(), design=design)
         made.append(a)
         return a
     runner.make_controller = make

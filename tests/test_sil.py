@@ -300,7 +300,7 @@ def test_sanitized_build_runs_a_paper_scenario(sanitized_exe, cfg):
     rec = Recorder(cfg)
     orig = runner.make_controller
     try:
-        runner.make_controller = lambda kind, c, p: IntegerAdapter(c, p, rec)
+        runner.make_controller = lambda kind, c, p, design=None: IntegerAdapter(c, p, rec, design=design)
         res = run_scenario(cfg, load_scenario("paper_vg_step"), "sil")
     finally:
         runner.make_controller = orig
