@@ -10,7 +10,6 @@ last 200 ms).
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +18,8 @@ import numpy as np
 from .config import Config, with_overrides
 from .scenario import parse_scenario
 
-__all__ = ["Case", "CASES", "RELOCK_TOL_DEG", "run_battery", "battery_markdown"]
+__all__ = ["Case", "CASES", "KINDS", "RELOCK_TOL_DEG", "run_battery", "battery_markdown", "case_config",
+           "case_configs", "derived_configs"]
 
 RELOCK_TOL_DEG = 2.0
 T_EVENT = 0.5
@@ -90,11 +90,37 @@ def _scenario(case: Case, cfg: Config) -> dict:
     return d
 
 
+#: the PLLs every case runs with
+KINDS = ("adaptive_atan", "conventional_atan")
+
+
+def case_config(cfg: Config, case: Case, kind: str) -> Config:
+    """The configuration a case runs with the PLL ``kind``."""
+    return with_overrides(cfg, pll={"kind": kind}, **case.config)
+
+
+def case_configs(cfg: Config, cases=CASES, kinds=KINDS) -> list[Config]:
+    """Every configuration :func:`run_battery` runs (each once, in order of first use)."""
+    out: list[Config] = []
+    for case in cases:
+        for kind in kinds:
+            c = case_config(cfg, case, kind)
+            if c not in out:
+                out.append(c)
+    return out
+
+
+def derived_configs(cfg: Config) -> list[tuple[str, Config]]:
+    """``[(name, cfg)]``: the cases that change the configuration (each needs its own range
+    analysis and its own C)."""
+    return [(f"battery {case.name}", with_overrides(cfg, **case.config)) for case in CASES if case.config]
+
+
 def run_case(cfg: Config, case: Case, kind: str, controller: str) -> dict:
     """Run one case with the PLL ``kind``; returns its row of figures."""
     from host_sim.metrics import compute_metrics, settle_time
     from host_sim.runner import run_scenario
-    c = with_overrides(cfg, pll={"kind": kind}, **case.config)
+    c = case_config(cfg, case, kind)
     scn = parse_scenario(_scenario(case, c), f"<battery {case.name}>")
     res = run_scenario(c, scn, controller)
     m = compute_metrics(res)
@@ -116,7 +142,7 @@ def run_case(cfg: Config, case: Case, kind: str, controller: str) -> dict:
     }
 
 
-def run_battery(cfg: Config, controller: str = "sil", kinds=("adaptive_atan", "conventional_atan"),
+def run_battery(cfg: Config, controller: str = "sil", kinds=KINDS,
                 cases=CASES, progress=None) -> list[dict]:
     """Every case with every PLL kind."""
     rows = []

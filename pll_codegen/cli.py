@@ -57,17 +57,64 @@ def _note(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def _note_ranges(cfg) -> None:
-    """Say so before the range analysis simulates (about 20 s, once per configuration)."""
-    if not _tty():
-        return
-    try:
-        from . import ranges
-        cached = (ranges._cache_dir() / f"ranges-{ranges._cache_key(cfg)}.json").is_file()
-    except Exception:                       # only a hint: never fail on it  # noqa: BLE001
-        cached = False
-    if not cached:
-        _note("computing the signal ranges for this configuration (about 20 s, cached afterwards)...")
+#: about how long the range analysis of one configuration takes (2 cores, no cache)
+ANALYSIS_S = 40
+
+
+def _ranges_command(cfg) -> str:
+    """The command that writes the range file of ``cfg``."""
+    return "pll-codegen ranges" + ("" if cfg.source == "<default>" else f" --config {cfg.source}") + " --write"
+
+
+def _designs(args, cfgs: list) -> list:
+    """The design of every configuration a command will run (the first is the command's
+    own), made before any work from the range file; a configuration it holds no fresh
+    analysis of is refused in one line saying what changed, unless ``--analyse``."""
+    from . import ranges
+    from .design import design_for
+    from .range_file import RangesUnavailable, formats_for
+    out = []
+    for c in cfgs:
+        try:
+            formats = formats_for(c, file=getattr(args, "ranges", None), analyse=False)
+        except RangesUnavailable as exc:
+            if not getattr(args, "analyse", False):
+                flag = "--ranges" if getattr(args, "ranges", None) else "range file"
+                what = "" if c == cfgs[0] else " (derived by this command from the configuration)"
+                raise ConfigError(flag, exc.value, f"{exc.reason}{what}; `{_ranges_command(cfgs[0])}` writes it "
+                                  f"(about {ANALYSIS_S} s a configuration), or pass --analyse to run the "
+                                  "analysis now") from None
+            if not ranges.cache_path(c).is_file():
+                _note(f"computing the signal ranges for this configuration (about {ANALYSIS_S} s, cached "
+                      "afterwards; `pll-codegen ranges --write` keeps them in the range file)...")
+            formats = ranges.analyse(c)
+        out.append(design_for(c, formats))
+    return out
+
+
+def _design(args, cfg):
+    return _designs(args, [cfg])[0]
+
+
+def _unique(named: list) -> list:
+    """``[(name, cfg)]`` without the configurations whose analysis another one's is."""
+    from .ranges import relevant_config
+    out, seen = [], []
+    for name, c in named:
+        rel = relevant_config(c)
+        if rel not in seen:
+            seen.append(rel)
+            out.append((name, c))
+    return out
+
+
+def _variants(cfg) -> list:
+    """``[(name, cfg)]``: the configuration and those its commands derive from it (the
+    envelope's grid strengths, the battery's cases that change the configuration)."""
+    from .battery import derived_configs as battery_configs
+    from .envelope import derived_configs as envelope_configs
+    from .range_file import BASE_NAME
+    return _unique([(BASE_NAME, cfg), *envelope_configs(cfg), *battery_configs(cfg)])
 
 
 def _writable_dir(value, flag: str) -> Path:
@@ -140,8 +187,9 @@ def cmd_stability(args) -> int:
 
 
 def run_one(cfg, scenario: str, controller: str, out: Path, decimate: int = 1, plots: bool = True,
-            quiet: bool = False) -> dict:
-    """Run one scenario and write metrics.json, waveforms.csv and plots into ``out``."""
+            quiet: bool = False, design=None) -> dict:
+    """Run one scenario and write metrics.json, waveforms.csv and plots into ``out``
+    (``design``: that of ``cfg``, for an integer controller)."""
     from host_sim.metrics import compute_metrics, write_metrics, write_waveforms
     from host_sim.runner import run_scenario, terminal_progress
     from .scenario import load_scenario
@@ -149,12 +197,10 @@ def run_one(cfg, scenario: str, controller: str, out: Path, decimate: int = 1, p
     scn = load_scenario(scenario)
     check_gains(cfg)
     _writable_dir(out, "--out")
-    if controller in ("fixed", "sil"):
-        _note_ranges(cfg)
     out.mkdir(parents=True, exist_ok=True)
     label = f"{scn.name} ({cfg.pll.kind}, {controller})"
     progress = None if quiet else terminal_progress(label)
-    res = run_scenario(cfg, scn, controller, progress=progress)
+    res = run_scenario(cfg, scn, controller, progress=progress, design=design)
     metrics = compute_metrics(res)
     write_metrics(metrics, out / "metrics.json")
     write_waveforms(res, out / "waveforms.csv", decimate)
@@ -174,7 +220,8 @@ def cmd_sim(args) -> int:
         _need_pil("--controller", args.controller)
     out = Path(args.out) if args.out else Path("out") / "sim" / f"{Path(args.scenario).stem}_{cfg.pll.kind}_{args.controller}"
     _writable_dir(out, "--out")
-    m = run_one(cfg, args.scenario, args.controller, out, args.decimate, not args.no_plots)
+    design = _design(args, cfg) if args.controller != "float" else None
+    m = run_one(cfg, args.scenario, args.controller, out, args.decimate, not args.no_plots, design=design)
     _print_metrics(m)
     print(f"wrote {out}/metrics.json, waveforms.csv" + ("" if args.no_plots else ", *.png"))
     return 0
@@ -211,11 +258,13 @@ def cmd_generate(args) -> int:
     from .sensors import format_sensor_report, hardware_trip, sensor_report, software_trip
     cfg = _cfg(args, build=True)
     out = _writable_dir(args.out if args.out else Path("firmware_stm32f407") / "generated", "--out")
-    _note_ranges(cfg)
     try:
-        paths = generate(cfg, out)
+        design = _design(args, cfg)
     except ValueError as exc:           # the constant packer, after the range analysis
+        if isinstance(exc, ConfigError):
+            raise
         raise ConfigError("--config", cfg.source, f"no fixed-point build of this configuration: {exc}") from None
+    paths = generate(cfg, out, design.params)
     for p in paths:
         print(f"wrote {p}")
     print(format_sensor_report(sensor_report(cfg), hardware_trip(cfg), software_trip(cfg)))
@@ -223,14 +272,80 @@ def cmd_generate(args) -> int:
 
 
 def cmd_ranges(args) -> int:
-    from .ranges import analyse, format_table
+    from . import ranges
+    from .range_file import RangeFile, RangesUnavailable, default_path, write_range_file
+    from .ranges import format_table
+    if args.write and args.check:
+        raise ConfigError("--check", True, "checks the range file without writing it: not with --write")
     cfg = _cfg(args)
-    if args.no_cache:
-        _note("computing the signal ranges for this configuration (about 20 s)...")
-    else:
-        _note_ranges(cfg)
-    print(format_table(analyse(cfg, use_cache=not args.no_cache)))
+    path = Path(args.ranges) if args.ranges else default_path(cfg)
+    if args.check:
+        return _check_ranges(cfg, path)
+    if args.write:
+        _writable_file(path, "--ranges")
+        named = _variants(cfg)
+        formats = _analyse_all(args, cfg, [c for _, c in named])
+        write_range_file(path, cfg, [(n, c, f) for (n, c), f in zip(named, formats)])
+        print(format_table(formats[0]))
+        print(f"wrote {path}: the formats of this configuration and of {len(named) - 1} it derives "
+              f"({', '.join(n for n, _ in named[1:])})")
+        return 0
+    problem = None
+    if not args.no_cache and path is not None and path.is_file():
+        try:
+            print(format_table(RangeFile.load(path).formats(cfg)))
+            print(f"(from the range file {path})")
+            return 0
+        except RangesUnavailable as exc:
+            problem = exc.reason
+    if not ranges.cache_path(cfg).is_file() or args.no_cache:
+        _note(f"computing the signal ranges for this configuration (about {ANALYSIS_S} s"
+              + (")..." if args.no_cache else ", cached afterwards)..."))
+    print(format_table(ranges.analyse(cfg, use_cache=not args.no_cache)))
+    if path is not None:
+        state = problem or ("does not exist" if not path.is_file() else "not read (--no-cache)")
+        print(f"(the range file {path} {state}; `{_ranges_command(cfg)}` writes it)")
     return 0
+
+
+def _analyse_all(args, cfg, cfgs: list) -> list:
+    """The formats of every configuration of ``cfgs``, analysed in parallel (the disk cache
+    first, unless ``--no-cache``)."""
+    from . import ranges
+    from .sweep import TaskError, default_workers, run_tasks
+    workers = args.workers if args.workers is not None else default_workers()
+    todo = sum(1 for c in cfgs if args.no_cache or not ranges.cache_path(c).is_file())
+    if todo:
+        _note(f"range analysis of {todo} configuration{'s' * (todo > 1)} (about {ANALYSIS_S} s each, "
+              f"{min(workers, todo)} at a time)...")
+    res = run_tasks(ranges.analyse, [(c, not args.no_cache) for c in cfgs], workers=workers)
+    for r in res:
+        if isinstance(r, TaskError):
+            raise ConfigError("--config", cfg.source, f"the range analysis failed: {r}")
+    return res
+
+
+def _check_ranges(cfg, path) -> int:
+    """``ranges --check``: 0 when the range file is fresh for the configuration and those its
+    commands derive; else 1 and what changed (nothing is simulated)."""
+    from .range_file import RangeFile, RangesUnavailable
+    if path is None or not path.is_file():
+        print(f"{path}: does not exist; `{_ranges_command(cfg)}` writes it")
+        return 1
+    rf = RangeFile.load(path)
+    stale = []
+    for name, c in _variants(cfg):
+        try:
+            rf.formats(c)
+        except RangesUnavailable as exc:
+            stale.append((name, exc))
+    if not stale:
+        print(f"{path}: fresh ({len(rf.entries)} configurations)")
+        return 0
+    for name, exc in stale:
+        print(f"{path}: {name}: {exc.reason}")
+    print(f"`{_ranges_command(cfg)}` writes it again")
+    return 1
 
 
 def cmd_firmware(args) -> int:
@@ -245,12 +360,14 @@ def cmd_firmware(args) -> int:
         raise ConfigError("toolchain", "arm-none-eabi-gcc", toolchain_missing())
     if out is not None:
         _writable_dir(out, "--out")
-    _note_ranges(cfg)
-    _note("building the firmware (arm-none-eabi-gcc)...")
     try:
-        b = build_firmware(cfg, out)
+        design = _design(args, cfg)
     except ValueError as exc:           # the constant packer, after the range analysis
+        if isinstance(exc, ConfigError):
+            raise
         raise ConfigError("--config", cfg.source, f"no fixed-point build of this configuration: {exc}") from None
+    _note("building the firmware (arm-none-eabi-gcc)...")
+    b = build_firmware(cfg, out, params=design.params)
     size = [ln for ln in b.log.splitlines() if "firmware.elf" in ln and ln.strip()[:1].isdigit()]
     print("\n".join(size))
     print(f"wrote {b.elf}, {b.bin}, {b.hex}, {b.map}")
@@ -258,7 +375,7 @@ def cmd_firmware(args) -> int:
 
 
 def cmd_battery(args) -> int:
-    from .battery import CASES, battery_markdown, run_battery, write_battery
+    from .battery import CASES, battery_markdown, case_configs, run_battery, write_battery
     cfg = _cfg(args, build=True)
     _writable_dir(args.out, "--out")
     cases = CASES if not args.case else tuple(c for c in CASES if c.name in args.case)
@@ -270,7 +387,7 @@ def cmd_battery(args) -> int:
     total = 2 * len(cases)
     done = []
     if args.controller in ("fixed", "sil"):
-        _note_ranges(cfg)
+        _designs(args, [cfg, *case_configs(cfg, cases)])
     _note(f"running {total} battery runs (about 2.5 s each with sil)...")
 
     def progress(row):
@@ -292,7 +409,7 @@ def cmd_bench(args) -> int:
     cfg = _cfg(args, build=True)
     _need_pil("bench", "pil")
     out = _writable_file(args.out, "--out") if args.out else None
-    _note_ranges(cfg)
+    _design(args, cfg)
     run_bench(cfg, out, progress=_note)
     return 0
 
@@ -309,25 +426,36 @@ def cmd_report(args) -> int:
     if "pil" in ctls:
         _need_pil("--controllers", "pil")
     _writable_dir(args.out, "--out")
-    _note_ranges(cfg)
+    _designs(args, _report_configs(cfg, not args.no_battery, not args.no_envelope))
     r = build_report(cfg, Path(args.out), controllers=ctls, battery=not args.no_battery,
                      envelope=not args.no_envelope)
     print(f"wrote {r['markdown']} and {r['html']}")
     return 0
 
 
+def _report_configs(cfg, battery: bool, envelope: bool) -> list:
+    """The configurations a report runs an integer controller on (its own first)."""
+    from .battery import case_configs
+    from .envelope import strength_configs
+    return [cfg, *(case_configs(cfg, kinds=("adaptive_atan", "conventional_atan")) if battery else ()),
+            *(strength_configs(cfg) if envelope else ())]
+
+
 def cmd_envelope(args) -> int:
     import time
-    from .envelope import envelope_points, run_envelope, write_envelope
+    from .envelope import envelope_points, run_envelope, strength_configs, write_envelope
     cfg = _cfg(args, build=args.controller != "float")
     n = len(envelope_points(cfg, args.points))          # refuses a bad --points before any work
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", args.workers, "must be an integer >= 1")
     out = Path(_writable_dir(args.out, "--out"))
+    if args.controller != "float":
+        _designs(args, [cfg, *strength_configs(cfg)])
     tty = sys.stderr.isatty()
     if tty:
-        sys.stderr.write(f"envelope: {n} points ({args.controller}); preparing the configurations (a range "
-                         "analysis of about 40 s for each grid strength not yet cached)...\n")
+        sys.stderr.write(f"envelope: {n} points ({args.controller}); preparing the configurations"
+                         + (" (a C build for each grid strength not yet built)" if args.controller == "sil" else "")
+                         + "...\n")
 
     def progress(done, total):
         if tty:
@@ -353,7 +481,10 @@ def cmd_demo(args) -> int:
     from .firmware_build import build_firmware, toolchain_missing
     base = _cfg(args, build=True)
     out = _writable_dir(args.out, "--out")
-    _note_ranges(base)
+    runs = [with_overrides(base, pll={"kind": run["kind"], "kp": base.pll.kp * run["gain_scale"],
+                                      "ki": base.pll.ki * run["gain_scale"]}) for run in DEMO_RUNS]
+    _designs(args, [base, *(c for c, run in zip(runs, DEMO_RUNS) if run["controller"] != "float"),
+                    *(_report_configs(base, True, True)[1:] if not args.no_report else ())])
     out.mkdir(parents=True, exist_ok=True)
     firmware = None
     if toolchain_missing():
@@ -362,9 +493,7 @@ def cmd_demo(args) -> int:
         firmware = build_firmware(base, out / "firmware")
         print(f"wrote {firmware.generated}/ and {firmware.elf}")
     results = []
-    for run in DEMO_RUNS:
-        cfg = with_overrides(base, pll={"kind": run["kind"], "kp": base.pll.kp * run["gain_scale"],
-                                        "ki": base.pll.ki * run["gain_scale"]})
+    for run, cfg in zip(DEMO_RUNS, runs):
         d = out / run["dir"]
         m = run_one(cfg, run["scenario"], run["controller"], d, plots=True)
         _print_metrics(m)
@@ -419,6 +548,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="converter TOML merged onto the embedded default (default: "
                              "the embedded one, the paper's converter; see `pll-codegen config show`)")
 
+    def add_ranges(sp):
+        sp.add_argument("--ranges", metavar="FILE", default=None,
+                        help="the range file, the Q formats of the range analysis (default: F.ranges.toml beside "
+                             "--config F.toml; for the embedded default configuration, the one shipped with it)")
+        sp.add_argument("--analyse", action="store_true",
+                        help="when the range file holds no fresh analysis of a configuration, run it now (about "
+                             f"{ANALYSIS_S} s, cached in ~/.cache/pll-codegen) instead of refusing")
+
     def add_pll(sp):
         sp.add_argument("--pll", choices=PLL_FAMILIES, default=None,
                         help="PLL family; the detector (ATAN or SRF) stays the config's (default: pll.kind)")
@@ -450,6 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="float: float64 reference; fixed: Python integer model; sil: the generated C on the "
                          "host; pil: the firmware's ctrl_step on an emulated Cortex-M4; pil-isr: its control ISR")
     add_pll(sm)
+    add_ranges(sm)
     sm.add_argument("--out", metavar="DIR", default=None,
                     help="output folder (default: out/sim/<scenario>_<pll>_<controller>)")
     sm.add_argument("--decimate", type=int, default=1, metavar="N", help="write every N-th row of waveforms.csv")
@@ -458,16 +596,31 @@ def build_parser() -> argparse.ArgumentParser:
     g = cmd("generate", "write the generated C sources (controller, parameters, board) after the checks "
             "of the board, the sensors and the loops' stability", cmd_generate)
     add_config(g)
+    add_ranges(g)
     g.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default: firmware_stm32f407/generated)")
 
-    r = cmd("ranges", "range analysis: the Q format of every signal group", cmd_ranges)
+    r = cmd("ranges", "range analysis: the Q format of every signal group, from the range file when it is "
+            "fresh, else simulated; --write keeps it in the range file, --check checks the file", cmd_ranges)
     add_config(r)
-    r.add_argument("--no-cache", action="store_true", help="simulate again instead of using the cache")
+    r.add_argument("--no-cache", action="store_true", help="simulate again instead of using the range file "
+                   "or the cache")
+    r.add_argument("--ranges", metavar="FILE", default=None,
+                   help="the range file (default: F.ranges.toml beside --config F.toml; for the embedded default "
+                        "configuration, the one shipped with it)")
+    r.add_argument("--write", action="store_true",
+                   help="analyse the configuration and those its commands derive from it (the envelope's grid "
+                        "strengths, the battery's cases that change it) and write the range file")
+    r.add_argument("--check", action="store_true",
+                   help="exit 0 when the range file is fresh for the configuration and those it derives, 1 (saying "
+                        "what changed) when not; nothing is simulated")
+    r.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="with --write: analyses run at once (default: one per core)")
 
     fw = cmd("firmware", "generate and build the firmware image with arm-none-eabi-gcc (ELF, BIN, HEX, map)",
              cmd_firmware)
     add_config(fw)
+    add_ranges(fw)
     fw.add_argument("--out", metavar="DIR", default=None,
                     help="build folder; letters, digits and . _ - + / only, as make takes it literally "
                          "(default: a cache folder per configuration under ~/.cache/pll-codegen/firmware)")
@@ -475,6 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = cmd("battery", "robustness battery: disturbances, faults, sensor errors, adaptive against "
             "conventional PLL", cmd_battery)
     add_config(b)
+    add_ranges(b)
     b.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"),
                    help="which controller runs the cases (sil: the generated C)")
     b.add_argument("--case", action="append", metavar="NAME", default=None,
@@ -483,11 +637,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     be = cmd("bench", "ISR cost in PIL, memory, and the real-time factor of every controller", cmd_bench)
     add_config(be)
+    add_ranges(be)
     be.add_argument("--out", metavar="FILE", default=None, help="also write the figures as JSON to FILE")
 
     rp = cmd("report", "the report: stability, formats, sensors, ISR cost, scenarios, battery "
              "(report.md, report.html)", cmd_report)
     add_config(rp)
+    add_ranges(rp)
     rp.add_argument("--out", default="out/report", metavar="DIR", help="folder of the report and its runs")
     rp.add_argument("--controllers", default="float,fixed,sil,pil", metavar="LIST",
                     help="which controllers run the paper's scenarios (comma-separated: float, fixed, sil, pil)")
@@ -497,6 +653,7 @@ def build_parser() -> argparse.ArgumentParser:
     en = cmd("envelope", "cold starts, ramps and a trip over the grid's operating envelope; exit 1 when a "
              "point fails (envelope.json, .csv, .md, .png)", cmd_envelope)
     add_config(en)
+    add_ranges(en)
     en.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"),
                     help="which controller runs the points (sil: the generated C)")
     en.add_argument("--points", type=int, default=3, metavar="N",
@@ -508,6 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = cmd("demo", "what `make demo` runs: firmware, the paper's scenarios with both PLLs, summary and report",
             cmd_demo)
     add_config(d)
+    add_ranges(d)
     d.add_argument("--out", default="out", metavar="DIR", help="folder for summary.md, the runs and the report")
     d.add_argument("--no-report", action="store_true", help="skip the report (DIR/report/)")
     return p

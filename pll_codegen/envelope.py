@@ -28,7 +28,7 @@ from .grid_envelope import (START_S, T_RESET, T_SHORT, TRIP_S, EnvelopePoint, en
                             point_config, point_scenario, range_scenarios)
 
 __all__ = ["EnvelopePoint", "CRITERIA", "envelope_points", "point_config", "point_scenario", "range_scenarios",
-           "run_point", "run_envelope", "write_envelope", "CSV_COLUMNS"]
+           "run_point", "run_envelope", "write_envelope", "CSV_COLUMNS", "strength_configs", "derived_configs"]
 
 #: pass criteria of a point (the envelope's guarantees)
 CRITERIA = {
@@ -44,6 +44,25 @@ CRITERIA = {
 CSV_COLUMNS = ["name", "kind", "f_hz", "vg_pu", "vg_v", "strength", "p_w", "rocof_hz_s", "lock_s",
                "current_settle_s", "phi_err_deg", "f_err_hz", "vg_err_pct", "i_err_pct", "tripped", "faults",
                "final_state", "sync_tries", "passed", "why", "wall_s"]
+
+
+def _strengths(cfg: Config) -> list[float]:
+    return sorted({cfg.envelope.strength_min, 1.0, cfg.envelope.strength_max})
+
+
+def _strength_config(cfg: Config, s: float) -> Config:
+    return point_config(cfg, EnvelopePoint("start", cfg.grid.f_hz, 1.0, s, cfg.reference.p_ref_w))
+
+
+def strength_configs(cfg: Config) -> list[Config]:
+    """The configuration of every grid strength the envelope runs (``cfg`` itself among them)."""
+    return [_strength_config(cfg, s) for s in _strengths(cfg)]
+
+
+def derived_configs(cfg: Config) -> list[tuple[str, Config]]:
+    """``[(name, cfg)]``: the grid strengths other than the configuration's own (each needs its
+    own range analysis and its own C)."""
+    return [(f"envelope strength x{s:g}", _strength_config(cfg, s)) for s in _strengths(cfg) if s != 1.0]
 
 
 def run_point(cfg: Config, pt: EnvelopePoint, controller: str) -> dict:
@@ -102,15 +121,15 @@ def run_envelope(cfg: Config, controller: str = "sil", points: int = 3, workers:
     # what every worker needs is made once here: the range analysis (cached on disk) and,
     # for the C, the build (cached by its source's digest) of each grid strength
     for s in sorted({p.strength for p in pts}):
-        c = point_config(cfg, EnvelopePoint("start", cfg.grid.f_hz, 1.0, s, cfg.reference.p_ref_w))
+        c = _strength_config(cfg, s)
         from .validate import check_buildable
         try:
             check_buildable(c)
         except ConfigError as exc:      # name the strength: the user's configuration itself passed
             raise ConfigError(f"envelope.strength x{s:g}: {exc.field}", exc.value, exc.reason) from None
         if controller in ("fixed", "sil"):
-            from .quantise import params_for
-            params_for(c)
+            from .design import design_for
+            design_for(c)           # the one the caller made, or from the range file
         if controller == "sil":
             from host_sim.sil import CStep
             CStep(c)

@@ -157,10 +157,8 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
     """Run what the report needs and write ``report.md``, ``report.html`` and
     ``runs/*/metrics.json`` into ``out``. Returns the paths and the figures."""
     from .battery import battery_markdown, run_battery
-    from .quantise import params_for
+    from .design import design_for
     from .model import modulator_reach
-    from .powerflow import operating_point
-    from .ranges import analyse
     from .sensors import hardware_trip, sensor_report, software_trip
     from .stability import (check_gains, conventional_pll_radius, current_loop_radius, current_stable_range,
                             pll_loop_radius, propose_current_gains)
@@ -183,7 +181,8 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
         ["least squares", f"lambda {cfg.ls.lambda_rad_s:g} rad/s, alpha {cfg.ls.alpha:g}, beta {cfg.ls.beta:g}, "
                           f"M {cfg.ls.m:g}, f0 {cfg.ls.f0:g}"],
         ["current PI", f"Kp {cfg.current.kp_v_per_a:g} V/A, Ki {cfg.current.ki_v_per_as:g} V/(A s)"]])
-    op = operating_point(cfg, cfg.reference.p_ref_w)
+    design = design_for(cfg)     # the caller's, or from the configuration's range file
+    op = design.op
     reach = modulator_reach(cfg)
     umag = math.hypot(*op.u_dq)
     doc.table(["at P_ref", "value"], [
@@ -218,11 +217,11 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
 
     # 3. fixed point
     doc.h(2, SECTIONS[2])
-    formats = analyse(cfg)
+    formats = design.formats
     doc.table(["signal", "unit", "rule", "max abs seen", "bound", "format", "resolution", "headroom"],
               [[r.name, r.unit, r.rule, f"{r.seen:.4g}", f"{r.bound:.4g}", f"Q{31 - r.frac}.{r.frac}",
                 f"{r.resolution:.3g}", f"{r.headroom_db:.1f} dB"] for r in formats.values()])
-    params = params_for(cfg)
+    params = design.params
     doc.table(["constant", "meaning", "real value", "integer", "product", "rel. quantisation error"],
               [[c.name, c.doc, f"{c.value:.8g}", c.k,
                 (f"high word, << {c.m}" if c.m else "high word") if c.hi else f"int64 >> {c.n}",

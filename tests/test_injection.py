@@ -65,7 +65,7 @@ def test_sil_build_of_a_crafted_name_runs_nothing(crafted_cfg, tmp_path, monkeyp
 def test_generate_with_a_crafted_name_writes_safe_files(crafted_cfg, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "gen"
-    assert cli.main(["generate", "--config", crafted_cfg.source, "--out", str(out)]) == 0
+    assert cli.main(["generate", "--config", crafted_cfg.source, "--out", str(out), "--analyse"]) == 0
     for name in GENERATED_FILES:
         text = (out / name).read_text()
         assert "constructor" not in text.partition("*/")[2]

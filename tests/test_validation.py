@@ -282,23 +282,25 @@ def test_sim_with_a_sensor_offset_event_prints_its_summary(tmp_path, capsys):
 # --- progress: on a terminal, not in a log -------------------------------------------------
 
 def test_range_analysis_is_announced_on_a_terminal_only(tmp_path, capsys, monkeypatch):
-    import pll_codegen.emit
+    """With --analyse, a configuration its range file does not hold is analysed: said on a
+    terminal, quiet in a log (the analysis is stubbed: it starts where the stub raises)."""
+    import pll_codegen.ranges
 
     class Stop(Exception):
         pass
 
     def stop(*_a, **_k):
         raise Stop()
-    monkeypatch.setattr(pll_codegen.emit, "generate", stop)
+    monkeypatch.setattr(pll_codegen.ranges, "analyse", stop)
     c = conf(tmp_path, "[reference]\np_ref_w = 612.345\n")          # a configuration never analysed
-    argv = ["generate", "--config", c, "--out", str(tmp_path / "g")]
+    argv = ["generate", "--config", c, "--out", str(tmp_path / "g"), "--analyse"]
     with pytest.raises(Stop):
         cli.main(argv)
     assert capsys.readouterr().err == ""                           # not a terminal: quiet
     monkeypatch.setattr(cli, "_tty", lambda: True)
     with pytest.raises(Stop):
         cli.main(argv)
-    assert "computing the signal ranges for this configuration (about 20 s" in capsys.readouterr().err
+    assert "computing the signal ranges for this configuration (about 40 s" in capsys.readouterr().err
 
 
 def test_bench_reports_its_stages(monkeypatch):
