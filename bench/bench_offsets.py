@@ -20,7 +20,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from host_sim.runner import run_scenario  # noqa: E402
 from pll_codegen.config import load_config, with_overrides  # noqa: E402
+from pll_codegen.range_file import analyse_when_missing  # noqa: E402
 from pll_codegen.scenario import parse_scenario  # noqa: E402
+
+# --dc-block makes a configuration no range file holds: analyse it (cached) rather than refuse
+analyse_when_missing(True)
 
 OFFSETS = [("va", 2.0), ("vb", -2.0), ("vc", 2.0), ("ia", 0.05), ("ib", -0.05), ("iga", 0.05), ("igc", -0.05)]
 

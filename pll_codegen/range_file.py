@@ -48,6 +48,7 @@ FILE_VERSION = 1
 BASE_NAME = "configuration"
 
 _ANALYSE_WHEN_MISSING = False
+_MAX_BYTES = 1 << 20
 
 
 class RangesUnavailable(ConfigError):
@@ -104,8 +105,12 @@ class RangeFile:
         """Read and check the layout; :class:`RangesUnavailable` if it is not a range file."""
         path = Path(path)
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            with open(path, "rb") as fh:
+                raw = fh.read(_MAX_BYTES + 1)
+            if len(raw) > _MAX_BYTES:
+                raise RangesUnavailable(path, "is larger than 1 MiB: not a range file")
+            data = tomllib.loads(raw.decode("utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as exc:
             raise RangesUnavailable(path, f"cannot be read as TOML: {exc}") from None
         try:
             return cls._from_data(path, data)
@@ -310,7 +315,7 @@ def formats_for(cfg: Config, *, file: Path | str | None = None, analyse: bool | 
         if path is None:
             raise RangesUnavailable(None, f"the configuration {cfg.source} is not a file, so it has no range file")
         if not path.is_file():
-            raise RangesUnavailable(path, "does not exist")
+            raise RangesUnavailable(path, "is not a file" if path.exists() else "does not exist")
         return RangeFile.load(path).formats(cfg)
     except RangesUnavailable:
         if analyse or (analyse is None and _ANALYSE_WHEN_MISSING):

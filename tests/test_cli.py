@@ -115,3 +115,9 @@ def test_wheel_install_ships_data_and_runs_outside_the_tree(tmp_path):
     r = run("sim", "--scenario", str(scn), "--out", "o", "--no-plots")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "o" / "metrics.json").is_file()
+    # the range file ships with the default configuration and is fresh for the installed sources
+    r = run("ranges", "--check")
+    assert r.returncode == 0 and "fresh" in r.stdout, r.stdout + r.stderr
+    r = run("generate", "--out", "g")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "g" / "pllc_params.h").is_file()

@@ -331,6 +331,9 @@ FLAGS = {
     "--decimate": st.sampled_from(ODD + ["10"]),
     "--case": st.sampled_from(["phase_jump_p40", "stuck_ia", "nope", ""]),
     "--controllers": st.sampled_from(["float", "float,sil", "pil", ",", "", "float,gpu"]),
+    "--ranges": st.sampled_from(["a_file", "missing.toml", ".", "x\x00y", "/dev/null", "c.toml"]),
+    "--workers": st.sampled_from(ODD),
+    "--analyse": st.none(), "--write": st.none(), "--check": st.none(),
     "--no-plots": st.none(), "--no-cache": st.none(), "--no-battery": st.none(), "--no-report": st.none(),
     "--version": st.none(), "--bogus": st.none(),
 }
