@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from host_sim.plant import SUBSTEPS, Plant
-from host_sim.runner import MeasurementFaults, run_scenario
+from host_sim.closed_loop import MeasurementFaults
+from host_sim.runner import run_scenario
 from pll_codegen import cli
 from pll_codegen.battery import CASES, RELOCK_TOL_DEG, battery_markdown, run_case
 from pll_codegen.config import ConfigError, load_config, with_overrides
