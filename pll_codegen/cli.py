@@ -88,7 +88,12 @@ def _designs(args, cfgs: list) -> list:
                 _note(f"computing the signal ranges for this configuration (about {ANALYSIS_S} s, cached "
                       "afterwards; `pll-codegen ranges --write` keeps them in the range file)...")
             formats = ranges.analyse(c)
-        out.append(design_for(c, formats))
+        try:
+            out.append(design_for(c, formats))
+        except ConfigError:
+            raise
+        except ValueError as exc:       # the constant packer: a format too narrow for a constant
+            raise ConfigError("--config", c.source, f"no fixed-point build of this configuration: {exc}") from None
     return out
 
 
@@ -258,13 +263,7 @@ def cmd_generate(args) -> int:
     from .sensors import format_sensor_report, hardware_trip, sensor_report, software_trip
     cfg = _cfg(args, build=True)
     out = _writable_dir(args.out if args.out else Path("firmware_stm32f407") / "generated", "--out")
-    try:
-        design = _design(args, cfg)
-    except ValueError as exc:           # the constant packer, after the range analysis
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError("--config", cfg.source, f"no fixed-point build of this configuration: {exc}") from None
-    paths = generate(cfg, out, design.params)
+    paths = generate(cfg, out, _design(args, cfg).params)
     for p in paths:
         print(f"wrote {p}")
     print(format_sensor_report(sensor_report(cfg), hardware_trip(cfg), software_trip(cfg)))
@@ -360,12 +359,7 @@ def cmd_firmware(args) -> int:
         raise ConfigError("toolchain", "arm-none-eabi-gcc", toolchain_missing())
     if out is not None:
         _writable_dir(out, "--out")
-    try:
-        design = _design(args, cfg)
-    except ValueError as exc:           # the constant packer, after the range analysis
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError("--config", cfg.source, f"no fixed-point build of this configuration: {exc}") from None
+    design = _design(args, cfg)
     _note("building the firmware (arm-none-eabi-gcc)...")
     b = build_firmware(cfg, out, params=design.params)
     size = [ln for ln in b.log.splitlines() if "firmware.elf" in ln and ln.strip()[:1].isdigit()]

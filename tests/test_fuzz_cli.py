@@ -103,7 +103,8 @@ def run(argv: list[str], generator: str, where: Path) -> int:
         raise
     FIG["exit"][rc] += 1
     e = err.getvalue()
-    assert rc in (0, 2), (argv, rc, e)
+    # `ranges --check` says "stale" with exit 1 (and what changed, on stdout)
+    assert rc in (0, 2) or (rc == 1 and argv[:1] == ["ranges"] and "--check" in argv), (argv, rc, e)
     if rc == 2:
         assert e.count("\n") == 1 and e.startswith("pll-codegen: error: "), (argv, e)
         msg = e[len("pll-codegen: error: "):]
