@@ -81,9 +81,14 @@ def _designs(args, cfgs: list) -> list:
             if not getattr(args, "analyse", False):
                 flag = "--ranges" if getattr(args, "ranges", None) else "range file"
                 what = "" if c == cfgs[0] else " (derived by this command from the configuration)"
-                raise ConfigError(flag, exc.value, f"{exc.reason}{what}; `{_ranges_command(cfgs[0])}` writes it "
-                                  f"(about {ANALYSIS_S} s a configuration), or pass --analyse to run the "
-                                  "analysis now") from None
+                if _flags_change_ranges(args, cfgs[0]):
+                    todo = ("--pll-gain-scale changes the configuration the file was written for: pass --analyse "
+                            "to run the analysis now, or put the gains in a configuration file and run "
+                            "`pll-codegen ranges --config F --write`")
+                else:
+                    todo = (f"`{_ranges_command(cfgs[0])}` writes it (about {ANALYSIS_S} s a configuration), or "
+                            "pass --analyse to run the analysis now")
+                raise ConfigError(flag, exc.value, f"{exc.reason}{what}; {todo}") from None
             if not ranges.cache_path(c).is_file():
                 _note(f"computing the signal ranges for this configuration (about {ANALYSIS_S} s, cached "
                       "afterwards; `pll-codegen ranges --write` keeps them in the range file)...")
@@ -95,6 +100,18 @@ def _designs(args, cfgs: list) -> list:
         except ValueError as exc:       # the constant packer: a format too narrow for a constant
             raise ConfigError("--config", c.source, f"no fixed-point build of this configuration: {exc}") from None
     return out
+
+
+def _flags_change_ranges(args, cfg) -> bool:
+    """Whether the command's flags (``--pll-gain-scale``) changed what the range analysis of the
+    configuration file depends on (``--pll`` does not: the observer is analysed for either PLL)."""
+    from .ranges import relevant_config
+    if getattr(args, "pll_gain_scale", None) is None:
+        return False
+    try:
+        return relevant_config(load_config(args.config)) != relevant_config(cfg)
+    except ConfigError:                 # pragma: no cover - it was read a moment ago
+        return True
 
 
 def _design(args, cfg):

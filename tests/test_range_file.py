@@ -116,6 +116,20 @@ def test_a_stale_configuration_names_the_fields(no_simulation, tmp_path, capsys)
     assert not no_simulation
 
 
+def test_a_flag_that_changes_the_analysis_says_so(no_simulation, tmp_path, capsys):
+    assert cli.main(["sim", "--scenario", "paper_p_step", "--controller", "sil", "--pll-gain-scale", "0.55",
+                     "--out", str(tmp_path / "s")]) == 2
+    err = _one_line_error(capsys)
+    assert "pll.kp = 110.00000000000001 (the file: 200.0)" in err
+    assert "--pll-gain-scale changes the configuration" in err and "--analyse" in err
+    # --pll does not: the observer's formats are those of the adaptive PLL whatever runs
+    design = cli._design(cli.build_parser().parse_args(["sim", "--scenario", "paper_p_step", "--pll",
+                                                        "conventional"]), with_overrides(
+        load_config(), pll={"kind": "conventional_atan"}))
+    assert design.formats == RangeFile.load(SHIPPED).entries[0].formats
+    assert not no_simulation
+
+
 def test_stale_sources_are_named(no_simulation, tmp_path, capsys):
     f = tmp_path / "r.toml"
     f.write_text(SHIPPED.read_text().replace('"pll_codegen/model.py" = "', '"pll_codegen/model.py" = "0', 1))
