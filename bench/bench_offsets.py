@@ -16,7 +16,11 @@ import numpy as np
 
 from host_sim.runner import run_scenario
 from pll_codegen.config import load_config, with_overrides
+from pll_codegen.range_file import analyse_when_missing
 from pll_codegen.scenario import parse_scenario
+
+# --dc-block makes a configuration no range file holds: analyse it (cached) rather than refuse
+analyse_when_missing(True)
 
 OFFSETS = [("va", 2.0), ("vb", -2.0), ("vc", 2.0), ("ia", 0.05), ("ib", -0.05), ("iga", 0.05), ("igc", -0.05)]
 

@@ -104,7 +104,8 @@ def run(argv: list[str], generator: str, where: Path) -> int:
         raise
     FIG["exit"][rc] += 1
     e = err.getvalue()
-    assert rc in (0, 2), (argv, rc, e)
+    # `ranges --check` says "stale" with exit 1 (and what changed, on stdout)
+    assert rc in (0, 2) or (rc == 1 and argv[:1] == ["ranges"] and "--check" in argv), (argv, rc, e)
     if rc == 2:
         assert e.count("\n") == 1 and e.startswith("pll-codegen: error: "), (argv, e)
         msg = e[len("pll-codegen: error: "):]
@@ -332,6 +333,9 @@ FLAGS = {
     "--decimate": st.sampled_from(ODD + ["10"]),
     "--case": st.sampled_from(["phase_jump_p40", "stuck_ia", "nope", ""]),
     "--controllers": st.sampled_from(["float", "float,sil", "pil", ",", "", "float,gpu"]),
+    "--ranges": st.sampled_from(["a_file", "missing.toml", ".", "x\x00y", "/dev/null", "c.toml"]),
+    "--workers": st.sampled_from(ODD),
+    "--analyse": st.none(), "--write": st.none(), "--check": st.none(),
     "--no-plots": st.none(), "--no-cache": st.none(), "--no-battery": st.none(), "--no-report": st.none(),
     "--version": st.none(), "--bogus": st.none(),
 }
