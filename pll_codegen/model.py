@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from . import abi
 from .config import Config
 from .facts import Facts, facts_for
 from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
@@ -59,28 +60,26 @@ TWO_PI = 2.0 * math.pi
 
 
 class State:
-    """Start-up state machine codes (same numbers in the C)."""
-    INIT = 0
-    SYNC = 1
-    RUN = 2
-    FAULT = 3
-    NAMES = ("INIT", "SYNC", "RUN", "FAULT")
+    """Start-up state machine codes (the table's, :data:`pll_codegen.abi.STATES`; the same in C)."""
+    INIT = abi.STATE_CODES["INIT"]
+    SYNC = abi.STATE_CODES["SYNC"]
+    RUN = abi.STATE_CODES["RUN"]
+    FAULT = abi.STATE_CODES["FAULT"]
+    NAMES = tuple(name for name, _ in abi.STATES)
 
 
-FLAG_BREAK = 1 << 0     #: input flag: hardware break (BKIN) seen
-FLAG_RESET = 1 << 1     #: input flag: operator reset request
+FLAG_BREAK = abi.FLAG_BITS["BREAK"]     #: input flag: hardware break (BKIN) seen
+FLAG_RESET = abi.FLAG_BITS["RESET"]     #: input flag: operator reset request
 
-FAULT_OVERCURRENT = 1 << 0
-FAULT_BREAK = 1 << 1
-FAULT_OVERVOLTAGE = 1 << 2
-FAULT_UNDERVOLTAGE = 1 << 3
-FAULT_LOST_LOCK = 1 << 4
-FAULT_SYNC_FAILED = 1 << 5
+FAULT_OVERCURRENT = abi.FAULT_BITS["overcurrent"]
+FAULT_BREAK = abi.FAULT_BITS["break"]
+FAULT_OVERVOLTAGE = abi.FAULT_BITS["overvoltage"]
+FAULT_UNDERVOLTAGE = abi.FAULT_BITS["undervoltage"]
+FAULT_LOST_LOCK = abi.FAULT_BITS["lost_lock"]
+FAULT_SYNC_FAILED = abi.FAULT_BITS["sync_failed"]
 
 #: fault bit -> name (the names metrics.json and the C use)
-FAULT_NAMES = {FAULT_OVERCURRENT: "overcurrent", FAULT_BREAK: "break", FAULT_OVERVOLTAGE: "overvoltage",
-               FAULT_UNDERVOLTAGE: "undervoltage", FAULT_LOST_LOCK: "lost_lock",
-               FAULT_SYNC_FAILED: "sync_failed"}
+FAULT_NAMES = abi.FAULT_NAMES
 
 
 class DcBlock(NamedTuple):

@@ -177,9 +177,10 @@ def choose_formats(cfg: Config, seen: dict[str, float]) -> dict[str, SignalRange
 #: the modules the analysis executes (the closure of this module's imports, less the
 #: packages' __init__; ``tests/test_layers.py`` holds the list to it)
 ANALYSIS_MODULES = (
-    "pll_codegen.board", "pll_codegen.config", "pll_codegen.facts", "pll_codegen.frames",
+    "pll_codegen.abi", "pll_codegen.board", "pll_codegen.config", "pll_codegen.facts", "pll_codegen.frames",
     "pll_codegen.grid_envelope", "pll_codegen.model", "pll_codegen.powerflow", "pll_codegen.ranges",
-    "pll_codegen.scenario", "pll_codegen.sensors", "host_sim.closed_loop", "host_sim.plant",
+    "pll_codegen.provenance", "pll_codegen.scenario", "pll_codegen.sensors", "host_sim.closed_loop",
+    "host_sim.plant",
 )
 
 #: configuration fields the analysis does not depend on, and why; every other field is
@@ -192,6 +193,8 @@ IRRELEVANT_FIELDS = {
     "board.bkin_pin": "wiring",
     "adc.sample_cycles": "the ADC's sample time (the model samples at the turning point)",
     **{f"adc.ch_{c}": "wiring (the ADC channel)" for c in ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc")},
+    **{f"budget.{f}": "what bench and the report judge against" for f in
+       ("isr_instructions_max", "isr_instructions_aim", "cpu_load_max_pct", "flash_bytes_max", "ram_bytes_max")},
 }
 
 
