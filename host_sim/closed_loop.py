@@ -1,6 +1,6 @@
 """The closed loop: a controller at the control rate against the exact plant.
 
-Timing (DESIGN.md section 6): at ``t_k`` the ADC samples the plant, the step
+Timing (docs/design.md, "Sampling and timing"): at ``t_k`` the ADC samples the plant, the step
 computes compare values, and they take effect at the next timer update, so
 they drive the plant over ``[t_{k+1}, t_{k+2})``: one period of delay. The plant
 is integrated exactly between samples with the converter voltage held.

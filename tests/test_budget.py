@@ -171,11 +171,12 @@ def test_bench_judges_its_measurement(cfg, tmp_path):
 def test_bench_command_with_a_tighter_budget(tmp_path, capsys):
     """The whole command on a configuration whose budget the firmware exceeds: the table
     and the JSON say by how much; the exit status stays 0 (bench measures, it does not gate).
-    A new configuration: its own range analysis (about 40 s with an empty cache)."""
+    A configuration with no range file beside it: --analyse (the budget is not among the
+    analysis's fields, so the analysis is the default's, cached)."""
     p = tmp_path / "tight.toml"
     p.write_text("[budget]\nisr_instructions_max = 1000\nisr_instructions_aim = 800\n")
     out = tmp_path / "bench.json"
-    assert cli.main(["bench", "--config", str(p), "--out", str(out)]) == 0
+    assert cli.main(["bench", "--config", str(p), "--out", str(out), "--analyse"]) == 0
     text = capsys.readouterr().out
     data = json.loads(out.read_text())
     assert data["budget_met"] is False

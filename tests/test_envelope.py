@@ -13,7 +13,7 @@ from pll_codegen.config import ConfigError, load_config, with_overrides
 from pll_codegen.emit import STATE_FIELDS
 from pll_codegen.envelope import (CRITERIA, EnvelopePoint, envelope_points, judge, point_config, point_scenario,
                                   run_point)
-from pll_codegen.fixed_model import I32_MAX, I32_MIN
+from pll_codegen.fixedpoint import INT32_MAX as I32_MAX, INT32_MIN as I32_MIN
 from pll_codegen.model import State
 from pll_codegen.scenario import parse_scenario
 

@@ -223,6 +223,8 @@ OTHER = {
     "board.pwm_pins": "PA8,PA9,PA10,PB13,PB14,PB15", "board.bkin_pin": "PB12", "adc.sample_cycles": 28,
     "adc.ch_ia": 9, "adc.ch_ib": 8, "adc.ch_ic": 2, "adc.ch_iga": 15, "adc.ch_igb": 14, "adc.ch_igc": 1,
     "adc.ch_va": 12, "adc.ch_vb": 11, "adc.ch_vc": 0,
+    "budget.isr_instructions_max": 1200, "budget.isr_instructions_aim": 700, "budget.cpu_load_max_pct": 50.0,
+    "budget.flash_bytes_max": 500000, "budget.ram_bytes_max": 100000,
 }
 
 
