@@ -16,8 +16,6 @@ Files (``pll-codegen generate --out DIR``, default ``firmware_stm32f407/generate
 """
 from __future__ import annotations
 
-import hashlib
-import os
 from importlib import resources
 from pathlib import Path
 
@@ -26,6 +24,7 @@ from .config import Config
 from .cprinter import print_c
 from .fixedpoint import FIXED_VERSION
 from .quantise import FixedParams
+from .provenance import write_text_atomic  # noqa: F401  (re-exported)
 from .templating import comment_safe_name, template_environment  # noqa: F401  (re-exported)
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
@@ -93,20 +92,6 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
         out[name] = env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx)
     out["board_config.h"] = render_board_config_h(cfg)
     return out
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``path`` through a temporary file in its folder and a rename: a reader (or an
-    interrupted run) sees the old file or the new one, never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def generate(cfg: Config, out_dir: Path, params: FixedParams | None = None) -> list[Path]:

@@ -1,11 +1,4 @@
-"""The grid's operating envelope: the points the product is designed and tested for.
-
-The envelope (``[envelope]`` of the configuration, defaults from EN 50549-1) spans
-the grid frequency, the grid amplitude, the grid strength (the Lg, rg the observer
-is told: a grid-strength point is a configuration of its own, with its own range
-analysis and its own generated C) and the active power. A point is a cold start
-on such a grid, a start during a frequency ramp at the rate of change of frequency
-the envelope withstands, or a trip (a PCC short) and an operator reset off nominal.
+"""Running and judging the grid's operating envelope (its points: :mod:`pll_codegen.grid_envelope`).
 
 :func:`envelope_points` lays the grid of points out and :func:`range_scenarios` gives
 the range analysis its share of them (both in :mod:`pll_codegen.grid_envelope`, with

@@ -659,24 +659,7 @@ def atan2_bam32(y: int, x: int) -> int:
     """
     _i32(y, "y")
     _i32(x, "x")
-    ax = -x if x < 0 else x
-    ay = -y if y < 0 else y
-    swap = ay > ax
-    m, n = (ay, ax) if swap else (ax, ay)
-    if m == 0:
-        return 0
-    r = _frac_q31(n, m)                           # [0, 2**31 - 1]
-    i = r >> 23
-    f = r & 0x7FFFFF
-    t = ATAN_TABLE_BAM32
-    a = t[i] + (((t[i + 1] - t[i]) * f + (1 << 22)) >> 23)   # [0, 2**29]
-    if swap:
-        a = 0x40000000 - a
-    if x < 0:
-        a = 0x80000000 - a
-    if y < 0:
-        a = (-a) & UINT32_MAX
-    return a
+    return _atan2_core(y, x)
 
 
 def _mag_ratio(m: int, r: int) -> int:
@@ -714,12 +697,7 @@ def mag32(y: int, x: int) -> int:
     """
     _i32(y, "y")
     _i32(x, "x")
-    ax = -x if x < 0 else x
-    ay = -y if y < 0 else y
-    m, n = (ay, ax) if ay > ax else (ax, ay)
-    if m == 0:
-        return 0
-    return _mag_ratio(m, _frac_q31(n, m))
+    return _mag32_core(y, x)
 
 
 # --- square root --------------------------------------------------------------------

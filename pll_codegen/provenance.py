@@ -32,7 +32,7 @@ from pathlib import Path
 from . import __version__
 from .config import Config, config_to_toml
 
-__all__ = ["config_digest", "banner", "cache_dir", "CACHE_ENV", "comment_safe_name"]
+__all__ = ["config_digest", "banner", "cache_dir", "CACHE_ENV", "comment_safe_name", "write_text_atomic"]
 
 #: the environment variable that moves every cache (the name the builds have always read)
 CACHE_ENV = "PLLC_BUILD_DIR"
@@ -86,3 +86,17 @@ def cache_dir(*parts: str) -> Path:
     root = os.environ.get(CACHE_ENV) or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "pll-codegen")
     return Path(root, *parts)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``path`` through a temporary file in its folder and a rename: a reader (or an
+    interrupted run) sees the old file or the new one, never half of one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

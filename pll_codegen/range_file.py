@@ -28,7 +28,6 @@ configurations of its own), which then takes the analysis through the disk cache
 from __future__ import annotations
 
 import math
-import os
 import platform
 import tomllib
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ from typing import Any, Mapping, Sequence
 
 from . import ranges as _ranges
 from .config import Config, ConfigError
+from .provenance import write_text_atomic
 from .ranges import GROUPS, SignalRange, relevant_config, source_digests
 
 __all__ = ["FILE_VERSION", "RangesUnavailable", "RangeEntry", "RangeFile", "default_path", "render_range_file",
@@ -289,14 +289,7 @@ def write_range_file(path: Path | str, base: Config,
     path = Path(path)
     text = render_range_file(base, designs)
     RangeFile._from_data(path, tomllib.loads(text))          # what is written reads back
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_text_atomic(path, text)
     return path
 
 
