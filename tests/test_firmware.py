@@ -152,6 +152,18 @@ def test_vector_table_every_entry_is_a_thumb_function_start(img):
 
 # --- floating point ------------------------------------------------------------------------
 
+@pytest.mark.parametrize("fn", ["gpio_setup", "adc_setup", "tim1_setup"])
+def test_rcc_clock_enables_are_followed_by_a_dsb(img, fn):
+    """ES0182 2.1.13: after a peripheral clock enable (the function's first store, to an
+    RCC_*ENR), a DSB before any other register access; between them only the read-back."""
+    ins = [i for i in img.function(fn).instructions if not i.is_data]
+    first_store = next(k for k, i in enumerate(ins) if i.mnemonic.startswith("str"))
+    dsb = next((k for k in range(first_store, len(ins)) if ins[k].mnemonic.startswith("dsb")), None)
+    assert dsb is not None, f"{fn}: no DSB after the clock enable"
+    between = [str(i) for i in ins[first_store + 1:dsb] if i.mnemonic.startswith(("ldr", "str"))]
+    assert len(between) <= 1 and all(" ldr" in " " + b.split(": ", 1)[1] for b in between), (fn, between)
+
+
 def test_control_isr_and_callees_have_no_fp_instructions(img, report):
     g = img.call_graph("ADC_IRQHandler")
     assert "ctrl_step" in g.functions                                    # the generated step

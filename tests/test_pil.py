@@ -141,6 +141,18 @@ def test_layout_and_symbols(pil_step, pil_isr):
     assert pil_isr.boot["flash_acr"] & 0x7 == 5, "5 flash wait states at 168 MHz"
 
 
+@pytest.mark.parametrize("rev_id,prefetch", [(0x1000, False), (0x1001, True), (0x1003, True), (0x1007, True),
+                                             (0x100F, True), (0x101F, True)])
+def test_prefetch_on_every_revision_but_a(pil_isr, rev_id, prefetch):
+    """The firmware reads DBGMCU_IDCODE at boot: the flash prefetch (FLASH_ACR.PRFTEN, bit 8) is
+    on for every revision but A (ES0182: not functional there), the I- and D-caches always."""
+    from host_sim.pil import PilStep
+    p = PilStep(None, "isr", count=False, measure_stack=False, elf=pil_isr.elf, rev_id=rev_id)
+    acr = p.boot["flash_acr"]
+    assert bool(acr & (1 << 8)) == prefetch, f"REV_ID 0x{rev_id:04X}: FLASH_ACR = 0x{acr:X}"
+    assert acr & (3 << 9) == 3 << 9 and acr & 0x7 == 5
+
+
 def test_step_bit_exact_random(pil_step, cstep):
     """400 steps of random codes and flags: outputs and state equal after every step."""
     pil_step.reset()

@@ -25,6 +25,18 @@ extern volatile uint32_t fw_reset_request;
 void clock_setup(void);       /* clock.c: 168 MHz from HSE, flash wait states, buses */
 void cycle_counter_setup(void);
 void delay_cycles(uint32_t cycles);
+
+/* Turn peripheral clocks on: ES0182 2.1.13 ("Delay after an RCC peripheral clock enabling":
+ * the first accesses to a peripheral right after its clock enable may be lost, e.g. a
+ * GPIOA_MODER read two instructions later, or ADC_CCR written one instruction later, which
+ * loses the multi-ADC mode). The sheet's workarounds are a DSB after the enable or a read
+ * back of the RCC register; this does both (the read back is what ST's HAL does). */
+static inline void rcc_enable(volatile uint32_t *enr, uint32_t bits)
+{
+    *enr |= bits;
+    (void)*enr;
+    __asm__ volatile ("dsb" ::: "memory");
+}
 void debug_freeze_setup(void);
 void gpio_setup(void);        /* gpio.c: ADC analog inputs, BKIN (AF1) */
 void gpio_pwm_setup(void);    /* gpio.c: TIM1 outputs (AF1), after tim1_setup() */

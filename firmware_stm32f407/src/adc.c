@@ -28,7 +28,7 @@ static void adc_unit(uint32_t adc, uint32_t jsqr, uint32_t smpr1, uint32_t smpr2
 
 void adc_setup(void)
 {
-    RCC_APB2ENR |= RCC_APB2ENR_ADC1EN | RCC_APB2ENR_ADC2EN | RCC_APB2ENR_ADC3EN; /* clocks */
+    rcc_enable(&RCC_APB2ENR, RCC_APB2ENR_ADC1EN | RCC_APB2ENR_ADC2EN | RCC_APB2ENR_ADC3EN); /* clocks */
     ADC_CCR = (ADC_ADCPRE_BITS << ADC_CCR_ADCPRE_SHIFT) |
               ADC_CCR_MULTI_TRIPLE_INJ;        /* ADC clock from PCLK2; triple injected simultaneous */
     adc_unit(ADC1_BASE, ADC1_JSQR_VALUE, ADC1_SMPR1_VALUE, ADC1_SMPR2_VALUE, ADC_CR1_JEOCIE,

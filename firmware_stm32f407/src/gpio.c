@@ -49,8 +49,8 @@ static void gpio_alternate(uint32_t port, uint32_t mask, uint32_t pupd)
 
 void gpio_setup(void)
 {
-    RCC_AHB1ENR |= RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_GPIOCEN |
-                   RCC_AHB1ENR_GPIODEN | RCC_AHB1ENR_GPIOEEN;   /* clock ports A..E */
+    rcc_enable(&RCC_AHB1ENR, RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_GPIOCEN |
+                             RCC_AHB1ENR_GPIODEN | RCC_AHB1ENR_GPIOEEN);   /* clock ports A..E */
     for (uint32_t p = 0u; p < N_PORTS; p++) {
         const uint32_t port = GPIO_PORT_BASE(p);
         GPIO_MODER(port) = set2(GPIO_MODER(port), analog_mask[p], GPIO_MODE_ANALOG); /* ADC inputs */

@@ -50,7 +50,7 @@ static void tim1_break(void)
 
 void tim1_setup(void)
 {
-    RCC_APB2ENR |= RCC_APB2ENR_TIM1EN;  /* TIM1 on APB2: 2 x PCLK2 = BOARD_TIM1_CLK_HZ */
+    rcc_enable(&RCC_APB2ENR, RCC_APB2ENR_TIM1EN);  /* TIM1 on APB2: 2 x PCLK2 = BOARD_TIM1_CLK_HZ */
     tim1_timebase();
     tim1_outputs();
     tim1_break();

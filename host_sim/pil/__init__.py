@@ -80,8 +80,8 @@ Cycle model (Cortex-M4 TRM r0p1, table 3-1)
   The STM32F407 flash needs 5 wait states at 168 MHz. The ART accelerator hides
   them when the fetch hits its I-cache (64 lines of 128 bits = 1 KiB) or the
   prefetch buffer (sequential code: the next 128-bit line, 5-8 Thumb instructions,
-  is fetched while the current one executes; PRFTEN is set by the firmware on
-  revision Z only, and the emulated DBGMCU_IDCODE says revision Z), and its D-cache
+  is fetched while the current one executes; PRFTEN is set by the firmware on every
+  revision but A, and the emulated DBGMCU_IDCODE says revision Z unless told), and its D-cache
   (8 lines of 128 bits) serves literal pools and constant tables. A miss costs up to
   5 cycles per 128-bit line. ``ctrl_step`` is about 16 KiB of straight-line code and
   one ISR fetches several hundred distinct lines, far more than the I-cache holds, so

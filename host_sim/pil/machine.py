@@ -54,13 +54,16 @@ class PilStep:
         constant tables) for the cold-cache bound; code lines are always counted.
     elf : path, optional
         Use this ELF instead of building one for ``cfg``.
+    rev_id : int, optional
+        The silicon revision the emulated DBGMCU_IDCODE reports (REV_ID: 0x1000 = A,
+        0x1001 = Z, ...); revision Z by default.
     """
 
     MAX_INSNS = 1_000_000        # per invocation: a runaway stops the emulation
 
     def __init__(self, cfg: Config | None, level: str = "step", count: bool = True, native: bool | None = None,
                  measure_stack: bool = True, flash_stats: bool = False, elf: str | Path | None = None,
-                 model: CycleModel | None = None):
+                 model: CycleModel | None = None, rev_id: int | None = None):
         import cffi
         import unicorn
         from unicorn import arm_const as A
@@ -69,6 +72,7 @@ class PilStep:
         if level not in ("step", "isr"):
             raise ValueError(f"level must be 'step' or 'isr', not {level!r}")
         self.level = level
+        self.rev_id = rev_id
         if elf is None:
             from pll_codegen.firmware_build import build_firmware
             elf = build_firmware(cfg).elf
@@ -110,7 +114,7 @@ class PilStep:
         for base, size in ((FLASH_BASE, FLASH_SIZE), (SRAM_BASE, SRAM_SIZE), (CCM_BASE, CCM_SIZE),
                            (TRAMP_BASE, TRAMP_SIZE)):
             uc.mem_map(base, size)
-        self.regs = RegisterModel(self._cycles_now)
+        self.regs = RegisterModel(self._cycles_now, self.rev_id)
         for base, size in ((PERIPH_BASE, PERIPH_SIZE), (PPB_BASE, PPB_SIZE)):
             uc.mmio_map(base, size, self.regs.read_cb, base, self.regs.write_cb, base)
         uc.mem_write(STOP, b"\x00\xbf\x00\xbf")                  # nop; nop

@@ -56,7 +56,7 @@ RCC_CFGR_SW_MASK, RCC_CFGR_SWS_MASK = _H.value("RCC_CFGR_SW_MASK"), _H.value("RC
 RCC_CFGR_SW_SHIFT, RCC_CFGR_SWS_SHIFT = _H.value("RCC_CFGR_SW_SHIFT"), _H.value("RCC_CFGR_SWS_SHIFT")
 IWDG_KR_KEY_RELOAD = _H.value("IWDG_KR_KEY_RELOAD")
 ADC_IRQ, BREAK_IRQ = _H.value("ADC_IRQn"), _H.value("TIM1_BRK_TIM9_IRQn")
-#: REV_ID of revision Z (the firmware turns the prefetch on only there) and the low half as
+#: REV_ID of revision Z (the default; the firmware turns the prefetch on on every revision but A) and the low half as
 #: the chip reads it: DEV_ID 0x413 (STM32F405/407) in bits 11:0, the reserved bits 15:12 = 6
 IDCODE_VALUE = _H.value("DBGMCU_IDCODE_REV_ID_Z") | 0x6413
 #: reset values (RM0090 7.3.1, 7.3.2): HSION, HSIRDY, HSITRIM = 16; PLLCFGR's documented reset
@@ -80,12 +80,14 @@ class RegisterModel:
     ``cycles_now`` gives the running cycle estimate that ``DWT_CYCCNT`` reads.
     """
 
-    def __init__(self, cycles_now: Callable[[], int]):
+    def __init__(self, cycles_now: Callable[[], int], rev_id: int | None = None):
         self.cycles_now = cycles_now
+        #: DBGMCU_IDCODE: revision Z unless ``rev_id`` (REV_ID, e.g. 0x1000 for revision A) is given
+        self.idcode = IDCODE_VALUE if rev_id is None else (rev_id << 16) | (IDCODE_VALUE & 0xFFFF)
         self.reset()
 
     def reset(self) -> None:
-        self.v: dict[int, int] = {RCC_CR: RCC_CR_RESET, RCC_PLLCFGR: RCC_PLLCFGR_RESET, DBGMCU_IDCODE: IDCODE_VALUE}
+        self.v: dict[int, int] = {RCC_CR: RCC_CR_RESET, RCC_PLLCFGR: RCC_PLLCFGR_RESET, DBGMCU_IDCODE: self.idcode}
         self.bkin = False
         self.iwdg_reloads = 0
         self.cyccnt_offset = 0
