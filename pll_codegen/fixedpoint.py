@@ -900,12 +900,7 @@ def mul_recip(num: int, r: int, e: int, sh: int) -> int:
     _u32(r, "r")
     if r >= 1 << 31:
         raise ValueError(f"r = {r}: a reciprocal of pllc_recip is below 2**31")
-    kn = (num if num >= 0 else -num).bit_length() - 31
-    if kn > 0:
-        num = _rshr(num, kn)
-    else:
-        kn = 0
-    return _mul_recip_tail(num * r, kn + sh - e)
+    return _mul_recip_core(num, r, e, sh)
 
 
 def mul_recip32(num: int, r: int, e: int, sh: int) -> int:
@@ -915,6 +910,15 @@ def mul_recip32(num: int, r: int, e: int, sh: int) -> int:
     if r >= 1 << 31:
         raise ValueError(f"r = {r}: a reciprocal of pllc_recip is below 2**31")
     return _mul_recip_tail(num * r, sh - e)
+
+
+def _mul_recip_core(num: int, r: int, e: int, sh: int) -> int:
+    kn = (num if num >= 0 else -num).bit_length() - 31      # |num| rounded to at most 31 bits
+    if kn > 0:
+        num = _rshr(num, kn)
+    else:
+        kn = 0
+    return _mul_recip_tail(num * r, kn + sh - e)
 
 
 def _mul_recip_tail(p: int, tot: int) -> int:
@@ -1037,13 +1041,7 @@ def _fast() -> dict:
         lz = 64 - d.bit_length()
         return _frac_q31(1 << 31, (d << lz) >> 32), 94 - lz
 
-    def mul_recip(num, r, e, sh):
-        kn = (num if num >= 0 else -num).bit_length() - 31
-        if kn > 0:
-            num = _rshr(num, kn)
-        else:
-            kn = 0
-        return _mul_recip_tail(num * r, kn + sh - e)
+    mul_recip = _mul_recip_core
 
     def mul_recip32(num, r, e, sh):
         return _mul_recip_tail(num * r, sh - e)
