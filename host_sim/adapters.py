@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from pll_codegen import abi
 from pll_codegen.config import Config
 from pll_codegen.design import Design, design_for
 from pll_codegen.facts import Facts, facts_for
@@ -32,6 +33,15 @@ class SensorFrontEnd:
         self.vc = facts.voltage_chain
         self._i = self._coder(self.ic)
         self._v = self._coder(self.vc)
+        dc = facts.vdc_chain
+        self.vdc_nom_v = cfg.converter.vdc_v
+        lo, hi, off, g, lsb, top = dc.clip_lo, dc.clip_hi, dc.offset_v, dc.gain_v_per_unit, dc.lsb_v, dc.code_max
+
+        def code1(x):
+            x = lo if x < lo else (hi if x > hi else x)
+            k = int((off + g * x) / lsb + 0.5)
+            return 0 if k < 0 else (top if k > top else k)
+        self.vdc_code = code1
 
     @staticmethod
     def _coder(ch):
@@ -78,17 +88,23 @@ class IntegerAdapter:
         # the targets only: the parameters (their rated ID_REF, IQ_REF) are shared
         self.impl.set_reference(*self.params.targets(op))
 
-    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
-        """One period on the plant's values; returns the integer output as it is
-        (``ccr`` and ``enable`` drive the plant; :meth:`decode` scales the rest)."""
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0, vdc_v: float | None = None) -> FixedOutput:
+        """One period on the plant's values (``vdc_v``: the DC link [V], None: converter.vdc_v);
+        returns the integer output as it is (``ccr`` and ``enable`` drive the plant;
+        :meth:`decode` scales the rest)."""
         ci, cg, cv = self.front.codes(i_abc, ig_abc, v_abc)
-        return self.impl.step(ci, cg, cv, flags)
+        front = self.front
+        return self.impl.step(ci, cg, cv, flags, front.vdc_code(front.vdc_nom_v if vdc_v is None else vdc_v))
+
+    def mcu_reset(self, recorded_fault: int = 0) -> None:
+        """The controller's MCU reboots with its backup record (a fault word, 0: none)."""
+        self.impl.mcu_reset(recorded_fault)
 
     @staticmethod
     def decode(outs: list) -> dict:
         """Arrays in physical units from a list of :class:`FixedOutput`."""
         n = len(outs)
-        tel = np.array([o.telemetry for o in outs], dtype=np.int64).reshape(n, 8)
+        tel = np.array([o.telemetry for o in outs], dtype=np.int64).reshape(n, len(abi.TELEMETRY))
         q16 = 1.0 / 65536.0
         return {"theta": (tel[:, 3] & 0xFFFFFFFF) * _BAM, "e_phi": tel[:, 2] * _BAM,
                 "f_hat": tel[:, 0] * q16, "vg_hat": tel[:, 1] * q16,
@@ -97,4 +113,5 @@ class IntegerAdapter:
                 "state": np.array([o.state for o in outs], dtype=float),
                 "enable": np.array([o.enable for o in outs], dtype=float),
                 "fault": np.array([o.fault for o in outs], dtype=float),
-                "saturated": tel[:, 6].astype(float), "sync_tries": tel[:, 7].astype(float)}
+                "saturated": tel[:, 6].astype(float), "sync_tries": tel[:, 7].astype(float),
+                "vdc_hat": tel[:, 8] * q16}

@@ -25,7 +25,7 @@ import numpy as np
 
 from pll_codegen.config import Config
 from pll_codegen.facts import Facts, facts_for
-from pll_codegen.model import FLAG_BREAK, FLAG_RESET
+from pll_codegen.model import FLAG_BREAK, FLAG_ENABLE, FLAG_RESET
 from pll_codegen.scenario import CHANNELS, Scenario
 
 from .plant import Plant
@@ -178,7 +178,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     advance = plant.advance
     faults_on = False
     for k in range(n):
-        flags = 0
+        flags = FLAG_ENABLE
         evs = ev_at.get(k)
         if evs:
             for action, ev in evs:

@@ -54,6 +54,7 @@ class CStep:
 
     def __init__(self, cfg: Config, sanitize: bool = False):
         self.ffi, self.lib = build_controller(cfg, sanitize)
+        self.vdc_nom = params_for(cfg).k("VDC_NOM_CODE")
         self.s = self.ffi.new("ctrl_state_t *")
         self.inp = self.ffi.new("ctrl_input_t *")
         self.out = self.ffi.new("ctrl_output_t *")
@@ -65,11 +66,21 @@ class CStep:
     def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
         self.lib.ctrl_set_reference(self.s, id_q, iq_q, phi_bam)
 
-    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
+    def latch(self, fault: int) -> None:
+        self.lib.ctrl_latch(self.s, fault)
+
+    def mcu_reset(self, recorded_fault: int = 0) -> None:
+        """The firmware's boot: ctrl_init, then ctrl_latch of a recorded fault."""
+        self.lib.ctrl_init(self.s)
+        if recorded_fault:
+            self.lib.ctrl_latch(self.s, recorded_fault)
+
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0, vdc: int | None = None) -> FixedOutput:
         inp = self.inp
         inp.i_abc = i_abc
         inp.ig_abc = ig_abc
         inp.v_abc = v_abc
+        inp.vdc = self.vdc_nom if vdc is None else vdc
         inp.flags = flags
         self.lib.ctrl_step(self.s, inp, self.out)
         o = self.out

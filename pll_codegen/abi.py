@@ -33,14 +33,17 @@ STATES = (
     ("INIT", "outputs off; the converter-current zero codes are measured"),
     ("SYNC", "outputs off; the observer and PLL run until the angle is locked"),
     ("RUN", "locked; the current loop runs and the outputs are on"),
-    ("FAULT", "outputs off; latched until a reset request with no fault present"),
+    ("FAULT", "outputs off; latched until a fault acknowledge (CTRL_IN_RESET) with no fault present"),
+    ("READY", "outputs off, nothing measured: the state after any reset, waiting for an enable"),
+    ("STOP", "disabled in RUN: the current references ramp down, then the outputs go off (READY)"),
 )
 STATE_CODES = {name: code for code, (name, _) in enumerate(STATES)}
 
 #: ctrl_input_t.flags: (name, bit, meaning)
 FLAGS = (
     ("BREAK", 0, "hardware break (BKIN, TLC372) seen"),
-    ("RESET", 1, "operator reset request: FAULT -> INIT"),
+    ("RESET", 1, "fault acknowledge: FAULT -> READY when no fault is present"),
+    ("ENABLE", 2, "operator enable (level): READY -> INIT -> SYNC -> RUN; cleared: RUN -> STOP -> READY"),
 )
 FLAG_BITS = {name: 1 << bit for name, bit, _ in FLAGS}
 
@@ -52,6 +55,18 @@ FAULTS = (
     ("undervoltage", 3, "|v_pcc| below protection.v_min_v for v_min_s, or below v_short_v"),
     ("lost_lock", 4, "phase error or estimates out of bounds for startup.lost_lock_s in RUN"),
     ("sync_failed", 5, "startup.sync_tries synchronisation attempts without a lock"),
+    ("dc_overvoltage", 6, "Vdc above protection.vdc_max_v"),
+    ("dc_undervoltage", 7, "Vdc below protection.vdc_min_v in SYNC or RUN"),
+    ("sensor_offset", 8, "a calibrated converter-current zero code outside protection.offset_window_lsb"),
+    ("current_sum", 9, "|ia + ib + ic| above protection.i_sum_a for protection.i_sum_s (a stuck sensor)"),
+    ("grid_overcurrent", 10, "a grid-current code beyond protection.ig_trip_a from its zero"),
+    ("grid_overvoltage", 11, "the grid-code over-voltage stages (protection.ov1/ov2)"),
+    ("grid_undervoltage", 12, "the grid-code under-voltage stages (protection.uv1/uv2)"),
+    ("overfrequency", 13, "the grid-code over-frequency stages (protection.of1/of2)"),
+    ("underfrequency", 14, "the grid-code under-frequency stages (protection.uf1/uf2)"),
+    ("rocof", 15, "|df/dt| of f_hat above protection.rocof_hz_s for protection.rocof_s"),
+    ("mcu_fault", 16, "a processor fault (HardFault, MemManage, BusFault, UsageFault) reset the MCU"),
+    ("watchdog", 17, "the independent watchdog reset the MCU"),
 )
 FAULT_BITS = {name: 1 << bit for name, bit, _ in FAULTS}
 #: fault bit -> name
@@ -67,6 +82,7 @@ TELEMETRY = (
     (5, "iq_ref", "A, Q16"),
     (6, "saturated", "1 when the voltage command was limited"),
     (7, "sync_tries", "synchronisation attempts since the cold start or the last reset"),
+    (8, "vdc", "V, Q16 (the measured DC-link voltage)"),
 )
 
 
@@ -97,6 +113,7 @@ INPUT = (
     Field("i_abc", "uint16_t", 3, "ADC code", "", "converter current a, b, c"),
     Field("ig_abc", "uint16_t", 3, "ADC code", "", "grid current a, b, c"),
     Field("v_abc", "uint16_t", 3, "ADC code", "", "PCC voltage a, b, c"),
+    Field("vdc", "uint16_t", 1, "ADC code", "", "DC-link voltage"),
     Field("flags", "uint32_t", 1, "", "", "CTRL_IN_*"),
 )
 
@@ -105,7 +122,7 @@ OUTPUT = (
     Field("enable", "uint8_t", 1, "", "", "1: outputs on (MOE)"),
     Field("state", "uint8_t", 1, "", "", "CTRL_STATE_*"),
     Field("fault", "uint32_t", 1, "", "", "CTRL_FAULT_*"),
-    Field("telemetry", "int32_t", 8, "", "", "CTRL_TEL_*"),
+    Field("telemetry", "int32_t", 9, "", "", "CTRL_TEL_*"),
 )
 
 _O = "observer"
@@ -125,7 +142,7 @@ STATE = (
     Field("th", "int32_t", 3, "1/s, A/s", "Q(F_TH)", "theta_hat = [w, c1, c2]", ("TH0_W", 0, 0), _O),
     Field("xi", "int32_t", 2, "V", "Q(F_U)", "current-PI integrators d, q", (0, 0)),
     Field("ramp", "int32_t", 1, "", "Q31", "reference ramp"),
-    Field("state", "int32_t", 1, "", "", "CTRL_STATE_*", ("STATE_INIT",)),
+    Field("state", "int32_t", 1, "", "", "CTRL_STATE_*", ("STATE_READY",)),
     Field("fault", "int32_t", 1, "", "", "latched CTRL_FAULT_* bits"),
     Field("count", "int32_t", 1, "samples", "", "samples in this state"),
     Field("lock_count", "int32_t", 1, "samples", "", "SYNC: samples locked; RUN: samples out of lock"),
@@ -190,6 +207,7 @@ def cdef() -> str:
         "void ctrl_init(ctrl_state_t *s);",
         "void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref);",
         "void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out);",
+        "void ctrl_latch(ctrl_state_t *s, uint32_t fault);",
         ""])
 
 
@@ -241,7 +259,7 @@ def reset_source() -> str:
         "",
         "@public",
         "def ctrl_init(s: State):",
-        '    """Cold start: state INIT, the references of the configured operating point."""',
+        '    """Cold start: state READY, the references of the configured operating point."""',
         *_assignments(cold),
         "    reset_observer(s)",
         ""])

@@ -142,6 +142,7 @@ class GridConfig:
 class ConverterConfig:
     """DC link and switching."""
     vdc_v: float = _f(700.0, "V", "DC-link voltage (not given by the paper)", gt=0.0, le=2000.0)  # bounds: 2 kV, above the 1700 V device class of two-level converters
+    vdc_floor_v: float = _f(360.0, "V", "the modulator's Vdc feed-forward never divides by less than this", gt=0.0, le=2000.0)  # bounds: as vdc_v
     f_pwm_hz: float = _f(30000.0, "Hz", "PWM frequency = control (ISR) rate", ge=1000.0, le=200000.0)
     modulation: str = _f("minmax", "", "zero-sequence injection: 'minmax' (reach Vdc/sqrt3) or 'sine' (Vdc/2)",
                          choices=("minmax", "sine"))
@@ -247,6 +248,35 @@ class ProtectionConfig:
     v_min_v: float = _f(100.0, "V", "PCC under-voltage limit (amplitude) in RUN ...", ge=0.0)
     v_min_s: float = _f(0.01, "s", "... when it lasts this long (rides through the LC ringing of a sag)", ge=0.0, le=10.0)  # bounds: as startup.lock_hold_s
     v_short_v: float = _f(40.0, "V", "PCC collapse (short circuit) in RUN: trips in the same sample", ge=0.0)
+    ig_trip_a: float = _f(4.0, "A", "grid-current overcurrent limit, any phase (instantaneous)", gt=0.0, le=1e4)  # bounds: as i_trip_a
+    vdc_max_v: float = _f(850.0, "V", "DC-link over-voltage trip (any state)", gt=0.0, le=4000.0)  # bounds: the 1700 V device class with margin; the Vdc channel's range is checked
+    vdc_min_v: float = _f(560.0, "V", "DC-link under-voltage trip in SYNC, RUN and STOP", ge=0.0, le=4000.0)  # bounds: as vdc_max_v
+    offset_window_lsb: float = _f(100.0, "LSB", "calibrated current zero codes further than this from the nominal one: "
+                                  "FAULT sensor_offset", gt=0.0, le=2048.0)  # bounds: half the 12-bit range
+    i_sum_a: float = _f(0.4, "A", "|ia + ib + ic| beyond this ...", gt=0.0, le=1e4)  # bounds: as i_trip_a
+    i_sum_s: float = _f(0.002, "s", "... for this long: FAULT current_sum (a stuck or saturated current sensor)", ge=0.0, le=10.0)  # bounds: as v_min_s
+    preset: str = _f("custom", "", "grid-code interface protection: 'en50549-1', 'ieee1547-cat2' (they set the "
+                     "ov/uv/of/uf stages and the ROCOF limit) or 'custom' (the fields below)",
+                     choices=("custom", "en50549-1", "ieee1547-cat2"))
+    ov1_pu: float = _f(1.12, "pu", "over-voltage stage 1 (|v_pcc| / grid.vg_v) ...", gt=1.0, le=2.0)
+    ov1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: 10 min, the longest grid-code stage
+    ov2_pu: float = _f(1.18, "pu", "over-voltage stage 2 ...", gt=1.0, le=2.0)
+    ov2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    uv1_pu: float = _f(0.8, "pu", "under-voltage stage 1 ...", ge=0.0, lt=1.0)
+    uv1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    uv2_pu: float = _f(0.5, "pu", "under-voltage stage 2 ...", ge=0.0, lt=1.0)
+    uv2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    of1_hz: float = _f(1.2, "Hz", "over-frequency stage 1, above grid.f_hz by ...", gt=0.0, le=50.0)
+    of1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    of2_hz: float = _f(1.9, "Hz", "over-frequency stage 2 ...", gt=0.0, le=50.0)
+    of2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    uf1_hz: float = _f(2.25, "Hz", "under-frequency stage 1, below grid.f_hz by ...", gt=0.0, le=50.0)
+    uf1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    uf2_hz: float = _f(3.1, "Hz", "under-frequency stage 2 ...", gt=0.0, le=50.0)
+    uf2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
+    rocof_hz_s: float = _f(5.0, "Hz/s", "|df/dt| of the frequency estimate beyond this ...", gt=0.0, le=100.0)
+    rocof_s: float = _f(0.3, "s", "... for this long: FAULT rocof", ge=0.0, le=600.0)  # bounds: as ov1_s
+    rocof_window_s: float = _f(0.1, "s", "window over which df/dt is measured", gt=0.0, le=2.0)
 
 
 @dataclass(frozen=True)
@@ -260,6 +290,20 @@ class VoltageSensorConfig:
     amc_clip_v: float = _f(0.302, "V", "AMC1301 input where the output clips (+-)", gt=0.0, le=100.0)  # bounds: as amc_linear_v
     diffamp_gain: float = _f(0.667, "V/V", "difference amplifier gain", gt=0.0, le=1000.0)  # bounds: as amc_gain
     offset_v: float = _f(1.65, "V", "difference amplifier output offset", gt=0.0, le=3.6)  # bounds: inside the ADC's 3.6 V maximum reference
+
+
+@dataclass(frozen=True)
+class VdcSensorConfig:
+    """DC-link voltage: divider -> AMC1301 -> difference amplifier -> ADC, like the PCC
+    voltage, with the output offset near the bottom rail (the voltage is positive)."""
+    r_top_ohm: float = _f(4.0e6, "ohm", "divider top resistor (linear to 1045 V with the defaults)", gt=0.0, ge=1.0, le=1e10)  # bounds: as voltage_sensor.r_top_ohm
+    r_bottom_ohm: float = _f(1.0e3, "ohm", "divider bottom resistor (across the AMC1301 input)", gt=0.0, ge=1.0, le=1e10)  # bounds: as r_top_ohm
+    amc_input_ohm: float = _f(22e3, "ohm", "AMC1301 differential input impedance", gt=0.0, ge=1.0, le=1e16)  # bounds: as voltage_sensor.amc_input_ohm
+    amc_gain: float = _f(8.2, "V/V", "AMC1301 gain", gt=0.0, le=1000.0)  # bounds: as voltage_sensor.amc_gain
+    amc_linear_v: float = _f(0.250, "V", "AMC1301 linear input range (+-)", gt=0.0, le=100.0)  # bounds: as voltage_sensor.amc_linear_v
+    amc_clip_v: float = _f(0.302, "V", "AMC1301 input where the output clips (+-)", gt=0.0, le=100.0)  # bounds: as amc_linear_v
+    diffamp_gain: float = _f(1.3, "V/V", "difference amplifier gain", gt=0.0, le=1000.0)  # bounds: as amc_gain
+    offset_v: float = _f(0.3, "V", "difference amplifier output offset (0 V DC link)", gt=0.0, le=3.6)  # bounds: as voltage_sensor.offset_v
 
 
 @dataclass(frozen=True)
@@ -287,6 +331,7 @@ class AdcConfig:
     ch_va: int = _f(11, "", "ADC1 channel of PCC voltage a (IN11 = PC1)", ge=0, le=15)
     ch_vb: int = _f(12, "", "ADC2 channel of PCC voltage b (IN12 = PC2)", ge=0, le=15)
     ch_vc: int = _f(3, "", "ADC3 channel of PCC voltage c (IN3 = PA3)", ge=0, le=15)
+    ch_vdc: int = _f(10, "", "ADC1 channel of the DC-link voltage (IN10 = PC0; injected rank 4)", ge=0, le=15)
 
 
 @dataclass(frozen=True)
@@ -299,6 +344,8 @@ class BoardConfig:
     iwdg_timeout_ms: float = _f(10.0, "ms", "independent watchdog timeout", gt=0.0, le=32768.0)  # bounds: the IWDG's longest, 4095 x 256 / 32 kHz
     pwm_pins: str = _f("PE9,PE11,PE13,PE8,PE10,PE12", "", "TIM1 CH1,CH2,CH3,CH1N,CH2N,CH3N pins (AF1)")
     bkin_pin: str = _f("PE15", "", "TIM1 BKIN pin (AF1)")
+    enable_pin: str = _f("PD0", "", "operator enable input (with the operator link's enable, either enables)")
+    enable_active_high: bool = _f(True, "", "enable input polarity (True: high enables; the pull is the other way)")
 
 
 @dataclass(frozen=True)
@@ -336,6 +383,7 @@ _SECTIONS: dict[str, type] = {
     "envelope": EnvelopeConfig,
     "protection": ProtectionConfig,
     "voltage_sensor": VoltageSensorConfig,
+    "vdc_sensor": VdcSensorConfig,
     "current_sensor": CurrentSensorConfig,
     "adc": AdcConfig,
     "board": BoardConfig,
@@ -357,6 +405,7 @@ class Config:
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     protection: ProtectionConfig = field(default_factory=ProtectionConfig)
     voltage_sensor: VoltageSensorConfig = field(default_factory=VoltageSensorConfig)
+    vdc_sensor: VdcSensorConfig = field(default_factory=VdcSensorConfig)
     current_sensor: CurrentSensorConfig = field(default_factory=CurrentSensorConfig)
     adc: AdcConfig = field(default_factory=AdcConfig)
     board: BoardConfig = field(default_factory=BoardConfig)

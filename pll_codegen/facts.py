@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from .board import BoardConstants, board_constants
 from .config import Config, config_to_toml
 from .powerflow import OperatingPoint, operating_point
-from .sensors import LinearChain, current_chain, voltage_chain
+from .sensors import LinearChain, current_chain, vdc_chain, voltage_chain
 
 __all__ = ["Facts", "facts_for"]
 
@@ -39,6 +39,7 @@ class Facts:
     board: BoardConstants
     current_chain: LinearChain
     voltage_chain: LinearChain
+    vdc_chain: LinearChain
     op: OperatingPoint              #: the power flow at ``reference.p_ref_w``
 
     @property
@@ -70,7 +71,7 @@ def facts_for(cfg: Config) -> Facts:
         return f
     toml = config_to_toml(cfg)
     f = Facts(cfg=cfg, toml=toml, board=board_constants(cfg), current_chain=current_chain(cfg),
-              voltage_chain=voltage_chain(cfg), op=operating_point(cfg, cfg.reference.p_ref_w))
+              voltage_chain=voltage_chain(cfg), vdc_chain=vdc_chain(cfg), op=operating_point(cfg, cfg.reference.p_ref_w))
     _MEMO[cfg] = f
     if len(_MEMO) > _MEMO_SIZE:
         _MEMO.popitem(last=False)

@@ -71,6 +71,7 @@ class FixedController:
         ns = load_step(params, checked)
         self._init, self._step = ns["ctrl_init"], ns["ctrl_step"]
         self._set_reference, self._reset_observer = ns["ctrl_set_reference"], ns["reset_observer"]
+        self._latch = ns["ctrl_latch"]
         self.s = CtrlState()
         self._in = CtrlInput()
         self._out = CtrlOutput()
@@ -86,6 +87,16 @@ class FixedController:
 
     def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
         self._set_reference(self.s, id_q, iq_q, phi_bam)
+
+    def latch(self, fault: int) -> None:
+        """ctrl_latch: latch fault bits and enter FAULT."""
+        self._latch(self.s, fault)
+
+    def mcu_reset(self, recorded_fault: int = 0) -> None:
+        """The firmware's boot: ctrl_init, then ctrl_latch of a fault the backup record holds."""
+        self._init(self.s)
+        if recorded_fault:
+            self._latch(self.s, recorded_fault)
 
     @property
     def state(self) -> int:
@@ -116,9 +127,11 @@ class FixedController:
             setattr(self.s, name, t[k:k + n] if n > 1 else t[k])
             k += n
 
-    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0, vdc: int | None = None) -> FixedOutput:
+        """One period on ADC codes; ``vdc``: the DC-link code (None: that of converter.vdc_v)."""
         inp, out = self._in, self._out
         inp.i_abc, inp.ig_abc, inp.v_abc, inp.flags = i_abc, ig_abc, v_abc, flags
+        inp.vdc = self.p.k("VDC_NOM_CODE") if vdc is None else vdc
         self._step(self.s, inp, out)
         return FixedOutput(ccr=tuple(out.ccr), enable=out.enable, state=out.state, fault=out.fault,
                            telemetry=tuple(out.telemetry))

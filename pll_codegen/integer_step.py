@@ -247,10 +247,17 @@ def enter(s: State, state: i32):
     s.uv_count = 0
 
 
+@public
+def ctrl_latch(s: State, fault: u32):
+    """Latch fault bits and enter FAULT (the firmware's restore of a recorded trip)."""
+    s.fault = i32(u32(s.fault) | fault)
+    enter(s, STATE_FAULT)
+
+
 def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: i32, v_sq: u64):
     if s.state == STATE_FAULT:
         if (flags & IN_RESET) != 0 and fault == 0:
-            enter(s, STATE_INIT)
+            enter(s, STATE_READY)
             s.fault = 0
             s.sync_tries = 0
             reset_observer(s)
@@ -258,6 +265,21 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
     if fault != 0:
         s.fault = i32(u32(s.fault) | fault)
         enter(s, STATE_FAULT)
+        return
+    if (flags & IN_ENABLE) == 0:
+        # disabled: RUN ramps its references down first (STOP); the others stop at once
+        if s.state == STATE_RUN:
+            enter(s, STATE_STOP)
+        elif s.state == STATE_INIT or s.state == STATE_SYNC:
+            enter(s, STATE_READY)
+            reset_observer(s)
+    if s.state == STATE_READY:
+        if (flags & IN_ENABLE) != 0:
+            enter(s, STATE_INIT)
+        return
+    if s.state == STATE_STOP and s.ramp == 0:
+        enter(s, STATE_READY)
+        reset_observer(s)
         return
     if s.count < INT32_MAX:
         s.count += 1
@@ -300,8 +322,8 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
                 s.sync_tries += 1
                 enter(s, STATE_SYNC)
                 reset_observer(s)
-    elif s.state == STATE_RUN:
-        # out of lock: the phase error beyond the limit, or an estimate out of its bounds
+    else:
+        # RUN and STOP: out of lock: the phase error beyond the limit, or an estimate out of its bounds
         # (a PLL spinning through every angle, an estimator run away)
         if e > P.LOST_TOL or e < -P.LOST_TOL or not in_bounds:
             if s.lock_count < INT32_MAX:
@@ -406,6 +428,8 @@ def ctrl_step(s: State, inp: Input, out: Output):
     y[2], y[3] = park(rot, v_al, v_be)
     y[4], y[5] = park(rot, i_al, i_be)
 
+    # the DC link [V Q16]: (16 code - off) <= 2^20 and |VDC_K| < 2^11 V Q16 per Q4 LSB (mulc)
+    vdc = mulc(i32(inp.vdc) * 16 - P.VDC_OFF16, P.VDC_K)
     # protection, in the same sample
     fault: u32 = 0
     for k in range(3):
@@ -422,7 +446,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
     e: i32 = 0
     f_hat: i32 = P.F_NOM_Q16
     vg_hat: i32 = 0
-    if s.state != STATE_INIT:
+    if s.state != STATE_INIT and s.state != STATE_READY:
         if P.ADAPTIVE:
             e, f_hat, vg_hat = observer(s, sn, cs, rot, y, v_al, v_be, g_al, g_be)
         else:
@@ -451,8 +475,11 @@ def ctrl_step(s: State, inp: Input, out: Output):
     ir1: i32 = 0
     ir2: i32 = 0
     sat: i32 = 0
-    if s.state == STATE_RUN:
-        s.ramp = INT32_MAX if s.ramp > INT32_MAX - P.RAMP_STEP else s.ramp + P.RAMP_STEP
+    if s.state == STATE_RUN or s.state == STATE_STOP:
+        if s.state == STATE_RUN:
+            s.ramp = INT32_MAX if s.ramp > INT32_MAX - P.RAMP_STEP else s.ramp + P.RAMP_STEP
+        else:
+            s.ramp = 0 if s.ramp < P.RAMP_STEP else s.ramp - P.RAMP_STEP
         ir1 = dbl(mulhr(s.ref_id, s.ramp))          # ramp in Q31
         ir2 = dbl(mulhr(s.ref_iq, s.ramp))
         ud, uq, sat = current_pi(s, ir1, ir2, y)
@@ -474,3 +501,4 @@ def ctrl_step(s: State, inp: Input, out: Output):
     out.telemetry[TEL_IQ_REF] = conv_q(ir2, P.F_I, 16)
     out.telemetry[TEL_SATURATED] = sat
     out.telemetry[TEL_SYNC_TRIES] = s.sync_tries
+    out.telemetry[TEL_VDC] = vdc

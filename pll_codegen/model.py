@@ -51,7 +51,7 @@ from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
 from .powerflow import OperatingPoint
 
 __all__ = [
-    "State", "FLAG_BREAK", "FLAG_RESET", "FAULT_OVERCURRENT", "FAULT_BREAK",
+    "State", "FLAG_BREAK", "FLAG_RESET", "FLAG_ENABLE", "FAULT_OVERCURRENT", "FAULT_BREAK",
     "FAULT_OVERVOLTAGE", "FAULT_UNDERVOLTAGE", "FAULT_LOST_LOCK", "FAULT_SYNC_FAILED", "FAULT_NAMES",
     "StepOutput", "FloatController", "modulator_reach", "dc_block_constants", "estimate_bounds",
 ]
@@ -65,11 +65,14 @@ class State:
     SYNC = abi.STATE_CODES["SYNC"]
     RUN = abi.STATE_CODES["RUN"]
     FAULT = abi.STATE_CODES["FAULT"]
+    READY = abi.STATE_CODES["READY"]
+    STOP = abi.STATE_CODES["STOP"]
     NAMES = tuple(name for name, _ in abi.STATES)
 
 
 FLAG_BREAK = abi.FLAG_BITS["BREAK"]     #: input flag: hardware break (BKIN) seen
-FLAG_RESET = abi.FLAG_BITS["RESET"]     #: input flag: operator reset request
+FLAG_RESET = abi.FLAG_BITS["RESET"]     #: input flag: fault acknowledge
+FLAG_ENABLE = abi.FLAG_BITS["ENABLE"]   #: input flag: operator enable (level)
 
 FAULT_OVERCURRENT = abi.FAULT_BITS["overcurrent"]
 FAULT_BREAK = abi.FAULT_BITS["break"]
@@ -258,9 +261,9 @@ class FloatController:
 
     # -- state ------------------------------------------------------------------------
     def reset(self) -> None:
-        """Cold start: everything at its initial value, state INIT."""
+        """Cold start: everything at its initial value, state READY (waiting for an enable)."""
         cfg = self.cfg
-        self.state = State.INIT
+        self.state = State.READY
         self.fault = 0
         self.count = 0              # samples spent in the current state (saturating)
         self.lock_count = 0
@@ -322,8 +325,20 @@ class FloatController:
                 "sync_tries": f("sync_tries")}
 
     # -- the step ---------------------------------------------------------------------
-    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> StepOutput:
-        """One control period. Measurements in [A] and [V], abc."""
+    def latch(self, fault: int) -> None:
+        """ctrl_latch: latch fault bits and enter FAULT."""
+        self.fault |= fault
+        self._enter(State.FAULT)
+
+    def mcu_reset(self, recorded_fault: int = 0) -> None:
+        """The firmware's boot: cold start, then the latch of a recorded fault."""
+        self.reset()
+        if recorded_fault:
+            self.latch(recorded_fault)
+
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0, vdc_v: float | None = None) -> StepOutput:
+        """One control period. Measurements in [A] and [V], abc; ``vdc_v``: the DC link [V]
+        (None: converter.vdc_v)."""
         cfg = self.cfg
         ts = self.ts
         theta = self.theta
@@ -355,7 +370,7 @@ class FloatController:
             fault |= FAULT_OVERVOLTAGE
 
         # --- observer (not in INIT: the offsets are being measured) ---
-        if self.state == State.INIT:
+        if self.state in (State.INIT, State.READY):
             e, f_hat, vg_hat = 0.0, cfg.grid.f_hz, 0.0
         elif self.adaptive:
             e, f_hat, vg_hat = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta)
@@ -396,9 +411,12 @@ class FloatController:
 
         # --- current loop and modulation ---
         half = self.arr // 2
-        if self.state == State.RUN:
+        if self.state in (State.RUN, State.STOP):
             ramp_n = max(1, round(cfg.startup.ramp_s / ts))
-            self.ramp = min(1.0, self.ramp + 1.0 / ramp_n)
+            if self.state == State.RUN:
+                self.ramp = min(1.0, self.ramp + 1.0 / ramp_n)
+            else:
+                self.ramp = max(0.0, self.ramp - 1.0 / ramp_n)
             ir = (self.ramp * self.i_target[0], self.ramp * self.i_target[1])
             ud, uq, sat = self._current_pi(ir, y5, y6, y3, y4)
             ang = theta + self.adv
@@ -501,15 +519,30 @@ class FloatController:
         ts = self.ts
         if self.state == State.FAULT:
             if flags & FLAG_RESET and not fault:
-                self._enter(State.INIT)
+                self._enter(State.READY)
                 self.fault = 0
                 self.sync_tries = 0
-                self.dc = None              # the DC estimator starts again with INIT
                 self._reset_observer()
             return
         if fault:
             self.fault |= fault
             self._enter(State.FAULT)
+            return
+        if not flags & FLAG_ENABLE:
+            # disabled: RUN ramps its references down first (STOP); the others stop at once
+            if self.state == State.RUN:
+                self._enter(State.STOP)
+            elif self.state in (State.INIT, State.SYNC):
+                self._enter(State.READY)
+                self._reset_observer()
+        if self.state == State.READY:
+            if flags & FLAG_ENABLE:
+                self._enter(State.INIT)
+                self.dc = None              # the DC estimator starts again with INIT
+            return
+        if self.state == State.STOP and self.ramp == 0.0:
+            self._enter(State.READY)
+            self._reset_observer()
             return
         self.count += 1
         f_lo, f_hi, v_lo, v_hi = self.bounds
@@ -540,8 +573,8 @@ class FloatController:
                     self.sync_tries += 1
                     self._enter(State.SYNC)
                     self._reset_observer()
-        elif self.state == State.RUN:
-            # out of lock: the phase error beyond the limit, or an estimate out of its
+        else:
+            # RUN and STOP: out of lock: the phase error beyond the limit, or an estimate out of its
             # bounds (a PLL spinning through every angle, an estimator run away)
             if abs(e) > math.radians(st.lost_lock_deg) or not in_bounds:
                 self.lock_count += 1              # in RUN: samples out of lock

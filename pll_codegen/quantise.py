@@ -100,6 +100,12 @@ class FixedParams:
         self.c("V_BE", vc.phys_per_lsb / math.sqrt(3.0), 4 + 9, F["v"], "V per LSB / sqrt(3) (input: d1 - d2, Q13)")
         self.i("I_OFF16", ic.code_zero * 16, round(ic.code_zero * 16), "current zero code x 16")
         self.i("V_OFF16", vc.code_zero * 16, round(vc.code_zero * 16), "voltage zero code x 16")
+        # the DC link: vdc [V Q16] = (16 code - VDC_OFF16) VDC_K, with the input in Q4 LSB
+        dc = facts.vdc_chain
+        self.i("VDC_OFF16", dc.code_zero * 16, round(dc.code_zero * 16), "DC-link zero code x 16")
+        self.c("VDC_K", dc.phys_per_lsb, 4, 16, "V per LSB (input: 16 code - VDC_OFF16, Q4; output V Q16)")
+        self.i("VDC_NOM_CODE", cfg.converter.vdc_v, int(dc.to_code(cfg.converter.vdc_v)),
+               "the DC-link code at converter.vdc_v (the default input of host runs)")
         trip = software_trip(cfg)
         self.i("I_TRIP_LO", trip.i_lo_a, trip.code_lo, "overcurrent below this code [LSB]")
         self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")

@@ -42,6 +42,7 @@ __all__ = [
     "HardwareTrip",
     "SoftwareTrip",
     "voltage_chain",
+    "vdc_chain",
     "current_chain",
     "voltage_to_code",
     "code_to_voltage",
@@ -180,11 +181,20 @@ def voltage_chain(cfg: Config) -> LinearChain:
     resistor. Linear range: ``amc_linear_v`` at the AMC1301 input; the chain
     clips at ``amc_clip_v``.
     """
-    vs, adc = cfg.voltage_sensor, cfg.adc
+    return _amc_chain(cfg.voltage_sensor, cfg.adc, "v")
+
+
+def vdc_chain(cfg: Config) -> LinearChain:
+    """The DC-link voltage chain (``vdc_sensor``): the same kind of chain as the PCC
+    voltage's, its output offset near the ADC's bottom rail."""
+    return _amc_chain(cfg.vdc_sensor, cfg.adc, "vdc")
+
+
+def _amc_chain(vs, adc, name: str) -> LinearChain:
     r_b = vs.r_bottom_ohm * vs.amc_input_ohm / (vs.r_bottom_ohm + vs.amc_input_ohm)
     k_div = r_b / (vs.r_top_ohm + r_b)
     return LinearChain(
-        name="v", unit="V",
+        name=name, unit="V",
         gain_v_per_unit=k_div * vs.amc_gain * vs.diffamp_gain,
         offset_v=vs.offset_v,
         clip_lo=-vs.amc_clip_v / k_div, clip_hi=vs.amc_clip_v / k_div,
