@@ -129,6 +129,8 @@ class PlantConfig:
     c_f: float = _f(4.6e-6, "F", "filter capacitance C (per phase, star)", gt=0.0, ge=1e-9, le=1e-2)  # bounds: 1 nF..10 mF (film/electrolytic range)
     lg_h: float = _f(0.282, "H", "grid inductance Lg (known to the observer)", gt=0.0, ge=1e-6, le=10.0)  # bounds: stiff grid (1 uH) to 35 x this weak grid
     rg_ohm: float = _f(12.8, "ohm", "grid resistance rg (known to the observer)", ge=0.0, le=1000.0)  # bounds: 78 x the paper's weak grid; more carries no power
+    dc_source_ohm: float = _f(0.5, "ohm", "internal resistance of the DC source feeding the DC link", ge=0.0, le=1000.0)  # bounds: a source of more than 1 kohm carries no power
+    dc_link_f: float = _f(1e-3, "F", "DC-link capacitance", gt=0.0, ge=1e-6, le=10.0)  # bounds: 1 uF film to 10 F of electrolytics
 
 
 @dataclass(frozen=True)
