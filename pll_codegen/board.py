@@ -19,10 +19,18 @@ compare kept at the turning point, whose event in centre-aligned mode depends
 on CMS; TRGO needs no such bookkeeping.
 
 Rank order inside each ADC: 1 converter current, 2 grid current, 3 PCC
-voltage. The converter current is the regulated quantity and carries the
-switching ripple, whose period average is only found at the turning point: it
-is sampled first. The grid current (behind the LC filter) and the capacitor
-voltage are smooth and tolerate being sampled one and two conversions later.
+voltage, 4 the DC link on ADC1 (``adc.ch_vdc``). The converter current is the
+regulated quantity and carries the switching ripple, whose period average is
+only found at the turning point: it is sampled first. The grid current (behind
+the LC filter), the capacitor voltage and the DC link are smooth and tolerate
+being sampled one to three conversions later. In triple injected simultaneous
+mode the three sequences must have the same length (RM0090, multi ADC mode):
+ADC2 and ADC3 convert their PCC-voltage channel a second time as rank 4 (a pin
+they already sample, nothing new is connected; the result in JDR4 is not read).
+
+The operator enable input (``board.enable_pin``, polarity
+``board.enable_active_high``, the internal pull the other way so that an open
+input means "disabled") is a plain GPIO input read by the control ISR.
 
 Examples
 --------
@@ -58,11 +66,14 @@ __all__ = [
     "iwdg_config",
     "adc_layout",
     "tim1_pins",
+    "EnablePin",
+    "enable_pin",
     "board_constants",
 ]
 
 #: Checked by the firmware with ``#error``: bump when a macro changes meaning.
-BOARD_CONFIG_VERSION = 1
+#: 2: the Vdc rank (ADC_RANK_VDC, JL = 3), the enable input (BOARD_ENABLE_*).
+BOARD_CONFIG_VERSION = 2
 
 
 # --- TIM1 time base -----------------------------------------------------------------
@@ -459,6 +470,53 @@ def tim1_pins(pwm_pins: str, bkin_pin: str) -> PinMap:
     return PinMap(pwm=pins, bkin=bkin)
 
 
+#: SWD (PA13 SWDIO, PA14 SWCLK) and the SWO trace output (PB3): never an enable input
+DEBUG_PINS = {"PA13": "SWDIO", "PA14": "SWCLK", "PB3": "SWO"}
+
+
+@dataclass(frozen=True)
+class EnablePin:
+    """The operator enable input: a GPIO input with its internal pull.
+
+    Attributes
+    ----------
+    pin : str
+        e.g. ``"PD0"``.
+    port, index : int
+        Port (A = 0) and pin number.
+    active_high : bool
+        True: a high level enables (pull-down); False: low enables (pull-up).
+    """
+
+    pin: str
+    port: int
+    index: int
+    active_high: bool
+
+
+def enable_pin(name: str, active_high: bool, taken: dict[str, str]) -> EnablePin:
+    """Parse and check ``board.enable_pin`` against the pins already used.
+
+    Raises
+    ------
+    ConfigError
+        ``board.enable_pin``: not a pin of ports A..E, a SWD/SWO pin, or a pin
+        already used (an ADC input, a TIM1 output, BKIN; ``taken``: pin -> field).
+    """
+    pin = name.strip().upper()
+    try:
+        port, index = _pin(pin)
+    except ValueError:
+        raise ConfigError("board.enable_pin", name, "not a pin of the STM32F407VG (LQFP100): "
+                          "P<port A..E><0..15>, e.g. PD0") from None
+    if pin in DEBUG_PINS:
+        raise ConfigError("board.enable_pin", name, f"{pin} is {DEBUG_PINS[pin]} (the debug port): "
+                          "the debugger would lose the chip")
+    if pin in taken:
+        raise ConfigError("board.enable_pin", name, f"{pin} is already used by {taken[pin]}")
+    return EnablePin(pin=pin, port=port, index=index, active_high=bool(active_high))
+
+
 # --- ADC ----------------------------------------------------------------------------
 
 #: Sample time (cycles) -> SMPx code (RM0090 ADC_SMPR1/2).
@@ -469,6 +527,8 @@ RANKS = (("i", ("ch_ia", "ch_ib", "ch_ic")),
          ("v", ("ch_va", "ch_vb", "ch_vc")))
 JEXTSEL_T1_TRGO = 1
 TIM_MMS_UPDATE = 2
+#: ADC1's fourth rank: the DC link (adc.ch_vdc); ADC2/3 repeat their rank-3 channel
+VDC_RANK = 4
 
 
 @dataclass(frozen=True)
@@ -492,7 +552,10 @@ class AdcLayout:
     units : tuple of AdcUnit
         ADC1, ADC2, ADC3.
     ranks : tuple of str
-        Signal of rank 1, 2, 3 (= JDR1, JDR2, JDR3).
+        Signal of rank 1, 2, 3, 4 (= JDR1..JDR4) on ADC1; ``"vdc"`` is rank 4 on
+        ADC1 only (ADC2 and ADC3 repeat their rank-3 channel there, unread).
+    vdc_channel, vdc_pin : int, str
+        The DC-link input of ADC1 (rank 4).
     sample_cycles : int
         Sample time [ADC cycles].
     seq_ns : float
@@ -503,6 +566,8 @@ class AdcLayout:
     ranks: tuple[str, ...]
     sample_cycles: int
     seq_ns: float
+    vdc_channel: int = 10
+    vdc_pin: str = "PC0"
 
 
 def _jsqr(channels: tuple[int, ...]) -> int:
@@ -526,7 +591,7 @@ def _smpr(channels: tuple[int, ...], code: int) -> tuple[int, int]:
 
 
 def adc_layout(cfg: Config, clock: ClockTree, *, taken: dict[str, str] | None = None) -> AdcLayout:
-    """Check the nine channels and build JSQR/SMPR for ADC1..3.
+    """Check the ten channels and build JSQR/SMPR for ADC1..3 (four ranks each).
 
     Parameters
     ----------
@@ -540,7 +605,7 @@ def adc_layout(cfg: Config, clock: ClockTree, *, taken: dict[str, str] | None = 
     ------
     ConfigError
         ``adc.ch_*``: a channel ADC3 cannot reach on the LQFP100, a pin used
-        twice, or a sequence longer than the PWM period.
+        twice; ``adc.sample_cycles``: a sequence longer than half the PWM period.
     """
     a = cfg.adc
     used = dict(taken or {})
@@ -560,19 +625,31 @@ def adc_layout(cfg: Config, clock: ClockTree, *, taken: dict[str, str] | None = 
             used[pin] = f"adc.{field}"
             chans.append(ch)
             pins.append(pin)
+        if unit == 0:                        # rank 4 of ADC1: the DC link
+            ch = a.ch_vdc
+            pin = ADC_PINS[ch]
+            if pin in used:
+                raise ConfigError("adc.ch_vdc", ch, f"IN{ch} is {pin}, already used by {used[pin]}")
+            used[pin] = "adc.ch_vdc"
+            chans.append(ch)
+            pins.append(pin)
+        else:                                # the same sequence length: rank 3 converted again
+            chans.append(chans[-1])
+            pins.append(pins[-1])
         chans_t = tuple(chans)
         s1, s2 = _smpr(chans_t, SMP_CODES[a.sample_cycles])
         units.append(AdcUnit(index=unit + 1, channels=chans_t, pins=tuple(pins),
                              jsqr=_jsqr(chans_t), smpr1=s1, smpr2=s2))
     # 12-bit conversion = sample time + 12 ADC cycles (RM0090).
-    seq_ns = len(RANKS) * (a.sample_cycles + 12) / clock.adc_hz * 1e9
+    seq_ns = VDC_RANK * (a.sample_cycles + 12) / clock.adc_hz * 1e9
     if seq_ns * 1e-9 >= 0.5 / cfg.converter.f_pwm_hz:
         raise ConfigError("adc.sample_cycles", a.sample_cycles,
                           f"the injected sequence takes {seq_ns / 1e3:.2f} us, more than half "
                           f"the PWM period {0.5e6 / cfg.converter.f_pwm_hz:.2f} us: no time left "
                           "for the control step")
-    return AdcLayout(units=tuple(units), ranks=tuple(r for r, _ in RANKS),
-                     sample_cycles=a.sample_cycles, seq_ns=seq_ns)
+    return AdcLayout(units=tuple(units), ranks=tuple(r for r, _ in RANKS) + ("vdc",),
+                     sample_cycles=a.sample_cycles, seq_ns=seq_ns, vdc_channel=a.ch_vdc,
+                     vdc_pin=ADC_PINS[a.ch_vdc])
 
 
 # --- everything together ------------------------------------------------------------
@@ -590,6 +667,7 @@ class BoardConstants:
     pins: PinMap
     adc: AdcLayout
     iwdg: Iwdg
+    enable: EnablePin = EnablePin("PD0", 3, 0, True)
 
     @property
     def isr_cycle_budget(self) -> int:
@@ -625,6 +703,12 @@ def board_constants(cfg: Config, *, f_tol_rel: float = 1e-3, min_arr: int = 100,
     taken = {pin: "board.pwm_pins" for pin in pins.pwm}
     taken[pins.bkin] = "board.bkin_pin"
     adc = adc_layout(cfg, clock, taken=taken)
+    for u in adc.units:
+        fields = [f[u.index - 1] for _, f in RANKS] + ["ch_vdc"]
+        for pin, field in zip(u.pins, fields):
+            taken.setdefault(pin, f"adc.{field}")
+    enable = enable_pin(b.enable_pin, b.enable_active_high, taken)
     iwdg = iwdg_config(b.iwdg_timeout_ms, period_s=1.0 / tim.f_hz)
     return BoardConstants(source=cfg.source, config_sha256=config_digest(cfg), clock=clock, tim=tim,
-                          dead=dead, bkp=int(b.bkin_active_high), pins=pins, adc=adc, iwdg=iwdg)
+                          dead=dead, bkp=int(b.bkin_active_high), pins=pins, adc=adc, iwdg=iwdg,
+                          enable=enable)

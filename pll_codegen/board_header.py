@@ -19,7 +19,7 @@ TEMPLATE = "board_config.h.jinja"
 
 
 def _smp_comment(channels: tuple[int, ...], high: bool, cycles: int) -> str:
-    used = [ch for ch in channels if (ch >= 10) == high]
+    used = list(dict.fromkeys(ch for ch in channels if (ch >= 10) == high))
     return (", ".join(f"SMP{ch}" for ch in used) + f" = {cycles} cycles") if used else "no channel"
 
 
@@ -57,7 +57,8 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
         ("TIM1_BDTR_BKP", f"{bc.bkp}u", "BKIN active " + ("high" if bc.bkp else "low")),
         ("TIM1_MMS_BITS", f"{TIM_MMS_UPDATE}u", "TRGO = update event (the ADC trigger)"),
     ]
-    rank_names = {"i": "converter current", "ig": "grid current", "v": "PCC voltage"}
+    rank_names = {"i": "converter current", "ig": "grid current", "v": "PCC voltage",
+                  "vdc": f"DC link (ADC1 only: IN{a.vdc_channel} {a.vdc_pin}; ADC2/3 repeat rank 3, unread)"}
     adc = [
         ("ADC_ADCPRE_BITS", f"{c.adcpre_bits}u", f"ADC clock PCLK2/{c.adcpre} = {mhz(c.adc_hz)}"),
         ("ADC_JEXTSEL_BITS", f"{JEXTSEL_T1_TRGO}u", "injected trigger T1_TRGO (ADC1, rising edge)"),
@@ -70,7 +71,8 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
         what = ", ".join(f"IN{ch} {pin}" for ch, pin in zip(u.channels, u.pins))
         phase = "abc"[u.index - 1]
         adc += [
-            (f"ADC{u.index}_JSQR_VALUE", f"0x{u.jsqr:08X}u", f"phase {phase}, JL = 2, JSQ2..JSQ4 = {what}"),
+            (f"ADC{u.index}_JSQR_VALUE", f"0x{u.jsqr:08X}u",
+             f"phase {phase}, JL = {len(u.channels) - 1}, JSQ{5 - len(u.channels)}..JSQ4 = {what}"),
             (f"ADC{u.index}_SMPR1_VALUE", f"0x{u.smpr1:08X}u", _smp_comment(u.channels, True, a.sample_cycles)),
             (f"ADC{u.index}_SMPR2_VALUE", f"0x{u.smpr2:08X}u", _smp_comment(u.channels, False, a.sample_cycles)),
         ]
@@ -85,6 +87,13 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
     pins += [
         ("BOARD_BKIN_PORT", f"{port}u", f"TIM1 BKIN on {bc.pins.bkin} (port index, A = 0)"),
         ("BOARD_BKIN_PIN", f"{pin}u", f"TIM1 BKIN on {bc.pins.bkin}"),
+    ]
+    e = bc.enable
+    pins += [
+        ("BOARD_ENABLE_PORT", f"{e.port}u", f"operator enable input on {e.pin} (port index, A = 0)"),
+        ("BOARD_ENABLE_PIN", f"{e.index}u", f"operator enable input on {e.pin}"),
+        ("BOARD_ENABLE_ACTIVE_HIGH", f"{int(e.active_high)}u",
+         "enable when " + ("high (pull-down: open = disabled)" if e.active_high else "low (pull-up: open = disabled)")),
     ]
     iwdg = [
         ("IWDG_PR_VALUE", f"{w.pr}u", f"LSI / {4 * 2 ** w.pr}"),

@@ -6,6 +6,8 @@
 
 #include <stdint.h>
 
+#include "stm32f407_regs.h"
+
 /* Firmware-side telemetry, readable with a debugger (the controller's own telemetry is in
  * fw_ctrl_out.telemetry, control.c). */
 typedef struct {
@@ -18,9 +20,39 @@ typedef struct {
 
 extern volatile fw_telemetry_t fw_telemetry;
 
-/* Operator reset request: write 1 (debugger today, a button or UART later); the next
- * control step receives CTRL_IN_RESET and the break latch re-arms if BKIN is inactive. */
+/* Fault acknowledge: write 1 (debugger today, the operator link later); the next control
+ * step receives CTRL_IN_RESET (FAULT -> READY when no fault is present) and the break
+ * latch re-arms if BKIN is inactive. */
 extern volatile uint32_t fw_reset_request;
+
+/* The operator link's enable (a level, 0 by default): ORed with the enable input pin
+ * (board.enable_pin) into CTRL_IN_ENABLE. */
+extern volatile uint32_t fw_link_enable;
+
+/* --- the backup record (backup.c): what survives a reset of the MCU -------------------
+ * In the 4 KiB backup SRAM (BKPSRAM_BASE), kept through every reset but a power loss
+ * without VBAT (or a backup-domain reset). Valid when magic == FW_BKP_MAGIC; the fault
+ * word is believed only when fault_check == ~fault (a reset in the middle of a write,
+ * or a corrupted record, latches CTRL_FAULT_MCU_FAULT instead). */
+#define FW_BKP_MAGIC 0x504C4C31u  /* "PLL1" */
+typedef struct {
+    uint32_t magic;        /* FW_BKP_MAGIC */
+    uint32_t fault;        /* CTRL_FAULT_* of the last trip; 0 after an acknowledge */
+    uint32_t fault_check;  /* ~fault */
+    uint32_t isr_count;    /* fw_telemetry.isr_count (control periods since that boot) at the trip */
+    uint32_t pc;           /* an MCU fault: the stacked PC of the faulting code (else 0) */
+    uint32_t reset_cause;  /* RCC_CSR as read at the last boot, before RMVF cleared it */
+    uint32_t boots;        /* boots since the record was made */
+} fw_backup_record_t;
+
+#define FW_BKP ((volatile fw_backup_record_t *)BKPSRAM_BASE)
+
+extern uint32_t fw_reset_cause;   /* RCC_CSR at this boot (reset flags), for the debugger */
+extern uint32_t fw_boot_latch;    /* the fault bits latched at this boot (record, watchdog) */
+extern uint32_t fw_bkp_fault;     /* the fault word the record holds (the ISR compares) */
+
+uint32_t backup_boot(void);                 /* at boot: reset cause, record; returns the bits to latch */
+void backup_fault_changed(uint32_t fault);  /* the ISR: the output fault word changed */
 
 void clock_setup(void);       /* clock.c: 168 MHz from HSE, flash wait states, buses */
 void cycle_counter_setup(void);
@@ -44,6 +76,6 @@ void tim1_setup(void);        /* tim1.c: centre-aligned PWM, dead time, break; s
 void tim1_start(void);
 void adc_setup(void);         /* adc.c: ADC1..3 triple injected simultaneous on TIM1 TRGO */
 void iwdg_setup(void);        /* iwdg.c */
-void control_init(void);      /* control.c: controller state, interrupt priorities */
+void control_init(void);      /* control.c: controller state (with the backup record), interrupt priorities */
 
 #endif /* FIRMWARE_H */

@@ -18,6 +18,7 @@
 
 /* --- base addresses ------------------------------------------------------------------ */
 #define IWDG_BASE        0x40003000u
+#define PWR_BASE         0x40007000u
 #define TIM1_BASE        0x40010000u
 #define ADC1_BASE        0x40012000u
 #define ADC2_BASE        0x40012100u
@@ -26,6 +27,7 @@
 #define GPIOA_BASE       0x40020000u
 #define RCC_BASE         0x40023800u
 #define FLASH_R_BASE     0x40023C00u
+#define BKPSRAM_BASE     0x40024000u  /* 4 KiB backup SRAM (AHB1; RM0090 memory map) */
 #define DBGMCU_BASE      0xE0042000u
 #define NVIC_BASE        0xE000E000u
 
@@ -41,7 +43,9 @@
 #define RCC_PLLCFGR  MMIO32(RCC_BASE + 0x04u)
 #define RCC_CFGR     MMIO32(RCC_BASE + 0x08u)
 #define RCC_AHB1ENR  MMIO32(RCC_BASE + 0x30u)
+#define RCC_APB1ENR  MMIO32(RCC_BASE + 0x40u)
 #define RCC_APB2ENR  MMIO32(RCC_BASE + 0x44u)
+#define RCC_CSR      MMIO32(RCC_BASE + 0x74u)
 
 #define RCC_CR_HSEON   (1u << 16)
 #define RCC_CR_HSERDY  (1u << 17)
@@ -76,11 +80,27 @@
 #define RCC_AHB1ENR_GPIOCEN  (1u << 2)
 #define RCC_AHB1ENR_GPIODEN  (1u << 3)
 #define RCC_AHB1ENR_GPIOEEN  (1u << 4)
+#define RCC_AHB1ENR_BKPSRAMEN  (1u << 18)
+
+#define RCC_APB1ENR_PWREN  (1u << 28)
+
+/* reset flags: set by the hardware, cleared only by RMVF (or a power-on reset) */
+#define RCC_CSR_RMVF      (1u << 24)
+#define RCC_CSR_BORRSTF   (1u << 25)
+#define RCC_CSR_PINRSTF   (1u << 26)  /* NRST pin (also set by every internal reset source) */
+#define RCC_CSR_PORRSTF   (1u << 27)
+#define RCC_CSR_SFTRSTF   (1u << 28)  /* SCB_AIRCR.SYSRESETREQ */
+#define RCC_CSR_IWDGRSTF  (1u << 29)
+#define RCC_CSR_WWDGRSTF  (1u << 30)
 
 #define RCC_APB2ENR_TIM1EN  (1u << 0)
 #define RCC_APB2ENR_ADC1EN  (1u << 8)
 #define RCC_APB2ENR_ADC2EN  (1u << 9)
 #define RCC_APB2ENR_ADC3EN  (1u << 10)
+
+/* --- PWR: backup-domain write access ----------------------------------------------- */
+#define PWR_CR   MMIO32(PWR_BASE + 0x00u)
+#define PWR_CR_DBP  (1u << 8)  /* disable the backup-domain write protection */
 
 /* --- FLASH interface ----------------------------------------------------------------- */
 #define FLASH_ACR  MMIO32(FLASH_R_BASE + 0x00u)
@@ -107,6 +127,7 @@
 #define GPIO_MODER(base)    MMIO32((base) + 0x00u)
 #define GPIO_OSPEEDR(base)  MMIO32((base) + 0x08u)
 #define GPIO_PUPDR(base)    MMIO32((base) + 0x0Cu)
+#define GPIO_IDR(base)      MMIO32((base) + 0x10u)
 #define GPIO_AFRL(base)     MMIO32((base) + 0x20u)
 #define GPIO_AFRH(base)     MMIO32((base) + 0x24u)
 
@@ -117,6 +138,7 @@
 #define GPIO_AFRH_AFRH_SHIFT(n)        (4u * ((n) - 8u))  /* pins 8..15 */
 
 /* field values (2-bit MODERy, OSPEEDRy, PUPDRy; 4-bit AFRLy/AFRHy) */
+#define GPIO_MODE_INPUT    0x0u
 #define GPIO_MODE_AF       0x2u
 #define GPIO_MODE_ANALOG   0x3u
 #define GPIO_OSPEED_HIGH   0x2u
@@ -236,6 +258,9 @@
 #define SCB_CPACR        MMIO32(0xE000ED88u)
 #define SCB_CPACR_CP10_FULL  (0x3u << 20)
 #define SCB_CPACR_CP11_FULL  (0x3u << 22)
+#define SCB_AIRCR        MMIO32(0xE000ED0Cu)
+#define SCB_AIRCR_VECTKEY     (0x05FAu << 16)  /* write key */
+#define SCB_AIRCR_SYSRESETREQ (1u << 2)        /* system reset request */
 #define DEMCR            MMIO32(0xE000EDFCu)
 #define DEMCR_TRCENA     (1u << 24)
 #define DWT_CTRL         MMIO32(0xE0001000u)

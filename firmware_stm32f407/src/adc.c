@@ -1,6 +1,7 @@
 /*
  * adc.c: ADC1, ADC2, ADC3 in triple injected simultaneous mode. Phase a on ADC1, b on
- * ADC2, c on ADC3; three injected conversions each (ranks in board_config.h). ADC1 is the
+ * ADC2, c on ADC3; four injected conversions each (ranks in board_config.h: ADC1's rank 4
+ * is the DC link, ADC2's and ADC3's repeat their rank 3 for the same length). ADC1 is the
  * master: its JEXTSEL/JEXTEN start all three on TIM1 TRGO, and its JEOC (the only enabled
  * interrupt) marks the end of the sequence on all three, which have the same length and
  * sample times.

@@ -3,8 +3,17 @@
  *
  * ADC_IRQHandler runs once per PWM period when the triple injected sequence started by
  * TIM1 TRGO has completed. It is a thin shell around the generated ctrl_step(): read the
- * nine injected data registers, step, write CCR1..3 (active at the next update), gate the
- * outputs with MOE, refresh the watchdog, and time itself with the DWT cycle counter.
+ * ten injected data registers and the operator inputs (the enable pin ORed with
+ * fw_link_enable; fw_reset_request = the fault acknowledge), step, write CCR1..3 (active
+ * at the next update), gate the outputs with MOE, keep the backup record of the fault
+ * word (backup.c), refresh the watchdog, and time itself with the DWT cycle counter.
+ *
+ * MOE and the first period: CCR1..3 are preloaded, so the values written by an ISR only
+ * become active at the next update. Setting MOE in the ISR that first sees the enabled
+ * output would switch the bridge on for the rest of that period with the compare values
+ * still active then (ARR/2 from tim1_setup, or the last ones before a stop: a wrong
+ * voltage, a current step). So MOE is set from the second enabled ISR on, after the
+ * update has loaded the first modulated compare values (moe_armed).
  *
  * TIM1_BRK_TIM9_IRQHandler: BKIN (TLC372 overcurrent) has already cleared MOE in hardware,
  * asynchronously. The handler only latches the event for the next ctrl_step input.
@@ -15,7 +24,7 @@
 #include "pllc_params.h"
 #include "stm32f407_regs.h"
 
-#if BOARD_CONFIG_VERSION != 1
+#if BOARD_CONFIG_VERSION != 2
 #error "board_config.h was generated for another firmware version: regenerate it"
 #endif
 /* ctrl_step scales its compare values to PLLC_ARR; TIM1 counts to PWM_ARR. They must be
@@ -35,11 +44,19 @@ ctrl_output_t fw_ctrl_out CCM;  /* global: readable with a debugger */
 
 volatile fw_telemetry_t fw_telemetry;
 volatile uint32_t fw_reset_request;
+volatile uint32_t fw_link_enable;
 static volatile uint32_t break_latched;
+static uint32_t moe_armed CCM;   /* the last ISR wanted the outputs on: its CCRs are active now */
+
+#define ENABLE_PORT GPIO_PORT_BASE(BOARD_ENABLE_PORT)
 
 void control_init(void)
 {
-    ctrl_init(&ctrl_state);
+    ctrl_init(&ctrl_state);                                  /* READY: nothing runs without an enable */
+    const uint32_t latch = backup_boot();                    /* recorded trip, watchdog reset */
+    if (latch != 0u) {
+        ctrl_latch(&ctrl_state, latch);                      /* FAULT until an acknowledge */
+    }
     NVIC_IPR(TIM1_BRK_TIM9_IRQn) = PRIO_BREAK;               /* break above control */
     NVIC_IPR(ADC_IRQn) = PRIO_CONTROL;                       /* control ISR priority */
     NVIC_ISER(TIM1_BRK_TIM9_IRQn / 32u) = 1u << (TIM1_BRK_TIM9_IRQn % 32u); /* enable break IRQ */
@@ -62,7 +79,8 @@ static void break_rearm(void)
 
 static uint32_t input_flags(void)
 {
-    uint32_t flags = 0u;
+    const uint32_t pin = (GPIO_IDR(ENABLE_PORT) >> BOARD_ENABLE_PIN) & 1u;
+    uint32_t flags = (pin == BOARD_ENABLE_ACTIVE_HIGH || fw_link_enable != 0u) ? CTRL_IN_ENABLE : 0u;
     if (fw_reset_request != 0u) {
         fw_reset_request = 0u;
         flags |= CTRL_IN_RESET;
@@ -80,12 +98,14 @@ static uint32_t input_flags(void)
         in->ig_abc[k] = (uint16_t)ADC_JDR((base), ADC_RANK_IG); \
         in->v_abc[k] = (uint16_t)ADC_JDR((base), ADC_RANK_V); \
     } while (0)
+/* JDR4 of ADC2 and ADC3 (their rank 3 converted again, for the sequence length) is not read */
 
 static void read_inputs(ctrl_input_t *in)
 {
     READ_PHASE(0, ADC1_BASE);
     READ_PHASE(1, ADC2_BASE);
     READ_PHASE(2, ADC3_BASE);
+    in->vdc = (uint16_t)ADC_JDR(ADC1_BASE, ADC_RANK_VDC);
     in->flags = input_flags();
 }
 
@@ -103,13 +123,15 @@ static void write_outputs(const ctrl_output_t *out)
      * write with interrupts off: a short BKIN pulse arriving in between must not see its
      * hardware MOE clear undone before the break handler has latched it. */
     __asm__ volatile ("cpsid i" ::: "memory");
-    if (out->enable != 0u && out->fault == 0u && break_latched == 0u &&
-        (TIM_SR(TIM1_BASE) & TIM_SR_BIF) == 0u) {
+    const uint32_t want = out->enable != 0u && out->fault == 0u && break_latched == 0u &&
+                          (TIM_SR(TIM1_BASE) & TIM_SR_BIF) == 0u;
+    if (want && moe_armed != 0u) {
         TIM_BDTR(TIM1_BASE) |= TIM_BDTR_MOE;       /* outputs on (refused while BKIN is active) */
     } else {
         TIM_BDTR(TIM1_BASE) &= ~TIM_BDTR_MOE;      /* outputs to the idle level (OSSI = 1) */
     }
     __asm__ volatile ("cpsie i" ::: "memory");
+    moe_armed = want;                              /* the next ISR: these CCRs are active */
 }
 
 void ADC_IRQHandler(void)
@@ -123,6 +145,9 @@ void ADC_IRQHandler(void)
     read_inputs(&ctrl_in);
     ctrl_step(&ctrl_state, &ctrl_in, &fw_ctrl_out);
     write_outputs(&fw_ctrl_out);
+    if (fw_ctrl_out.fault != fw_bkp_fault) {
+        backup_fault_changed(fw_ctrl_out.fault);   /* a trip or an acknowledge: the record follows */
+    }
     IWDG_KR = IWDG_KR_KEY_RELOAD;                  /* refresh the watchdog */
 
     if ((ADC_SR(ADC1_BASE) & ADC_SR_JEOC) != 0u) {

@@ -1,7 +1,8 @@
 /*
  * gpio.c: hand the pins to their peripherals: the ADC inputs in analog mode, BKIN and the
- * TIM1 outputs on AF1. gpio_pwm_setup() runs after tim1_setup(), so the outputs leave
- * their reset (input) state already driven to the idle level.
+ * TIM1 outputs on AF1, the operator enable input with its pull. gpio_pwm_setup() runs
+ * after tim1_setup(), so the outputs leave their reset (input) state already driven to
+ * the idle level.
  */
 #include "board_config.h"
 #include "firmware.h"
@@ -60,6 +61,11 @@ void gpio_setup(void)
      * (the board's own pull-up is what makes the edge fast). */
     gpio_alternate(GPIO_PORT_BASE(BOARD_BKIN_PORT), 1u << BOARD_BKIN_PIN,
                    TIM1_BDTR_BKP ? GPIO_PUPD_DOWN : GPIO_PUPD_UP);
+    /* The enable input: pulled to its inactive level, so an open wire means disabled. */
+    const uint32_t en = GPIO_PORT_BASE(BOARD_ENABLE_PORT);
+    GPIO_PUPDR(en) = set2(GPIO_PUPDR(en), 1u << BOARD_ENABLE_PIN,
+                          BOARD_ENABLE_ACTIVE_HIGH ? GPIO_PUPD_DOWN : GPIO_PUPD_UP);
+    GPIO_MODER(en) = set2(GPIO_MODER(en), 1u << BOARD_ENABLE_PIN, GPIO_MODE_INPUT);  /* input (the reset state) */
 }
 
 void gpio_pwm_setup(void)
