@@ -118,8 +118,8 @@ from pll_codegen.elf import load_image
 
 from .common import F_CPU_HZ, PilError, pil_missing
 from .cycles import CycleModel, Insn, classify, cycle_table
-from .layout import CTRL_IN_BREAK, CTRL_IN_RESET
+from .layout import CTRL_IN_BREAK, CTRL_IN_ENABLE, CTRL_IN_RESET
 from .machine import PilStep, make_pil_adapter, pil_cost_summary
 
 __all__ = ["CycleModel", "PilStep", "PilError", "make_pil_adapter", "pil_cost_summary", "pil_missing",
-           "F_CPU_HZ", "Insn", "classify", "cycle_table", "load_image", "CTRL_IN_BREAK", "CTRL_IN_RESET"]
+           "F_CPU_HZ", "Insn", "classify", "cycle_table", "load_image", "CTRL_IN_BREAK", "CTRL_IN_RESET", "CTRL_IN_ENABLE"]

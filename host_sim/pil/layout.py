@@ -15,13 +15,14 @@ from pll_codegen import abi
 
 from .common import PilError
 
-__all__ = ["CTRL_IN_BREAK", "CTRL_IN_RESET", "check_layout"]
+__all__ = ["CTRL_IN_BREAK", "CTRL_IN_RESET", "CTRL_IN_ENABLE", "check_layout"]
 
 _IN = struct.Struct(abi.struct_format(abi.INPUT))      # ctrl_input_t
 _OUT = struct.Struct(abi.struct_format(abi.OUTPUT))    # ctrl_output_t
 
-#: ctrl_input_t.flags: BKIN active during the sample; the operator's reset request
+#: ctrl_input_t.flags: BKIN active during the sample; the fault acknowledge; the operator enable
 CTRL_IN_BREAK, CTRL_IN_RESET = abi.FLAG_BITS["BREAK"], abi.FLAG_BITS["RESET"]
+CTRL_IN_ENABLE = abi.FLAG_BITS["ENABLE"]
 
 
 def check_layout(ffi, img) -> None:

@@ -23,8 +23,9 @@ from pll_codegen.fixed_model import FixedOutput
 from .common import F_CPU_HZ, PilError
 from .cycles import CycleModel, cycle_table
 from .hook import native as native_hook
-from .layout import _IN, _OUT, CTRL_IN_BREAK, CTRL_IN_RESET, check_layout
-from .regs import (ADC_IRQ, ADC_JDR, ADC_SR, ADC_SR_JEOC, ADC_SR_JSTRT, BREAK_IRQ, CCM_BASE, CCM_SIZE,
+from .layout import _IN, _OUT, CTRL_IN_BREAK, CTRL_IN_ENABLE, CTRL_IN_RESET, check_layout
+from .regs import (ADC_IRQ, ADC_JDR, ADC_JDR4, ADC_SR, ADC_SR_JEOC, ADC_SR_JSTRT, BREAK_IRQ,
+                   CCM_BASE, CCM_SIZE, RCC_CSR,
                    FLASH_ACR, FLASH_BASE, FLASH_SIZE, PERIPH_BASE, PERIPH_SIZE, PPB_BASE, PPB_SIZE, SCB_CPACR,
                    SRAM_BASE, SRAM_SIZE, STOP, TIM1_BDTR, TIM1_CCR, TIM1_DIER, TIM1_SR, TIM_BDTR_MOE, TIM_DIER_BIE,
                    TIM_SR_BIF, TRAMP_BASE, TRAMP_SIZE, RegisterModel)
@@ -57,6 +58,18 @@ class PilStep:
     rev_id : int, optional
         The silicon revision the emulated DBGMCU_IDCODE reports (REV_ID: 0x1000 = A,
         0x1001 = Z, ...); revision Z by default.
+
+    Operator inputs at the ISR level: ``FLAG_ENABLE`` (4) in ``flags`` drives the enable
+    pin (``board.enable_pin``) to its active level for the sample, without it the pin is
+    released to its pull (the firmware's, read back from GPIOx_PUPDR); ``FLAG_RESET`` is
+    the fault acknowledge (``fw_reset_request``); ``FLAG_BREAK`` is BKIN. ``vdc``: the
+    DC-link ADC code of the sample (None: ``VDC_NOM_CODE``, the code of converter.vdc_v).
+
+    After every ISR-level step, :attr:`period` tells what TIM1 did in that PWM period:
+    ``active_ccr`` (the compare values the update at its start loaded: the previous ISR's),
+    ``moe_before`` / ``moe_after`` (MOE before and after the ISR), ``isr_end_cycles``
+    (cycles from the update to the end of the ISR: the conversions and the ISR) and
+    ``preload`` (the CCRs written, active from the next update).
     """
 
     MAX_INSNS = 1_000_000        # per invocation: a runaway stops the emulation
@@ -84,6 +97,7 @@ class PilStep:
             self.f_pwm_hz = 1.0 / cfg.ts_s
         else:
             self.f_pwm_hz = 30e3
+        self._board_of(cfg)
         self.ffi = cffi.FFI()
         self.ffi.cdef(CDEF)
         check_layout(self.ffi, self.img)
@@ -106,6 +120,18 @@ class PilStep:
         self._clear_stats()
         self.reset()
 
+    def _board_of(self, cfg: Config | None) -> None:
+        """The enable pin and the nominal Vdc code of ``cfg`` (None: the default configuration)."""
+        from pll_codegen.board import board_constants
+        from pll_codegen.quantise import params_for
+        c = cfg if cfg is not None else Config()
+        e = board_constants(c).enable
+        self.enable_port, self.enable_pin, self.enable_active_high = e.port, e.index, e.active_high
+        self.vdc_nom = params_for(c).k("VDC_NOM_CODE")
+        from pll_codegen.board import adc_layout, clock_tree
+        self.adc_seq_cycles = int(round(adc_layout(c, clock_tree(c.board.hse_hz, c.board.sysclk_hz)).seq_ns
+                                        * 1e-9 * F_CPU_HZ))
+
     # --- the machine --------------------------------------------------------------------
     def _make_machine(self) -> None:
         U, A = self._U, self._A
@@ -115,6 +141,7 @@ class PilStep:
                            (TRAMP_BASE, TRAMP_SIZE)):
             uc.mem_map(base, size)
         self.regs = RegisterModel(self._cycles_now, self.rev_id)
+        self.regs.on_reset_request = uc.emu_stop            # SYSRESETREQ: the core stops there
         for base, size in ((PERIPH_BASE, PERIPH_SIZE), (PPB_BASE, PPB_SIZE)):
             uc.mmio_map(base, size, self.regs.read_cb, base, self.regs.write_cb, base)
         uc.mem_write(STOP, b"\x00\xbf\x00\xbf")                  # nop; nop
@@ -259,7 +286,9 @@ class PilStep:
         self.uc.reg_write(A.UC_ARM_REG_FPEXC, 1 << 30)          # FPEXC.EN
         self.regs.v[SCB_CPACR] = 0xF << 20                      # and its memory-mapped copy
 
-    def _load(self) -> None:
+    def _load(self, cause: str | None = None) -> None:
+        """RAM cleared, the image loaded, the registers reset (``cause`` None: power-on, the
+        backup SRAM lost; else a reset of that cause, the backup SRAM kept)."""
         uc = self.uc
         if self.native is not None:                     # caches empty after a reset
             a, ffi = self._acct, self.native[0]
@@ -278,7 +307,10 @@ class PilStep:
             uc.mem_write(base, bytes(size))
         for addr, data in self.img.loads:
             uc.mem_write(addr, data)                            # flash images and .data initial values
-        self.regs.reset()
+        if cause is None:
+            self.regs.power_on()
+        else:
+            self.regs.reset(cause)
         self._enable_fpu()
 
     def _run(self, entry: int, sp: int, args=(), until: int = STOP, lr: int = STOP | 1) -> None:
@@ -473,18 +505,44 @@ class PilStep:
             self.block_hits, self.taken_hits = snap
 
     def reset(self) -> None:
-        """Cold start: ``ctrl_init`` (step level) or a full reset of the chip (ISR level).
-        The start-up code is not part of the recorded costs nor of the profile."""
+        """Cold start: ``ctrl_init`` (step level) or a power-up of the chip (ISR level: the
+        backup SRAM lost). The start-up code is not part of the recorded costs nor of the
+        profile."""
+        self._guarded(self._reset, None)
+
+    def mcu_reset(self, recorded_fault: int = 0, cause: str = "pin") -> None:
+        """A reset of the MCU with its backup record.
+
+        ISR level: the firmware reboots from its reset vector, RAM cleared, the backup SRAM
+        kept, RCC_CSR with the flags of ``cause`` ("pin", "iwdg", "software"); the image's
+        own record decides what is latched (``recorded_fault`` is ignored). Step level:
+        ``ctrl_init``, then ``ctrl_latch(recorded_fault)`` when it is not 0 (as the SIL's
+        :meth:`host_sim.sil.CStep.mcu_reset`)."""
+        if self.level == "isr":
+            self._guarded(self._reset, cause)
+            return
+        self._guarded(self._reset, None)
+        if recorded_fault:
+            self.latch(recorded_fault)
+
+    def latch(self, fault: int) -> None:
+        """``ctrl_latch(state, fault)``: latch fault bits and enter FAULT."""
+        sp = self.sp0 if self.level == "step" else self.sp_isr
+        self._run(self._addr("ctrl_latch"), sp, (self.p_state, fault))
+        self.uc.reg_write(self._A.UC_ARM_REG_SP, sp)
+
+    def _guarded(self, fn, *args) -> None:
         snap = self._profile_snapshot() if self.count else None
         try:
-            self._reset()
+            fn(*args)
         finally:
             if snap is not None:
                 self._profile_restore(snap)
 
-    def _reset(self) -> None:
-        self._load()
+    def _reset(self, cause: str | None = None) -> None:
+        self._load(cause)
         self.boot = None
+        self.period = None
         if self.level == "step":
             self._begin()
             self._run(self.f_init, self.sp0, (self.p_state,))
@@ -508,6 +566,8 @@ class PilStep:
         if self._function_at(self.h_adc) != "ADC_IRQHandler":
             raise PilError(f"IRQ {ADC_IRQ} vector points at {self._function_at(self.h_adc)}, not ADC_IRQHandler")
         self.regs.iwdg_reloads = 0
+        # TIM1: the compare values tim1_setup's UG loaded (ARR/2), active until the first update
+        self.tim_active = tuple(self.regs.v.get(a, 0) for a in TIM1_CCR)
         self._stub_adc = self._trampoline(1, self.h_adc)
         self._stub_brk = self._trampoline(2, self.h_brk)
         self.uc.reg_write(self._A.UC_ARM_REG_SP, self.sp_isr)
@@ -534,10 +594,12 @@ class PilStep:
             self.uc.mem_write(self.p_state + self.ffi.offsetof("ctrl_state_t", name),
                               (v & 0xFFFF_FFFF).to_bytes(4, "little"))
 
-    def step(self, i_abc, ig_abc, v_abc, flags: int = 0) -> FixedOutput:
+    def step(self, i_abc, ig_abc, v_abc, flags: int = 0, vdc: int | None = None) -> FixedOutput:
+        """One control period on ADC codes (``vdc``: the DC-link code, None: ``VDC_NOM_CODE``)."""
+        vdc = self.vdc_nom if vdc is None else int(vdc)
         if self.level == "isr":
-            return self._step_isr(i_abc, ig_abc, v_abc, flags)
-        self.uc.mem_write(self.p_in, _IN.pack(*i_abc, *ig_abc, *v_abc, flags))
+            return self._step_isr(i_abc, ig_abc, v_abc, flags, vdc)
+        self.uc.mem_write(self.p_in, _IN.pack(*i_abc, *ig_abc, *v_abc, vdc, flags))
         self._paint(self.sp0)
         self._begin()
         self._call(self._stub_step)
@@ -551,14 +613,20 @@ class PilStep:
         return FixedOutput(ccr=(c0, c1, c2) if ccr is None else ccr, enable=en if enable is None else enable,
                            state=state, fault=fault, telemetry=tuple(tel))
 
-    def _step_isr(self, i_abc, ig_abc, v_abc, flags: int) -> FixedOutput:
+    def _step_isr(self, i_abc, ig_abc, v_abc, flags: int, vdc: int) -> FixedOutput:
         regs = self.regs
         v = regs.v
+        # the update at the start of this period: the preloaded CCRs become active
+        active = tuple(v.get(a, 0) for a in TIM1_CCR)
+        moe_before = 1 if v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
         for k, (sr, jdr) in enumerate(zip(ADC_SR, ADC_JDR)):   # the injected sequence has completed
             v[jdr[0]] = int(i_abc[k]) & 0xFFF               # JDR1: rank 1, converter current
             v[jdr[1]] = int(ig_abc[k]) & 0xFFF              # JDR2: rank 2, grid current
             v[jdr[2]] = int(v_abc[k]) & 0xFFF               # JDR3: rank 3, PCC voltage
+            v[ADC_JDR4[k]] = (vdc if k == 0 else int(v_abc[k])) & 0xFFF  # JDR4: Vdc (ADC1), rank 3 again
             v[sr] = v.get(sr, 0) | ADC_SR_JEOC | ADC_SR_JSTRT
+        # the enable input: driven to its active level, or released to its pull
+        regs.drive(self.enable_port, self.enable_pin, self.enable_active_high if flags & CTRL_IN_ENABLE else None)
         regs.bkin = bool(flags & CTRL_IN_BREAK)
         if regs.bkin:
             v[TIM1_SR] = v.get(TIM1_SR, 0) | TIM_SR_BIF    # break: BIF, MOE cleared asynchronously
@@ -571,14 +639,71 @@ class PilStep:
             self.uc.mem_write(self._addr("fw_reset_request"), (1).to_bytes(4, "little"))
         self._paint(self.sp_isr)
         self._begin()
+        c0 = self._cycles_now()
         self._call(self._stub_adc)
         if self.count:
             self._record(self._end(self.model.exception_cycles))
+        isr_cycles = self._cycles_now() - c0
         self._stack_used(self.sp_isr)
         regs.bkin = False
         ccr = (v.get(TIM1_CCR[0], 0), v.get(TIM1_CCR[1], 0), v.get(TIM1_CCR[2], 0))
         enable = 1 if v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
+        self.period = {"active_ccr": active, "moe_before": moe_before, "moe_after": enable, "preload": ccr,
+                       "isr_end_cycles": self.adc_seq_cycles + isr_cycles}
         return self._read_out(enable=enable, ccr=ccr)
+
+    # --- the backup record, the reset cause, a processor fault (ISR level) -------------------
+    #: fw_backup_record_t (firmware.h), word by word
+    BACKUP_FIELDS = ("magic", "fault", "fault_check", "isr_count", "pc", "reset_cause", "boots")
+
+    def backup_record(self) -> dict:
+        """The backup SRAM's record as it is (``valid``: the magic and the check hold)."""
+        r = {name: self.regs.bkp_word(4 * k) for k, name in enumerate(self.BACKUP_FIELDS)}
+        r["valid"] = r["magic"] == self.img_magic() and r["fault_check"] == (~r["fault"] & 0xFFFF_FFFF)
+        return r
+
+    @staticmethod
+    def img_magic() -> int:
+        return 0x504C4C31                                   # FW_BKP_MAGIC ("PLL1")
+
+    def reset_cause(self) -> dict:
+        """What the firmware read at this boot: ``rcc_csr`` (fw_reset_cause), ``latched`` (the
+        fault bits it latched, fw_boot_latch) and the flags by name; ``csr_now``: RCC_CSR now
+        (0 in the flag bits after the firmware's RMVF)."""
+        from .regs import CSR_FLAGS
+        csr = self._word("fw_reset_cause")
+        out = {"rcc_csr": csr, "latched": self._word("fw_boot_latch"),
+               "csr_now": self.regs.get(RCC_CSR)}
+        out.update({name.lower(): bool(csr & bit) for name, bit in CSR_FLAGS.items()})
+        return out
+
+    def _word(self, sym: str) -> int:
+        return int.from_bytes(self.uc.mem_read(self._addr(sym), 4), "little")
+
+    def processor_fault(self, pc: int = 0x0800_1234, handler: str = "HardFault") -> None:
+        """A processor fault at ``pc`` (the exception taken from thread mode, MSP): the
+        firmware's ``<handler>_Handler`` runs on a basic frame holding ``pc``; it must clear
+        MOE and request a reset (SCB_AIRCR), after which the MCU reboots (cause
+        "software"). Raises :class:`PilError` if the handler does not request the reset."""
+        if self.level != "isr":
+            raise PilError("processor_fault needs the ISR level")
+        A, uc = self._A, self.uc
+        frame = (self.sp_isr - 32) & ~7
+        words = (0, 0, 0, 0, 0, 0xFFFF_FFFF, pc | 0, 0x0100_0000)   # r0-r3, r12, lr, pc, xpsr
+        uc.mem_write(frame, b"".join(w.to_bytes(4, "little") for w in words))
+        entry = self._addr(f"{handler}_Handler")
+        uc.reg_write(A.UC_ARM_REG_SP, frame)
+        uc.reg_write(A.UC_ARM_REG_LR, 0xFFFF_FFF9)           # EXC_RETURN: thread mode, MSP
+        self.regs.reset_requested = False
+        try:
+            uc.emu_start(entry | 1, 0, count=self.MAX_INSNS)
+        except self._U.UcError as e:
+            pc_now = uc.reg_read(A.UC_ARM_REG_PC)
+            raise PilError(f"emulation fault at pc={pc_now:#010x} ({self._function_at(pc_now)}): {e}") from None
+        self.fault_moe = 1 if self.regs.v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
+        if not self.regs.reset_requested:
+            raise PilError(f"{handler}_Handler did not request a reset (SCB_AIRCR.SYSRESETREQ)")
+        self._guarded(self._reset, "software")
 
     def outputs_struct(self) -> FixedOutput:
         """``ctrl_output_t`` as the step wrote it (ISR level: ``fw_ctrl_out``, with its own

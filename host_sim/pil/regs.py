@@ -11,7 +11,17 @@ with reset values and these behaviours (RM0090):
 * ``TIM1_SR`` and ``ADCx_SR``: status bits are rc_w0; ``TIM1_SR.BIF`` reads set while
   BKIN is held active, and ``TIM1_BDTR.MOE`` cannot be set then;
 * ``DWT_CYCCNT`` reads the running cycle estimate (writable: an offset);
-* ``DBGMCU_IDCODE`` is read-only: an STM32F407 of revision Z.
+* ``DBGMCU_IDCODE`` is read-only: an STM32F407 of revision Z;
+* ``RCC_CSR``: the reset flags of the last resets (:meth:`RegisterModel.reset` sets them
+  by cause and keeps the older ones, as the chip does), cleared by a write of RMVF;
+* ``GPIOx_IDR``: the level of a pin driven from outside (:meth:`RegisterModel.drive`),
+  else the level its pull in ``GPIOx_PUPDR`` gives (no pull: low);
+* ``PWR_CR`` is writable only with ``RCC_APB1ENR.PWREN``; the backup SRAM (4 KiB at
+  ``BKPSRAM_BASE``) reads 0 without ``RCC_AHB1ENR.BKPSRAMEN``, takes writes only with
+  that clock and ``PWR_CR.DBP``, and keeps its contents through :meth:`RegisterModel.reset`
+  (a reset of the MCU), not through :meth:`RegisterModel.power_on`;
+* ``SCB_AIRCR``: a write of the key with SYSRESETREQ sets ``reset_requested`` and calls
+  ``on_reset_request`` (the machine stops the emulation there).
 """
 from __future__ import annotations
 
@@ -47,6 +57,28 @@ ADC_JDR = tuple(tuple(_H.address("ADC_JDR", base=b, n=n) for n in (1, 2, 3)) for
 DWT_CYCCNT = _H.address("DWT_CYCCNT")
 SCB_CPACR = _H.address("SCB_CPACR")
 DBGMCU_IDCODE = _H.address("DBGMCU_IDCODE")
+RCC_CSR, RCC_APB1ENR, RCC_AHB1ENR = (_H.address(n) for n in ("RCC_CSR", "RCC_APB1ENR", "RCC_AHB1ENR"))
+PWR_CR, SCB_AIRCR = _H.address("PWR_CR"), _H.address("SCB_AIRCR")
+BKPSRAM_BASE, BKPSRAM_SIZE = _H.value("BKPSRAM_BASE"), 0x1000
+GPIO_BASES = tuple(_H.value("GPIOA_BASE") + 0x400 * k for k in range(5))  # ports A..E
+GPIO_IDR = tuple(_H.address("GPIO_IDR", base=b) for b in GPIO_BASES)
+GPIO_PUPDR = tuple(_H.address("GPIO_PUPDR", base=b) for b in GPIO_BASES)
+#: ADC1_JDR4: rank 4 of ADC1, the DC link (ADC2/3: their rank 3 again)
+ADC_JDR4 = tuple(_H.address("ADC_JDR", base=b, n=4) for b in ADC_BASES)
+RCC_CSR_RMVF = _H.value("RCC_CSR_RMVF")
+CSR_FLAGS = {name: _H.value(f"RCC_CSR_{name}") for name in ("BORRSTF", "PINRSTF", "PORRSTF", "SFTRSTF",
+                                                              "IWDGRSTF", "WWDGRSTF")}
+#: reset cause -> the RCC_CSR flags it sets (every internal source also pulls NRST: PINRSTF)
+RESET_FLAGS = {
+    "power": CSR_FLAGS["PORRSTF"] | CSR_FLAGS["BORRSTF"] | CSR_FLAGS["PINRSTF"],
+    "pin": CSR_FLAGS["PINRSTF"],
+    "iwdg": CSR_FLAGS["IWDGRSTF"] | CSR_FLAGS["PINRSTF"],
+    "software": CSR_FLAGS["SFTRSTF"] | CSR_FLAGS["PINRSTF"],
+}
+RCC_APB1ENR_PWREN, RCC_AHB1ENR_BKPSRAMEN = _H.value("RCC_APB1ENR_PWREN"), _H.value("RCC_AHB1ENR_BKPSRAMEN")
+PWR_CR_DBP = _H.value("PWR_CR_DBP")
+AIRCR_KEY, AIRCR_SYSRESETREQ = _H.value("SCB_AIRCR_VECTKEY"), _H.value("SCB_AIRCR_SYSRESETREQ")
+GPIO_PUPD_UP, GPIO_PUPD_DOWN = _H.value("GPIO_PUPD_UP"), _H.value("GPIO_PUPD_DOWN")
 
 ADC_SR_JEOC, ADC_SR_JSTRT = _H.value("ADC_SR_JEOC"), _H.value("ADC_SR_JSTRT")
 TIM_SR_BIF, TIM_DIER_BIE, TIM_BDTR_MOE = _H.value("TIM_SR_BIF"), _H.value("TIM_DIER_BIE"), _H.value("TIM_BDTR_MOE")
@@ -70,6 +102,10 @@ ADDRESSES: dict[str, int] = {
     **{f"ADC{k + 1}_SR": a for k, a in enumerate(ADC_SR)},
     **{f"ADC{k + 1}_JDR{n + 1}": a for k, row in enumerate(ADC_JDR) for n, a in enumerate(row)},
     "DWT_CYCCNT": DWT_CYCCNT, "SCB_CPACR": SCB_CPACR, "DBGMCU_IDCODE": DBGMCU_IDCODE,
+    "RCC_CSR": RCC_CSR, "RCC_APB1ENR": RCC_APB1ENR, "RCC_AHB1ENR": RCC_AHB1ENR, "PWR_CR": PWR_CR,
+    **{f"GPIO{'ABCDE'[k]}_IDR": a for k, a in enumerate(GPIO_IDR)},
+    **{f"GPIO{'ABCDE'[k]}_PUPDR": a for k, a in enumerate(GPIO_PUPDR)},
+    **{f"ADC{k + 1}_JDR4": a for k, a in enumerate(ADC_JDR4)},
 }
 del _H
 
@@ -84,16 +120,61 @@ class RegisterModel:
         self.cycles_now = cycles_now
         #: DBGMCU_IDCODE: revision Z unless ``rev_id`` (REV_ID, e.g. 0x1000 for revision A) is given
         self.idcode = IDCODE_VALUE if rev_id is None else (rev_id << 16) | (IDCODE_VALUE & 0xFFFF)
-        self.reset()
+        self.on_reset_request: Callable[[], None] | None = None
+        self.power_on()
 
-    def reset(self) -> None:
+    def power_on(self) -> None:
+        """Power-up: the backup SRAM is lost (no VBAT), RCC_CSR holds POR, BOR, PIN."""
+        self.bkpsram: dict[int, int] = {}
+        self.csr_flags = 0
+        self.reset("power")
+
+    def reset(self, cause: str = "pin") -> None:
+        """A reset of the MCU (``cause``: "power", "pin", "iwdg", "software"): every register
+        to its reset value but the backup SRAM and the reset flags (which add up)."""
+        if cause not in RESET_FLAGS:
+            raise ValueError(f"reset cause must be one of {sorted(RESET_FLAGS)}, not {cause!r}")
+        self.csr_flags |= RESET_FLAGS[cause]
         self.v: dict[int, int] = {RCC_CR: RCC_CR_RESET, RCC_PLLCFGR: RCC_PLLCFGR_RESET, DBGMCU_IDCODE: self.idcode}
         self.bkin = False
         self.iwdg_reloads = 0
         self.cyccnt_offset = 0
+        self.reset_requested = False
+        #: (port, pin) -> level driven from outside (absent: the pull decides)
+        self.driven: dict[tuple[int, int], bool] = {}
+
+    def drive(self, port: int, pin: int, level: bool | None) -> None:
+        """Drive a GPIO input from outside (None: release it to its pull)."""
+        if level is None:
+            self.driven.pop((port, pin), None)
+        else:
+            self.driven[(port, pin)] = bool(level)
+
+    def _idr(self, port: int) -> int:
+        pupdr = self.v.get(GPIO_PUPDR[port], 0)
+        v = 0
+        for n in range(16):
+            lvl = self.driven.get((port, n))
+            if lvl is None:
+                lvl = (pupdr >> (2 * n)) & 3 == GPIO_PUPD_UP
+            v |= int(lvl) << n
+        return v
+
+    def _bkp_clock(self) -> bool:
+        return bool(self.v.get(RCC_AHB1ENR, 0) & RCC_AHB1ENR_BKPSRAMEN)
+
+    def bkp_word(self, offset: int) -> int:
+        """A word of the backup SRAM (whatever the clocks), for the tests."""
+        return self.bkpsram.get(BKPSRAM_BASE + offset, 0)
 
     def get(self, word: int) -> int:
+        if BKPSRAM_BASE <= word < BKPSRAM_BASE + BKPSRAM_SIZE:
+            return self.bkpsram.get(word, 0) if self._bkp_clock() else 0
         v = self.v.get(word, 0)
+        if word in GPIO_IDR:
+            return self._idr(GPIO_IDR.index(word))
+        if word == RCC_CSR:
+            return (v & 0x00FF_FFFF) | self.csr_flags
         if word == RCC_CR:                                  # HSERDY follows HSEON, PLLRDY follows PLLON
             v |= (RCC_CR_HSERDY if v & RCC_CR_HSEON else 0) | (RCC_CR_PLLRDY if v & RCC_CR_PLLON else 0)
         elif word == RCC_CFGR:                              # SWS follows SW
@@ -116,8 +197,20 @@ class RegisterModel:
             self.iwdg_reloads += 1
         elif word == DWT_CYCCNT:
             self.cyccnt_offset = (self.cycles_now() - new) & 0xFFFF_FFFF
-        elif word == DBGMCU_IDCODE:
+        elif word == DBGMCU_IDCODE or word in GPIO_IDR:
             new = old                                       # read-only
+        elif word == RCC_CSR:
+            if new & RCC_CSR_RMVF:
+                self.csr_flags = 0                          # RMVF: the reset flags cleared
+            new &= 0x00FF_FFFF & ~RCC_CSR_RMVF
+        elif word == PWR_CR and not self.v.get(RCC_APB1ENR, 0) & RCC_APB1ENR_PWREN:
+            new = old                                       # no PWR clock: the write is lost
+        elif word == SCB_AIRCR:
+            if (written & mask) >> 16 == AIRCR_KEY >> 16 and written & AIRCR_SYSRESETREQ:
+                self.reset_requested = True
+                if self.on_reset_request is not None:
+                    self.on_reset_request()
+            new = 0
         return new & 0xFFFF_FFFF
 
     def read_cb(self, uc, offset, size, base):
@@ -130,6 +223,11 @@ class RegisterModel:
         w = a & ~3
         sh = 8 * (a & 3)
         mask = ((1 << (8 * size)) - 1) << sh
+        if BKPSRAM_BASE <= w < BKPSRAM_BASE + BKPSRAM_SIZE:   # backup SRAM: clock and DBP needed
+            if self._bkp_clock() and self.v.get(PWR_CR, 0) & PWR_CR_DBP:
+                old = self.bkpsram.get(w, 0)
+                self.bkpsram[w] = (old & ~mask) | ((value << sh) & mask)
+            return
         old = self.v.get(w, 0)
         written = (value << sh) & mask
         self.v[w] = self.put(w, old, (old & ~mask) | written, written, mask)
