@@ -25,6 +25,10 @@ LDFLAGS := $(ARCH) -T stm32f407vg.ld -nostartfiles --specs=nano.specs --specs=no
            -Wl,--gc-sections -Wl,-Map=$(BUILD)/firmware.map
 LDLIBS  := -lm
 
+# control.c (the ISR shell) without -fdata-sections: its variables share a section, so
+# GCC's section anchors reach them all from one base address (fewer literal loads per ISR).
+$(BUILD)/src/control.o: CFLAGS += -fno-data-sections
+
 SRCS     := $(wildcard src/*.c)
 GEN_SRCS := $(wildcard $(GENERATED_DIR)/*.c)
 OBJS     := $(SRCS:src/%.c=$(BUILD)/src/%.o) $(GEN_SRCS:$(GENERATED_DIR)/%.c=$(BUILD)/gen/%.o)

@@ -15,6 +15,7 @@ the generated C).
 """
 from __future__ import annotations
 
+import dataclasses
 import random
 
 import numpy as np
@@ -121,12 +122,17 @@ def _codes(rng):
     return c[:3], c[3:6], c[6:]
 
 
+ENABLE = 4                          # FLAG_ENABLE (pll_codegen.model), the operator enable (a level)
+
+
 def _flags(k, rng):
+    """Enabled but for a few samples in every 211 (RUN -> STOP), with acknowledges and breaks."""
+    en = 0 if 150 <= k % 211 < 156 else ENABLE
     if k % 61 == 60:
-        return 2                    # operator reset
+        return 2 | en               # fault acknowledge
     if k % 97 == 50 or k % 97 == 51 or rng.random() < 0.01:
-        return 1                    # break (BKIN active during the sample)
-    return 0
+        return 1 | en               # break (BKIN active during the sample)
+    return en
 
 
 # --- (a) step level == SIL ------------------------------------------------------------------
@@ -180,7 +186,7 @@ def test_set_reference_matches(pil_step, cstep):
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.lists(st.tuples(st.lists(st.integers(0, 4095), min_size=9, max_size=9), st.sampled_from([0, 0, 0, 1, 2])),
+@given(st.lists(st.tuples(st.lists(st.integers(0, 4095), min_size=9, max_size=9), st.sampled_from([0, 4, 4, 4, 1, 2, 5, 6])),
                 min_size=1, max_size=40))
 def test_step_bit_exact_hypothesis(pil_step, cstep, seq):
     pil_step.reset()
@@ -229,19 +235,24 @@ def test_replay_sil_inputs(cfg, sil_closed_loop, pil_step):
 
 def test_isr_equals_step_closed_loop_inputs(cfg, sil_closed_loop, pil_isr):
     """The firmware's ADC_IRQHandler (ISR level) on the recorded closed-loop inputs: the
-    compare values it writes to TIM1_CCR1..3, MOE and fw_ctrl_out equal the step's outputs."""
+    compare values it writes to TIM1_CCR1..3 and fw_ctrl_out equal the step's outputs; MOE
+    equals the step's enable but for the first enabled sample (set one ISR later, when the
+    update has loaded the first modulated compare values)."""
     _, rec = sil_closed_loop
     pil_isr.reset()
     pil_isr.clear_costs()
     n = 0
+    prev_en = 0
     for entry in rec.log:
         if entry[0] == "ref":
             pil_isr.set_reference(*entry[1])
         elif entry[0] == "step":
             o = pil_isr.step(*entry[1])
-            assert o == entry[2], n
+            want = entry[2]
+            assert o == dataclasses.replace(want, enable=want.enable & prev_en), n
             raw = pil_isr.outputs_struct()                 # fw_ctrl_out itself
-            assert (raw.ccr, raw.enable) == (o.ccr, o.enable), n
+            assert raw == want, n
+            prev_en = want.enable
             n += 1
     tel = pil_isr.firmware_telemetry()
     assert tel["isr_count"] == n and tel["isr_overruns"] == 0 and tel["iwdg_reloads"] == n
@@ -257,14 +268,18 @@ def test_isr_equals_step_random_with_flags(cfg, pil_isr, pil_step):
     pil_step.reset()
     rng = random.Random(77)
     breaks = 0
+    prev_en = 0
     for k in range(300):
         i, g, v = _codes(rng)
         f = _flags(k, rng)
+        vdc = rng.randrange(4096)
         breaks += f & 1
-        o_s = pil_step.step(i, g, v, f)
-        o_i = pil_isr.step(i, g, v, f)
-        assert o_i == o_s, (k, f)
+        o_s = pil_step.step(i, g, v, f, vdc)
+        o_i = pil_isr.step(i, g, v, f, vdc)
+        assert o_i == dataclasses.replace(o_s, enable=o_s.enable & prev_en), (k, f)
+        assert pil_isr.outputs_struct() == o_s, (k, f)
         assert pil_isr.state_tuple() == pil_step.state_tuple(), k
+        prev_en = o_s.enable
     # the break handler runs on the first break after a reset (it masks itself until the next)
     assert 0 < pil_isr.firmware_telemetry()["break_count"] <= breaks
 
@@ -370,9 +385,9 @@ def test_make_pil_adapter(cfg):
     for k, tk in enumerate(t):
         ph = 2 * np.pi * 50 * tk + np.array([0.0, -2 * np.pi / 3, 2 * np.pi / 3])
         meas = (tuple(0.5 * np.cos(ph)), tuple(0.4 * np.cos(ph)), tuple(330 * np.cos(ph)))
-        o = sil.step(*meas)
+        o = sil.step(*meas, ENABLE, 395.0)
         for p in pils:
-            assert p.step(*meas) == o, k
+            assert p.step(*meas, ENABLE, 395.0) == o, k
     for p in pils:
         c = pil_cost_summary(p)
         assert c["invocations"] == 50 and c["isr_instructions_max"] > 0

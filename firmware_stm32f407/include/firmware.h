@@ -25,8 +25,8 @@ extern volatile fw_telemetry_t fw_telemetry;
  * latch re-arms if BKIN is inactive. */
 extern volatile uint32_t fw_reset_request;
 
-/* The operator link's enable (a level, 0 by default): ORed with the enable input pin
- * (board.enable_pin) into CTRL_IN_ENABLE. */
+/* The operator link's enable (a level in bit 0: write 1 to enable, 0 to disable; 0 after
+ * a reset): ORed with the enable input pin (board.enable_pin) into CTRL_IN_ENABLE. */
 extern volatile uint32_t fw_link_enable;
 
 /* --- the backup record (backup.c): what survives a reset of the MCU -------------------

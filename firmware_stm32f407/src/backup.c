@@ -20,7 +20,7 @@ extern uint32_t _estack[];
 
 uint32_t fw_reset_cause;
 uint32_t fw_boot_latch;
-uint32_t fw_bkp_fault;
+/* fw_bkp_fault is defined in control.c, beside the ISR's other variables (one base address) */
 
 uint32_t backup_boot(void)
 {

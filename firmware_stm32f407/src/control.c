@@ -46,7 +46,8 @@ volatile fw_telemetry_t fw_telemetry;
 volatile uint32_t fw_reset_request;
 volatile uint32_t fw_link_enable;
 static volatile uint32_t break_latched;
-static uint32_t moe_armed CCM;   /* the last ISR wanted the outputs on: its CCRs are active now */
+static uint32_t moe_armed;       /* the last ISR wanted the outputs on: its CCRs are active now */
+uint32_t fw_bkp_fault;           /* the fault word the backup record holds (backup.c keeps it) */
 
 #define ENABLE_PORT GPIO_PORT_BASE(BOARD_ENABLE_PORT)
 
@@ -79,8 +80,10 @@ static void break_rearm(void)
 
 static uint32_t input_flags(void)
 {
-    const uint32_t pin = (GPIO_IDR(ENABLE_PORT) >> BOARD_ENABLE_PIN) & 1u;
-    uint32_t flags = (pin == BOARD_ENABLE_ACTIVE_HIGH || fw_link_enable != 0u) ? CTRL_IN_ENABLE : 0u;
+    /* bit 0: the pin at its active level, or the link's enable (branch-free: a few instructions) */
+    const uint32_t on = ((GPIO_IDR(ENABLE_PORT) >> BOARD_ENABLE_PIN) ^ (BOARD_ENABLE_ACTIVE_HIGH ^ 1u)) |
+                        fw_link_enable;
+    uint32_t flags = (on & 1u) * CTRL_IN_ENABLE;
     if (fw_reset_request != 0u) {
         fw_reset_request = 0u;
         flags |= CTRL_IN_RESET;
