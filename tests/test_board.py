@@ -138,16 +138,19 @@ def test_iwdg_refusals():
 
 def test_adc_layout_defaults(cfg):
     a = B.board_constants(cfg).adc
-    assert a.ranks == ("i", "ig", "v")
+    assert a.ranks == ("i", "ig", "v", "vdc")
     u1, u2, u3 = a.units
-    assert u1.channels == (8, 14, 11) and u1.pins == ("PB0", "PC4", "PC1")
-    assert u3.channels == (1, 2, 3) and u3.pins == ("PA1", "PA2", "PA3")
-    # JL = 2 (three conversions) -> JSQ2, JSQ3, JSQ4 hold ranks 1, 2, 3
-    assert u1.jsqr == (2 << 20) | (8 << 5) | (14 << 10) | (11 << 15) == 0x0025B900
-    assert (u1.jsqr & 0x1F) == 0
-    # SMP14, SMP11 in SMPR1 (3 bits at 3*(ch-10)), SMP8 in SMPR2 (at 3*ch); 15 cycles = 001
-    assert u1.smpr1 == (1 << 12) | (1 << 3) and u1.smpr2 == 1 << 24
-    assert a.seq_ns == pytest.approx(3 * 27 / 21e6 * 1e9)
+    # ADC1: rank 4 is the DC link (adc.ch_vdc = IN10, PC0)
+    assert u1.channels == (8, 14, 11, 10) and u1.pins == ("PB0", "PC4", "PC1", "PC0")
+    assert a.vdc_channel == 10 and a.vdc_pin == "PC0"
+    # ADC2, ADC3: the same sequence length, rank 3 converted again (no new pin)
+    assert u2.channels[3] == u2.channels[2] and u3.channels == (1, 2, 3, 3) and u3.pins == ("PA1", "PA2", "PA3", "PA3")
+    # JL = 3 (four conversions) -> JSQ1..JSQ4 hold ranks 1..4
+    assert u1.jsqr == (3 << 20) | 8 | (14 << 5) | (11 << 10) | (10 << 15) == 0x00352DC8
+    assert all(u.jsqr >> 20 == 3 for u in a.units)
+    # SMP14, SMP11, SMP10 in SMPR1 (3 bits at 3*(ch-10)), SMP8 in SMPR2 (at 3*ch); 15 cycles = 001
+    assert u1.smpr1 == (1 << 12) | (1 << 3) | 1 and u1.smpr2 == 1 << 24
+    assert a.seq_ns == pytest.approx(4 * 27 / 21e6 * 1e9)
 
 
 def test_jsqr_rule():
@@ -162,7 +165,7 @@ def test_adc3_channel_refused(cfg):
     assert "ADC3" in msg and "IN0-3" in msg and "IN10-13" in msg
     for ch in (4, 5, 6, 7, 8, 9, 14, 15):
         refused("adc.ch_vc", B.board_constants, with_overrides(cfg, adc={"ch_vc": ch}))
-    for ch in (0, 10, 13):          # free ADC3 channels (IN1-3 used by phase c, IN11/12 by a/b)
+    for ch in (0, 13):              # free ADC3 channels (IN1-3 used by phase c, IN10 by Vdc, IN11/12 by a/b)
         assert B.board_constants(with_overrides(cfg, adc={"ch_vc": ch})).adc.units[2].channels[2] == ch
 
 
@@ -183,8 +186,40 @@ def test_adc_pin_collides_with_tim1(cfg):
 def test_adc_sample_time_too_long(cfg):
     c = with_overrides(cfg, adc={"sample_cycles": 480})
     refused("adc.sample_cycles", B.board_constants, c)
-    smp = B.board_constants(with_overrides(cfg, adc={"sample_cycles": 84})).adc.units[2]
-    assert smp.smpr2 == (4 << 3) | (4 << 6) | (4 << 9)
+    # four ranks now: 84 cycles (4 x 96 / 21 MHz = 18.3 us) no longer fit half the 30 kHz period
+    assert "18.29 us" in refused("adc.sample_cycles", B.board_constants, with_overrides(cfg, adc={"sample_cycles": 84}))
+    smp = B.board_constants(with_overrides(cfg, adc={"sample_cycles": 56})).adc.units[2]
+    assert smp.smpr2 == (3 << 3) | (3 << 6) | (3 << 9)
+
+
+def test_vdc_channel(cfg):
+    u1 = B.board_constants(with_overrides(cfg, adc={"ch_vdc": 13})).adc.units[0]
+    assert u1.channels[3] == 13 and u1.pins[3] == "PC3"
+    msg = refused("adc.ch_vdc", B.board_constants, with_overrides(cfg, adc={"ch_vdc": 8}))
+    assert "PB0" in msg and "adc.ch_ia" in msg
+
+
+# --- the enable input -----------------------------------------------------------------
+
+def test_enable_pin_default(cfg):
+    e = B.board_constants(cfg).enable
+    assert (e.pin, e.port, e.index, e.active_high) == ("PD0", 3, 0, True)
+    e = B.board_constants(with_overrides(cfg, board={"enable_pin": "pb10", "enable_active_high": False})).enable
+    assert (e.pin, e.port, e.index, e.active_high) == ("PB10", 1, 10, False)
+
+
+@pytest.mark.parametrize("pin, words", [
+    ("PC0", "adc.ch_vdc"),          # the DC-link input
+    ("PC1", "adc.ch_va"),           # an ADC input
+    ("PE9", "board.pwm_pins"),      # a TIM1 output
+    ("PE15", "board.bkin_pin"),     # BKIN
+    ("PA13", "SWDIO"),              # the debug port
+    ("PA14", "SWCLK"),
+    ("PF0", "not a pin"),
+    ("PD16", "not a pin"),
+])
+def test_enable_pin_refusals(cfg, pin, words):
+    assert words in refused("board.enable_pin", B.board_constants, with_overrides(cfg, board={"enable_pin": pin}))
 
 
 # --- TIM1 pins ------------------------------------------------------------------------
@@ -208,7 +243,7 @@ def test_tim1_pin_refusals(pins, bkin, field, words):
 def test_port_masks(cfg):
     m = B.board_constants(cfg).port_masks()
     assert m["E"] == (0x3F00, 0) and m["A"] == (0, 0x000E)
-    assert m["B"] == (0, 0x0003) and m["C"] == (0, (1 << 1) | (1 << 2) | (1 << 4) | (1 << 5))
+    assert m["B"] == (0, 0x0003) and m["C"] == (0, 1 | (1 << 1) | (1 << 2) | (1 << 4) | (1 << 5))
 
 
 # --- board_config.h -------------------------------------------------------------------
@@ -234,11 +269,13 @@ def test_render_values_and_comments(cfg):
     assert d["TIM1_BDTR_BKP"][0] == "0u"
     assert (d["RCC_PLL_M"][0], d["RCC_PLL_N"][0], d["RCC_PLL_Q"][0]) == ("4u", "168u", "7u")
     assert d["FLASH_LATENCY_WS"][0] == "5u"
-    assert d["ADC1_JSQR_VALUE"][0] == "0x0025B900u"
+    assert d["ADC1_JSQR_VALUE"][0] == "0x00352DC8u" and "JL = 3" in d["ADC1_JSQR_VALUE"][1]
     assert (d["IWDG_PR_VALUE"][0], d["IWDG_RLR_VALUE"][0]) == ("0u", "79u")
     assert d["ISR_CYCLE_BUDGET"][0] == "5600u"
     assert d["BOARD_CONFIG_VERSION"][0] == f"{B.BOARD_CONFIG_VERSION}u"
-    assert (d["ADC_RANK_I"][0], d["ADC_RANK_IG"][0], d["ADC_RANK_V"][0]) == ("1u", "2u", "3u")
+    assert (d["ADC_RANK_I"][0], d["ADC_RANK_IG"][0], d["ADC_RANK_V"][0], d["ADC_RANK_VDC"][0]) == ("1u", "2u", "3u", "4u")
+    assert (d["BOARD_ENABLE_PORT"][0], d["BOARD_ENABLE_PIN"][0], d["BOARD_ENABLE_ACTIVE_HIGH"][0]) == ("3u", "0u", "1u")
+    assert "PD0" in d["BOARD_ENABLE_PIN"][1] and "pull-down" in d["BOARD_ENABLE_ACTIVE_HIGH"][1]
 
 
 def test_render_bkin_active_high(cfg):
@@ -276,7 +313,7 @@ def test_header_compiles(cfg, tmp_path, cc):
     src.write_text('#include "board_config.h"\n'
                    "_Static_assert(PWM_ARR == 2800u, \"ARR\");\n"
                    "_Static_assert(TIM1_BDTR_DTG == 0xBEu, \"DTG\");\n"
-                   "_Static_assert((ADC1_JSQR_VALUE >> 20) == 2u, \"JL\");\n"
+                   "_Static_assert((ADC1_JSQR_VALUE >> 20) == 3u, \"JL\");\n"
                    "static const double f = PWM_FREQ_HZ; double g(void) { return f; }\n")
     subprocess.run([cc, "-std=c11", "-Wall", "-Wextra", "-Werror", "-fsyntax-only",
                     f"-I{tmp_path}", str(src)], check=True)

@@ -132,13 +132,28 @@ def test_vector_table_points_at_control_break_and_fault_handlers(img):
     assert img.function_at(brk.target).name == "TIM1_BRK_TIM9_IRQHandler"
     assert adc.names == ("ADC_IRQHandler",) and brk.names == ("TIM1_BRK_TIM9_IRQHandler",)
     default = img.function("Default_Handler")
+    fault = img.function("fw_fault_handler")
     for exc in FAULTS:
         e = next(v for v in vt if v.exception == exc)
         assert e.thumb and f"{exc}_Handler" in e.names, (exc, e)
-        assert e.target == default.addr
-    # The fault handler switches the power stage off: it writes TIM1 (BDTR.MOE = 0).
+        # NMI: the default handler; the processor faults: the recording handler (backup.c)
+        assert e.target == (default.addr if exc == "NMI" else fault.addr), exc
+    # Both switch the power stage off: they write TIM1 (BDTR.MOE = 0).
     tim1 = int(re.search(r"#define\s+TIM1_BASE\s+0x([0-9A-Fa-f]+)u", REGS.read_text()).group(1), 16)
     assert any(tim1 <= v < tim1 + 0x400 for v in immediates(img, "Default_Handler"))
+    assert tim1 + 0x44 in immediates(img, "fw_fault_handler")
+
+
+def test_fault_handler_clears_moe_first_without_a_stack(img):
+    """The processor-fault handler's first store is TIM1_BDTR (MOE cleared) and nothing before
+    it touches the stack (a stack overflow may be the fault); it then takes a fresh stack and
+    branches to the C part, which requests the reset (SCB_AIRCR)."""
+    ins = [i for i in img.function("fw_fault_handler").instructions if not i.is_data]
+    first_store = next(k for k, i in enumerate(ins) if i.mnemonic.startswith("str"))
+    assert all("sp" not in i.operands and not i.mnemonic.startswith(("push", "stm")) for i in ins[:first_store + 1])
+    assert "bic" in [i.mnemonic.split(".")[0] for i in ins[:first_store]]
+    assert any(i.mnemonic.startswith("mov") and i.operands.startswith("sp") for i in ins)
+    assert 0x05FA0004 in immediates(img, "fw_fault_reset")                 # SCB_AIRCR: VECTKEY | SYSRESETREQ
 
 
 def test_vector_table_every_entry_is_a_thumb_function_start(img):
@@ -152,7 +167,7 @@ def test_vector_table_every_entry_is_a_thumb_function_start(img):
 
 # --- floating point ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("fn", ["gpio_setup", "adc_setup", "tim1_setup"])
+@pytest.mark.parametrize("fn", ["gpio_setup", "adc_setup", "tim1_setup", "backup_boot"])
 def test_rcc_clock_enables_are_followed_by_a_dsb(img, fn):
     """ES0182 2.1.13: after a peripheral clock enable (the function's first store, to an
     RCC_*ENR), a DSB before any other register access; between them only the read-back."""
@@ -226,6 +241,8 @@ def test_disassembly_frames_agree_with_stack_usage(fw, img):
     checked = 0
     for f in img.functions.values():
         fr = E._frame(f, su)
+        if f.name == "fw_fault_handler" or "HardFault_Handler" in f.names:
+            continue                    # naked (no prologue at all): the disassembly reads no frame
         if fr.source.startswith(".su"):
             assert E._disassembly_frame(f) == fr.bytes, f.name
             checked += 1

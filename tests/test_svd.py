@@ -34,14 +34,17 @@ GROUPS = {
     "TIM": (("TIM1",), ""),
     "ADC": (("ADC1", "C_ADC"), ""),    # ADC_CSR/CCR/CDR are the common registers
     "IWDG": (("IWDG",), ""),
+    "PWR": (("PWR",), ""),
 }
 BASES = {"IWDG_BASE": "IWDG", "TIM1_BASE": "TIM1", "ADC1_BASE": "ADC1", "ADC2_BASE": "ADC2",
          "ADC3_BASE": "ADC3", "ADC_COMMON_BASE": "C_ADC", "GPIOA_BASE": "GPIOA",
-         "RCC_BASE": "RCC", "FLASH_R_BASE": "FLASH", "DBGMCU_BASE": "DBG", "NVIC_BASE": "NVIC"}
+         "RCC_BASE": "RCC", "FLASH_R_BASE": "FLASH", "DBGMCU_BASE": "DBG", "NVIC_BASE": "NVIC",
+         "PWR_BASE": "PWR"}
 IRQS = {"ADC_IRQn": "ADC_IRQ", "TIM1_BRK_TIM9_IRQn": "TIM1_BRK_TIM9_IRQ"}
 # Spellings where the SVD differs from RM0090 (header follows RM0090).
 REG_ALIASES = {("TIM1", "CCMR1"): "CCMR1_Output", ("TIM1", "CCMR2"): "CCMR2_Output"}
 FIELD_ALIASES = {("C_ADC", "CCR", "MULTI"): "MULT",
+                 ("RCC", "CSR", "PINRSTF"): "PADRSTF", ("RCC", "CSR", "IWDGRSTF"): "WDGRSTF",
                  ("DBG", "DBGMCU_APB1_FZ", "DBG_IWDG_STOP"): "DBG_IWDEG_STOP"}
 # Unshifted field values -> (peripheral, register, field) whose width they must fit.
 VALUE_FIELDS = {"GPIO_MODE_": ("GPIOA", "MODER", "MODER0"),
@@ -50,7 +53,10 @@ VALUE_FIELDS = {"GPIO_MODE_": ("GPIOA", "MODER", "MODER0"),
                 "GPIO_AF": ("GPIOA", "AFRL", "AFRL0")}
 NOT_IN_SVD = {"STM32F407_REGS_H", "MMIO32", "MMIO8", "SCB_CPACR", "SCB_CPACR_CP10_FULL",
               "SCB_CPACR_CP11_FULL", "DEMCR", "DEMCR_TRCENA", "DWT_CTRL",
-              "DWT_CTRL_CYCCNTENA", "DWT_CYCCNT"}
+              "DWT_CTRL_CYCCNTENA", "DWT_CYCCNT",
+              # the Cortex-M4 SCB (ARMv7-M ARM B3.2.6); the backup SRAM is memory, not a peripheral
+              # of the SVD (RM0090 2.3 memory map: 0x4002 4000 - 0x4002 4FFF)
+              "SCB_AIRCR", "SCB_AIRCR_VECTKEY", "SCB_AIRCR_SYSRESETREQ", "BKPSRAM_BASE"}
 
 
 # --- SVD ------------------------------------------------------------------------------
@@ -292,7 +298,8 @@ def test_vector_table_matches_svd_interrupts(svd):
 
 #: host_sim.pil.regs name prefix -> (SVD peripheral, SVD register name prefix)
 PIL_PERIPH = {"RCC": ("RCC", ""), "FLASH": ("FLASH", ""), "IWDG": ("IWDG", ""), "TIM1": ("TIM1", ""),
-              "ADC1": ("ADC1", ""), "ADC2": ("ADC2", ""), "ADC3": ("ADC3", ""), "DBGMCU": ("DBG", "DBGMCU_")}
+              "ADC1": ("ADC1", ""), "ADC2": ("ADC2", ""), "ADC3": ("ADC3", ""), "DBGMCU": ("DBG", "DBGMCU_"),
+              "PWR": ("PWR", ""), **{f"GPIO{p}": (f"GPIO{p}", "") for p in "ABCDE"}}
 #: Cortex-M4 core registers (ARMv7-M ARM: DWT, SCB), not in the SVD
 PIL_CORE = {"DWT_CYCCNT": 0xE000_1004, "SCB_CPACR": 0xE000_ED88}
 #: host_sim.pil.regs bit constant -> (SVD peripheral, register, field)
