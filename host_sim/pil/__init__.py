@@ -20,13 +20,22 @@ closed loop like the host build. Two levels:
     TIM1, ADC, IWDG) up to ``main``'s idle loop, then, once per sample, the
     handler of IRQ 18 (``ADC_IRQHandler``, taken from the vector table) against
     a model of the registers it touches: ``ADCx_SR`` reads JEOC set (rc_w0),
-    ``ADCx_JDR1..3`` hold the sample's codes (rank 1 converter current, 2 grid
-    current, 3 PCC voltage; ADC1..3 = phases a..c), writes of ``TIM1_CCR1..3`` and
+    ``ADCx_JDR1..4`` hold the sample's codes (rank 1 converter current, 2 grid
+    current, 3 PCC voltage; ADC1..3 = phases a..c; rank 4: the DC link on ADC1, the
+    PCC voltage again on ADC2/3), writes of ``TIM1_CCR1..3`` and
     ``TIM1_BDTR`` are the outputs (``enable`` = MOE). The state, fault word and
     telemetry are read from the firmware's ``fw_ctrl_out``. A ``CTRL_IN_BREAK``
     input flag is BKIN held active for the sample: ``TIM1_SR.BIF`` is set, MOE is
     forced off, and the break handler (IRQ 24, higher priority) runs first, as on
-    the chip; ``CTRL_IN_RESET`` is the operator's ``fw_reset_request``.
+    the chip; ``CTRL_IN_RESET`` is the fault acknowledge (``fw_reset_request``);
+    ``CTRL_IN_ENABLE`` drives the enable input pin (``board.enable_pin``) to its active
+    level, without it the pin reads what the firmware's pull gives. The backup SRAM
+    and ``RCC_CSR``'s reset flags survive :meth:`PilStep.mcu_reset` (a reboot from the
+    reset vector, cause "pin", "iwdg" or "software"); :meth:`PilStep.backup_record`,
+    :meth:`PilStep.reset_cause` read what the firmware recorded and found;
+    :meth:`PilStep.processor_fault` runs the HardFault handler on a made-up frame up to
+    its reset request. :attr:`PilStep.period` says, per PWM period, which compare
+    values were active and when MOE changed (the preload of TIM1).
     ``set_reference`` writes the firmware's ``ctrl_state`` (the firmware itself
     never changes its references: ``ctrl_set_reference`` is not even linked).
 
