@@ -157,6 +157,12 @@ STATE = (
           "out of bounds"),
     Field("dc", "int32_t", 4, "A, V", "Q(F_I), Q(F_V)", "DC estimates of ig, v (alpha, beta)", (0,) * 4),
     Field("sync_tries", "int32_t", 1, "", "", "synchronisation attempts since the cold start or the last reset"),
+    Field("isum_count", "int32_t", 1, "samples", "", "samples with |ia + ib + ic| beyond the limit"),
+    Field("prot", "int32_t", 9, "ticks", "", "grid-code stages' counters (ov1 ov2 uv1 uv2 of1 of2 uf1 uf2 rocof)",
+          (0,) * 9),
+    Field("prot_k", "int32_t", 1, "", "", "the grid-code stage checked in this sample"),
+    Field("rocof_n", "int32_t", 1, "ticks", "", "ticks into the ROCOF window"),
+    Field("f_snap", "int32_t", 1, "Hz", "Q16", "f_hat at the start of the ROCOF window", ("F_NOM_Q16",)),
 )
 #: number of int32 words in the flattened state
 STATE_SIZE = sum(f.n for f in STATE)

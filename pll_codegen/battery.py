@@ -77,6 +77,12 @@ CASES: tuple[Case, ...] = (
     Case("pcc_short_1ohm", "1 ohm short circuit at the PCC for 50 ms", (_ev("pcc_short_ohm", 1.0, duration=0.05),),
          duration=0.8),
     Case("stuck_ia", "converter current sensor a stuck", (_ev("sensor_stuck", "ia"),), duration=0.8),
+    Case("dead_ia_midrail", "converter current sensor a dead from the start, its level shifter at mid-rail "
+         "(calibrates as a good zero; the current sum names it in RUN)", (_ev("sensor_stuck", "ia", t=1e-4),),
+         duration=0.8),
+    Case("offset_1A_ia_at_calibration", "1 A offset on i_a from the start: a zero code outside "
+         "protection.offset_window_lsb", (_ev("sensor_offset", {"channel": "ia", "value": 1.0}, t=1e-4),),
+         duration=0.3),
 )
 
 

@@ -183,7 +183,19 @@ def _need_pil(flag: str, value: str) -> None:
 
 
 def cmd_config_show(args) -> int:
-    sys.stdout.write(config_to_toml(_cfg(args)))
+    from .config import grid_code_values
+    cfg = _cfg(args)
+    sys.stdout.write(config_to_toml(cfg))
+    gc = grid_code_values(cfg)
+    f0, vg = cfg.grid.f_hz, cfg.grid.vg_v
+    print(f"\n# the effective interface protection (protection.preset = {cfg.protection.preset!r}):")
+    for st in ("ov1", "ov2", "uv1", "uv2"):
+        print(f"#   {st}: |v_pcc| {'>' if st[0] == 'o' else '<'} {gc[st + '_pu']:.3f} pu "
+              f"({gc[st + '_pu'] * vg:.1f} V) for {gc[st + '_s']:g} s")
+    for st in ("of1", "of2", "uf1", "uf2"):
+        f = f0 + gc[st + "_hz"] if st[0] == "o" else f0 - gc[st + "_hz"]
+        print(f"#   {st}: f {'>' if st[0] == 'o' else '<'} {f:.3f} Hz for {gc[st + '_s']:g} s")
+    print(f"#   rocof: |df/dt| > {gc['rocof_hz_s']:g} Hz/s for {gc['rocof_s']:g} s")
     return 0
 
 

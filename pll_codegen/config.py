@@ -30,6 +30,11 @@ from typing import Any, Mapping
 
 __all__ = [
     "ConfigError",
+    "PRESETS",
+    "PRESET_F_BASE",
+    "GRID_CODE_FIELDS",
+    "grid_code_values",
+    "VdcSensorConfig",
     "Config",
     "PlantConfig",
     "GridConfig",
@@ -268,17 +273,21 @@ class ProtectionConfig:
     uv1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
     uv2_pu: float = _f(0.5, "pu", "under-voltage stage 2 ...", ge=0.0, lt=1.0)
     uv2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
-    of1_hz: float = _f(1.2, "Hz", "over-frequency stage 1, above grid.f_hz by ...", gt=0.0, le=50.0)
+    of1_hz: float = _f(2.25, "Hz", "over-frequency stage 1, above grid.f_hz by ... (the custom stages clear the paper's 52 Hz step)", gt=0.0, le=50.0)
     of1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
-    of2_hz: float = _f(1.9, "Hz", "over-frequency stage 2 ...", gt=0.0, le=50.0)
+    of2_hz: float = _f(2.4, "Hz", "over-frequency stage 2 ...", gt=0.0, le=50.0)
     of2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
-    uf1_hz: float = _f(2.25, "Hz", "under-frequency stage 1, below grid.f_hz by ...", gt=0.0, le=50.0)
+    uf1_hz: float = _f(3.1, "Hz", "under-frequency stage 1, below grid.f_hz by ...", gt=0.0, le=50.0)
     uf1_s: float = _f(2.5, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
-    uf2_hz: float = _f(3.1, "Hz", "under-frequency stage 2 ...", gt=0.0, le=50.0)
+    uf2_hz: float = _f(3.3, "Hz", "under-frequency stage 2 ...", gt=0.0, le=50.0)
     uf2_s: float = _f(0.12, "s", "... clearing time", ge=0.0, le=600.0)  # bounds: as ov1_s
     rocof_hz_s: float = _f(5.0, "Hz/s", "|df/dt| of the frequency estimate beyond this ...", gt=0.0, le=100.0)
     rocof_s: float = _f(0.3, "s", "... for this long: FAULT rocof", ge=0.0, le=600.0)  # bounds: as ov1_s
     rocof_window_s: float = _f(0.1, "s", "window over which df/dt is measured", gt=0.0, le=2.0)
+    v_meas_s: float = _f(0.005, "s", "detection time of the voltage amplitude, taken off the voltage stages' "
+                         "clearing times", ge=0.0, le=1.0)
+    f_meas_s: float = _f(0.02, "s", "detection time of the frequency estimate, taken off the frequency stages' "
+                         "clearing times", ge=0.0, le=1.0)
 
 
 @dataclass(frozen=True)
@@ -430,6 +439,35 @@ class Config:
         return self.reference.v_ref_v_ll_rms * math.sqrt(2.0 / 3.0)
 
 
+#: the grid codes' interface protection: over-/under-voltage stages [pu of grid.vg_v], over-/
+#: under-frequency stages [Hz from the base frequency], their clearing times [s] and the
+#: ROCOF limit. Typical default settings of the standards (EN 50549-1:2019 on a 50 Hz base;
+#: IEEE 1547-2018 category II on a 60 Hz base, which asks for no ROCOF trip: the limit sits
+#: above its 2 Hz/s ride-through); a network operator's own settings rule: use "custom".
+PRESETS: dict[str, dict[str, float]] = {
+    "en50549-1": {"ov1_pu": 1.10, "ov1_s": 3.0, "ov2_pu": 1.15, "ov2_s": 0.2, "uv1_pu": 0.85, "uv1_s": 1.5,
+                  "uv2_pu": 0.45, "uv2_s": 0.2, "of1_hz": 1.5, "of1_s": 0.1, "of2_hz": 2.0, "of2_s": 0.1,
+                  "uf1_hz": 2.5, "uf1_s": 0.1, "uf2_hz": 3.0, "uf2_s": 0.1, "rocof_hz_s": 2.0, "rocof_s": 0.5},
+    "ieee1547-cat2": {"ov1_pu": 1.10, "ov1_s": 2.0, "ov2_pu": 1.20, "ov2_s": 0.16, "uv1_pu": 0.70, "uv1_s": 10.0,
+                      "uv2_pu": 0.45, "uv2_s": 0.16, "of1_hz": 1.2, "of1_s": 300.0, "of2_hz": 2.0, "of2_s": 0.16,
+                      "uf1_hz": 1.5, "uf1_s": 300.0, "uf2_hz": 3.5, "uf2_s": 0.16, "rocof_hz_s": 3.0,
+                      "rocof_s": 0.5},
+}
+#: the base frequency of each preset's frequency stages [Hz] (they scale with grid.f_hz)
+PRESET_F_BASE = {"en50549-1": 50.0, "ieee1547-cat2": 60.0}
+GRID_CODE_FIELDS = tuple(PRESETS["en50549-1"])
+
+
+def grid_code_values(cfg: "Config") -> dict[str, float]:
+    """The effective interface-protection stages: the preset's (frequency offsets scaled to
+    grid.f_hz), or the ``protection`` fields with ``preset = "custom"``."""
+    pr = cfg.protection
+    if pr.preset == "custom":
+        return {k: getattr(pr, k) for k in GRID_CODE_FIELDS}
+    scale = cfg.grid.f_hz / PRESET_F_BASE[pr.preset]
+    return {k: v * scale if k.endswith("_hz") else v for k, v in PRESETS[pr.preset].items()}
+
+
 def default_config_text() -> str:
     """The embedded default configuration (the paper's converter) as TOML text."""
     return resources.files("pll_codegen").joinpath("data/default.toml").read_text(encoding="utf-8")
@@ -489,14 +527,36 @@ def _check_cross(cfg: Config) -> None:
     if cfg.protection.v_min_v >= cfg.protection.v_max_v:
         raise ConfigError("protection.v_min_v", cfg.protection.v_min_v,
                           f"must be < protection.v_max_v = {cfg.protection.v_max_v} [V]")
-    if cfg.voltage_sensor.amc_clip_v < cfg.voltage_sensor.amc_linear_v:
-        raise ConfigError("voltage_sensor.amc_clip_v", cfg.voltage_sensor.amc_clip_v,
-                          "must be >= voltage_sensor.amc_linear_v")
+    for sec in ("voltage_sensor", "vdc_sensor"):
+        vs = getattr(cfg, sec)
+        if vs.amc_clip_v < vs.amc_linear_v:
+            raise ConfigError(f"{sec}.amc_clip_v", vs.amc_clip_v, f"must be >= {sec}.amc_linear_v")
     reach = cfg.converter.vdc_v / (math.sqrt(3.0) if cfg.converter.modulation == "minmax" else 2.0)
     if cfg.v_ref_peak_v >= reach:
         raise ConfigError("reference.v_ref_v_ll_rms", cfg.reference.v_ref_v_ll_rms,
                           f"PCC peak {cfg.v_ref_peak_v:.1f} V is beyond the modulator's reach "
                           f"{reach:.1f} V at converter.vdc_v = {cfg.converter.vdc_v} V")
+    pr = cfg.protection
+    if pr.vdc_min_v >= cfg.converter.vdc_v or cfg.converter.vdc_v >= pr.vdc_max_v:
+        raise ConfigError("protection.vdc_min_v", pr.vdc_min_v,
+                          f"need protection.vdc_min_v < converter.vdc_v = {cfg.converter.vdc_v} < "
+                          f"protection.vdc_max_v = {pr.vdc_max_v} [V]")
+    if cfg.converter.vdc_floor_v > pr.vdc_min_v:
+        raise ConfigError("converter.vdc_floor_v", cfg.converter.vdc_floor_v,
+                          f"must be <= protection.vdc_min_v = {pr.vdc_min_v} [V] (the floor acts below the trip)")
+    gc = grid_code_values(cfg)
+    f_lo, f_hi = cfg.envelope.f_bounds_hz(cfg.grid.f_hz)
+    for st, sign in (("of1", 1), ("of2", 1), ("uf1", -1), ("uf2", -1)):
+        f_st = cfg.grid.f_hz + sign * gc[st + "_hz"]
+        if not f_lo < f_st < f_hi:
+            field = f"protection.{st}_hz" if pr.preset == "custom" else "protection.preset"
+            raise ConfigError(field, gc[st + "_hz"] if pr.preset == "custom" else pr.preset,
+                              f"stage {st} at {f_st:.3f} Hz lies outside the frequency estimate's bounds "
+                              f"({f_lo:.3f}, {f_hi:.3f}) Hz (envelope.f_min_pu/f_max_pu/f_margin_pu): "
+                              "the loss of lock would trip first")
+    for a, b in (("ov1_pu", "ov2_pu"), ("uv2_pu", "uv1_pu"), ("of1_hz", "of2_hz"), ("uf1_hz", "uf2_hz")):
+        if pr.preset == "custom" and getattr(pr, a) > getattr(pr, b):
+            raise ConfigError(f"protection.{a}", getattr(pr, a), f"must be <= protection.{b} = {getattr(pr, b)}")
     env = cfg.envelope
     if env.p_min_w > cfg.reference.p_ref_w:
         raise ConfigError("envelope.p_min_w", env.p_min_w,

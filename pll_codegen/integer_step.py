@@ -35,8 +35,9 @@ except NameError:
 
 
 # the constants the step relies on (checked here in Python, at compile time in C)
-static_assert(P.I_TRIP_LO >= 0 and P.I_TRIP_LO <= P.I_TRIP_HI,
-              "the overcurrent window: 0 <= I_TRIP_LO <= I_TRIP_HI (one unsigned comparison)")
+static_assert(P.I_TRIP16 > 0 and P.IG_TRIP16 > 0 and P.OFF_WIN16 > 0,
+              "the trip windows around a zero are not empty (one unsigned comparison each)")
+static_assert(P.N_SLOW == 9, "one grid-code stage per sample: ctrl_state_t.prot has 9 counters")
 static_assert(not P.ADAPTIVE or (P.F_G - (P.F_U1 + P.F_I - 32) <= 30 and P.F_ERR - (P.F_OM + P.F_TH - 32) <= 30
                                  and P.F_X - (P.F_W + P.F_TH - 32) <= 30 and P.F_X - (P.F_TH - 1) <= 30),
               "the observer's left shifts after high-word products are within PLLC_SHL_SSAT's 30")
@@ -73,6 +74,13 @@ def clarke_codes(codes: ConstArr[u16, 3], off: ConstArr[i32, 3], kal: Const, kbe
     d1 = sat_bits(sub_sat32(i32(codes[1]) * 16, off[1]), 21)
     d2 = sat_bits(sub_sat32(i32(codes[2]) * 16, off[2]), 21)
     return mulc((2 * d0 - d1 - d2) * 256, kal), mulc((d1 - d2) * 512, kbe)
+
+
+@inline
+def delta_c(code: u16, off: i32) -> i32:
+    """16 code - off (saturated: exact for any zero code x 16 the step itself makes, which
+    lie in [0, 65535])."""
+    return sub_sat32(i32(code) * 16, off)
 
 
 @inline
@@ -296,6 +304,13 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
                     rem = s.cal_sum[k] % n
                     off = (u64(q) << 4) + ((rem << 4) + (n >> 1)) // n
                     s.off16[k] = INT32_MAX if off > INT32_MAX else i32(off)
+                    # a dead sensor behind a live level shifter reads its nominal zero: no
+                    # check can see that; one that reads far from it is named here
+                    if u32(add_sat32(sub_sat32(s.off16[k], P.I_OFF16), P.OFF_WIN16)) > u32(2 * P.OFF_WIN16):
+                        s.fault = i32(u32(s.fault) | FAULT_SENSOR_OFFSET)
+                if s.fault != 0:
+                    enter(s, STATE_FAULT)
+                    return
             s.sync_tries = s.sync_tries + 1 if s.sync_tries < INT32_MAX else INT32_MAX
             enter(s, STATE_SYNC)
     elif s.state == STATE_SYNC:
@@ -343,6 +358,74 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
             enter(s, STATE_FAULT)
 
 
+def grid_code(s: State, v_sq: u64, f_hat: i32) -> u32:
+    """The grid code's interface protection in RUN and STOP, one stage per sample in turn
+    (each every N_SLOW samples): over-/under-voltage on |v_pcc|, over-/under-frequency on
+    f_hat, each with its clearing time in ticks; and the rate of change of f_hat over
+    ROCOF_W ticks. The fault bits of the stages that tripped."""
+    k = s.prot_k if u32(s.prot_k) < u32(P.N_SLOW) else 0
+    s.prot_k = 0 if k >= P.N_SLOW - 1 else k + 1
+    if s.state != STATE_RUN and s.state != STATE_STOP:
+        s.prot[k] = 0
+        s.rocof_n = 0
+        s.f_snap = f_hat
+        return 0
+    hit: i32 = 0
+    n: i32 = 0
+    bit: u32 = 0
+    if k == 0:
+        hit = (0 if below_u64(v_sq, sq_above(P.V_OV1)) else 1)
+        n = P.N_OV1
+        bit = FAULT_GRID_OVERVOLTAGE
+    elif k == 1:
+        hit = (0 if below_u64(v_sq, sq_above(P.V_OV2)) else 1)
+        n = P.N_OV2
+        bit = FAULT_GRID_OVERVOLTAGE
+    elif k == 2:
+        hit = below_u64(v_sq, sq_below(P.V_UV1))
+        n = P.N_UV1
+        bit = FAULT_GRID_UNDERVOLTAGE
+    elif k == 3:
+        hit = below_u64(v_sq, sq_below(P.V_UV2))
+        n = P.N_UV2
+        bit = FAULT_GRID_UNDERVOLTAGE
+    elif k == 4:
+        hit = (1 if f_hat > P.F_OF1_Q16 else 0)
+        n = P.N_OF1
+        bit = FAULT_OVERFREQUENCY
+    elif k == 5:
+        hit = (1 if f_hat > P.F_OF2_Q16 else 0)
+        n = P.N_OF2
+        bit = FAULT_OVERFREQUENCY
+    elif k == 6:
+        hit = (1 if f_hat < P.F_UF1_Q16 else 0)
+        n = P.N_UF1
+        bit = FAULT_UNDERFREQUENCY
+    elif k == 7:
+        hit = (1 if f_hat < P.F_UF2_Q16 else 0)
+        n = P.N_UF2
+        bit = FAULT_UNDERFREQUENCY
+    else:
+        # ROCOF: the change of f_hat over a window of ROCOF_W ticks, qualified in windows
+        if s.rocof_n < P.ROCOF_W - 1:
+            s.rocof_n += 1
+            return 0
+        s.rocof_n = 0
+        df = sub_sat32(f_hat, s.f_snap)
+        s.f_snap = f_hat
+        hit = (1 if df > P.ROCOF_DF or df < -P.ROCOF_DF else 0)
+        n = P.N_ROCOF
+        bit = FAULT_ROCOF
+    if hit != 0:
+        if s.prot[k] < INT32_MAX:
+            s.prot[k] += 1
+        if s.prot[k] >= n:
+            return bit
+    else:
+        s.prot[k] = 0
+    return 0
+
+
 def current_pi(s: State, ir1: i32, ir2: i32, y: ConstArr[i32, 6]) -> tuple[i32, i32, i32]:
     """dq PI with feed-forward of v and decoupling at the nominal w: (ud, uq, 1 when limited)."""
     e1 = sub_sat32(ir1, y[4])
@@ -366,14 +449,15 @@ def current_pi(s: State, ir1: i32, ir2: i32, y: ConstArr[i32, 6]) -> tuple[i32, 
 
 
 @inline
-def to_ccr(x: i32) -> u16:
-    """ARR/2 + x CCR_V clamped to [0, ARR]; the sum saturates in 32 bits (QADD) only beyond
-    the clamp, so this is the clamp of the exact sum."""
-    v = add_sat32(P.ARR // 2, mulc(x, P.CCR_V))
+def to_ccr(x: i32, g: u32) -> u16:
+    """ARR/2 + x g clamped to [0, ARR], g = ARR/Vdc in Q(F_CCR_G) counts per volt: the
+    product (|x| < 2^31, g < 2^16) is exact in int64; the sum saturates in 32 bits (QADD)
+    only beyond the clamp, so this is the clamp of the exact sum."""
+    v = add_sat32(P.ARR // 2, rshr_sat32(i64(x) * g, P.F_U + P.F_CCR_G))
     return u16(0 if v < 0 else (P.ARR if v > P.ARR else v))
 
 
-def modulate(rot: Rot31, ud: i32, uq: i32, ccr: Arr[u16, 3]):
+def modulate(rot: Rot31, ud: i32, uq: i32, g: u32, ccr: Arr[u16, 3]):
     """Inverse dq, inverse Clarke, min-max injection, compare values; rot: the sample's angle."""
     # the output angle theta + ADV: rot turned by the constant advance
     ac = dbl(hm(rot.c, P.ADV_C31, rot.s, P.ADV_S31))
@@ -395,7 +479,7 @@ def modulate(rot: Rot31, ud: i32, uq: i32, ccr: Arr[u16, 3]):
         for k in range(3):
             p[k] = sub_sat32(p[k], mid)
     for k in range(3):
-        ccr[k] = to_ccr(p[k])
+        ccr[k] = to_ccr(p[k], g)
 
 
 @public
@@ -414,6 +498,9 @@ def ctrl_step(s: State, inp: Input, out: Output):
     i_al, i_be = clarke_codes(inp.i_abc, s.off16, P.I_AL, P.I_BE)
     gv[0], gv[1] = clarke_codes(inp.ig_abc, g_off16, P.I_AL, P.I_BE)
     gv[2], gv[3] = clarke_codes(inp.v_abc, v_off16, P.V_AL, P.V_BE)
+    # |v|^2 for the protection before the DC-rejecting stage (whose state lags an
+    # amplitude step by its time constant); the magnitude needs no rotation
+    v_sq = sq_mag(gv[2], gv[3])
     if P.DC_BLOCK:
         dc_block(s, gv)
     g_al = gv[0]
@@ -432,15 +519,33 @@ def ctrl_step(s: State, inp: Input, out: Output):
     vdc = mulc(i32(inp.vdc) * 16 - P.VDC_OFF16, P.VDC_K)
     # protection, in the same sample
     fault: u32 = 0
+    isum: i32 = 0
     for k in range(3):
-        # code < LO or code > HI as one unsigned comparison (LO <= HI, static_assert above)
-        if u32(inp.i_abc[k] - P.I_TRIP_LO) > u32(P.I_TRIP_HI - P.I_TRIP_LO):
+        # |16 code - zero| > TRIP16 as one unsigned comparison, relative to the calibrated
+        # zero (the converter current) or the configured one (the grid current)
+        dc = delta_c(inp.i_abc[k], s.off16[k])
+        if u32(add_sat32(dc, P.I_TRIP16)) > u32(2 * P.I_TRIP16):
             fault |= FAULT_OVERCURRENT
+        if u32(add_sat32(delta_c(inp.ig_abc[k], P.I_OFF16), P.IG_TRIP16)) > u32(2 * P.IG_TRIP16):
+            fault |= FAULT_GRID_OVERCURRENT
+        isum = add_sat32(isum, dc)
+    # the three converter currents sum to zero: beyond I_SUM16 for N_ISUM samples, a
+    # sensor is stuck, saturated or lost
+    if isum > P.I_SUM16 or isum < -P.I_SUM16:
+        if s.isum_count < INT32_MAX:
+            s.isum_count += 1
+        if s.isum_count >= P.N_ISUM:
+            fault |= FAULT_CURRENT_SUM
+    else:
+        s.isum_count = 0
     if (inp.flags & IN_BREAK) != 0:
         fault |= FAULT_BREAK
-    v_sq = sq_mag(y[2], y[3])
     if not below_u64(v_sq, sq_above(P.V_MAX)):      # |v| > V_MAX
         fault |= FAULT_OVERVOLTAGE
+    if vdc > P.VDC_MAX_Q16:
+        fault |= FAULT_DC_OVERVOLTAGE
+    elif vdc < P.VDC_MIN_Q16 and s.state != STATE_READY and s.state != STATE_INIT:
+        fault |= FAULT_DC_UNDERVOLTAGE
 
     # phase detector (not in INIT: the offsets are being measured)
     e: i32 = 0
@@ -469,6 +574,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
     s.u1 = i32(u1)
     s.theta = bam_add(theta, mulc(s.u1, P.DTH))
 
+    fault |= grid_code(s, v_sq, f_hat)
     state_machine(s, fault, inp.flags, e, f_hat, vg_hat, v_sq)
 
     # current loop and modulation
@@ -483,7 +589,11 @@ def ctrl_step(s: State, inp: Input, out: Output):
         ir1 = dbl(mulhr(s.ref_id, s.ramp))          # ramp in Q31
         ir2 = dbl(mulhr(s.ref_iq, s.ramp))
         ud, uq, sat = current_pi(s, ir1, ir2, y)
-        modulate(rot, ud, uq, out.ccr)
+        # the measured Vdc feed-forward: timer counts per volt ARR/Vdc, Vdc at least the
+        # floor (a 32-bit division: ARR_NUM = ARR 2^CCR_S < 2^32, Vdc in V 2^8 > 2^16)
+        vd = vdc if vdc > P.VDC_FLOOR_Q16 else P.VDC_FLOOR_Q16
+        g = u32(P.ARR_NUM) // u32(vd >> 8)
+        modulate(rot, ud, uq, g, out.ccr)
         out.enable = 1
     else:
         s.ramp = 0

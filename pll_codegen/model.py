@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from . import abi
-from .config import Config
+from .config import Config, grid_code_values
 from .facts import Facts, facts_for
 from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
 from .powerflow import OperatingPoint
@@ -70,6 +70,7 @@ class State:
     NAMES = tuple(name for name, _ in abi.STATES)
 
 
+_N_SLOW = 9                             #: grid-code stages, one per sample in turn (PLLC_N_SLOW)
 FLAG_BREAK = abi.FLAG_BITS["BREAK"]     #: input flag: hardware break (BKIN) seen
 FLAG_RESET = abi.FLAG_BITS["RESET"]     #: input flag: fault acknowledge
 FLAG_ENABLE = abi.FLAG_BITS["ENABLE"]   #: input flag: operator enable (level)
@@ -80,6 +81,7 @@ FAULT_OVERVOLTAGE = abi.FAULT_BITS["overvoltage"]
 FAULT_UNDERVOLTAGE = abi.FAULT_BITS["undervoltage"]
 FAULT_LOST_LOCK = abi.FAULT_BITS["lost_lock"]
 FAULT_SYNC_FAILED = abi.FAULT_BITS["sync_failed"]
+_FB = abi.FAULT_BITS
 
 #: fault bit -> name (the names metrics.json and the C use)
 FAULT_NAMES = abi.FAULT_NAMES
@@ -187,6 +189,12 @@ class _Tustin2:
         return y0, y1
 
 
+def stage_ticks(clear_s: float, meas_s: float, tick_s: float) -> int:
+    """A grid-code stage's qualification [ticks of tick_s]: its clearing time less the
+    detection time of the measurement, at least one tick."""
+    return max(1, math.ceil((clear_s - meas_s) / tick_s - 1e-9))
+
+
 class FloatController:
     """The float64 reference of the control interrupt.
 
@@ -242,6 +250,21 @@ class FloatController:
         self.n_lost = max(1, round(st.lost_lock_s / self.ts))
         self.n_uv = max(1, round(cfg.protection.v_min_s / self.ts))
         self.n_sync = max(1, round(st.sync_timeout_s / self.ts))
+        pr = cfg.protection
+        self.n_isum = max(1, round(pr.i_sum_s / self.ts))
+        self.offset_window_a = pr.offset_window_lsb * self.facts.current_chain.phys_per_lsb
+        gc = grid_code_values(cfg)
+        tick = _N_SLOW * self.ts
+        vg, f0 = cfg.grid.vg_v, cfg.grid.f_hz
+        #: (level, above?, ticks, fault bit) of the stages ov1 ov2 uv1 uv2 of1 of2 uf1 uf2
+        self.stages = [(gc[k + "_pu"] * vg, k[0] == "o", stage_ticks(gc[k + "_s"], pr.v_meas_s, tick),
+                        _FB["grid_overvoltage" if k[0] == "o" else "grid_undervoltage"]) for k in ("ov1", "ov2", "uv1", "uv2")]
+        self.stages += [(f0 + (gc[k + "_hz"] if k[0] == "o" else -gc[k + "_hz"]), k[0] == "o",
+                         stage_ticks(gc[k + "_s"], pr.f_meas_s, tick),
+                         _FB["overfrequency" if k[0] == "o" else "underfrequency"]) for k in ("of1", "of2", "uf1", "uf2")]
+        self.rocof_w = max(1, round(pr.rocof_window_s / tick))
+        self.rocof_df = gc["rocof_hz_s"] * self.rocof_w * tick
+        self.n_rocof = max(1, math.ceil(gc["rocof_s"] / (self.rocof_w * tick) - 1e-9))
         self.bounds = estimate_bounds(cfg)
         self.dcb = dc_block_constants(cfg)
         self.k_dc, self.d0, self.d1, self.h_inv = self.dcb.k, self.dcb.d0, self.dcb.d1, self.dcb.h_inv
@@ -275,6 +298,12 @@ class FloatController:
         self.xi = [0.0, 0.0]
         self.ramp = 0.0
         self.e_phi = 0.0
+        self.isum_count = 0
+        self.prot = [0] * _N_SLOW
+        self.prot_k = 0
+        self.rocof_n = 0
+        self.f_snap = cfg.grid.f_hz
+        self.vdc = cfg.converter.vdc_v
         self._reset_observer()
 
     def _reset_observer(self) -> None:
@@ -353,6 +382,8 @@ class FloatController:
         va, vb = clarke(*v_abc)
         # ig and v pass the DC-rejecting stage: the observer, the voltage feed-forward
         # (no DC injected into the grid) and the voltage protection see them without offset
+        # the protection's |v| before the DC-rejecting stage (whose state lags an amplitude step)
+        v_amp = math.hypot(va, vb)
         iga, igb, va, vb = self._dc_block(iga, igb, va, vb)
         y1, y2 = park(iga, igb, theta)
         y3, y4 = park(va, vb, theta)
@@ -360,14 +391,28 @@ class FloatController:
 
         # --- protection (same sample) ---
         fault = 0
-        ilim = cfg.protection.i_trip_a
-        if max(abs(raw_i[0]), abs(raw_i[1]), abs(raw_i[2])) > ilim:
+        pr = cfg.protection
+        # relative to the calibrated zero (converter current) or the configured one (grid)
+        if max(abs(i_abc[0]), abs(i_abc[1]), abs(i_abc[2])) > pr.i_trip_a:
             fault |= FAULT_OVERCURRENT
+        if max(abs(ig_abc[0]), abs(ig_abc[1]), abs(ig_abc[2])) > pr.ig_trip_a:
+            fault |= _FB["grid_overcurrent"]
+        if abs(i_abc[0] + i_abc[1] + i_abc[2]) > pr.i_sum_a:
+            self.isum_count += 1
+            if self.isum_count >= self.n_isum:
+                fault |= _FB["current_sum"]
+        else:
+            self.isum_count = 0
         if flags & FLAG_BREAK:
             fault |= FAULT_BREAK
-        v_amp = math.hypot(y3, y4)
-        if v_amp > cfg.protection.v_max_v:
+        if v_amp > pr.v_max_v:
             fault |= FAULT_OVERVOLTAGE
+        vdc = cfg.converter.vdc_v if vdc_v is None else vdc_v
+        self.vdc = vdc
+        if vdc > pr.vdc_max_v:
+            fault |= _FB["dc_overvoltage"]
+        elif vdc < pr.vdc_min_v and self.state not in (State.READY, State.INIT):
+            fault |= _FB["dc_undervoltage"]
 
         # --- observer (not in INIT: the offsets are being measured) ---
         if self.state in (State.INIT, State.READY):
@@ -399,6 +444,7 @@ class FloatController:
         self.theta = (theta + ts * u1) % TWO_PI
 
         # --- state machine ---
+        fault |= self._grid_code(v_amp, f_hat)
         self._state_machine(fault, flags, e, f_hat, vg_hat, v_amp)
 
         if self.sig is not None:
@@ -513,6 +559,34 @@ class FloatController:
             e = (math.sin(phi) * x1 - math.cos(phi) * x2) / self.x_norm
         return e, th[0] / TWO_PI, cfg.plant.lg_h * self.h_inv * math.hypot(x1, x2)
 
+    def _grid_code(self, v_amp: float, f_hat: float) -> int:
+        """The grid code's stages in RUN and STOP, one per sample in turn (as in C)."""
+        k = self.prot_k
+        self.prot_k = 0 if k >= _N_SLOW - 1 else k + 1
+        if self.state not in (State.RUN, State.STOP):
+            self.prot[k] = 0
+            self.rocof_n = 0
+            self.f_snap = f_hat
+            return 0
+        if k < 8:
+            level, over, n, bit = self.stages[k]
+            hit = (v_amp > level if over else v_amp < level) if k < 4 else (f_hat > level if over else f_hat < level)
+        else:
+            if self.rocof_n < self.rocof_w - 1:
+                self.rocof_n += 1
+                return 0
+            self.rocof_n = 0
+            hit = abs(f_hat - self.f_snap) > self.rocof_df
+            self.f_snap = f_hat
+            n, bit = self.n_rocof, _FB["rocof"]
+        if hit:
+            self.prot[k] += 1
+            if self.prot[k] >= n:
+                return bit
+        else:
+            self.prot[k] = 0
+        return 0
+
     def _state_machine(self, fault, flags, e, f_hat, vg_hat, v_amp):
         cfg = self.cfg
         st = cfg.startup
@@ -551,6 +625,10 @@ class FloatController:
             if self.count >= self.n_init:
                 if cfg.startup.calibrate:
                     self.offset = [x / self.n_init for x in self.cal_sum]
+                    if max(abs(x) for x in self.offset) > self.offset_window_a:
+                        self.fault |= _FB["sensor_offset"]
+                        self._enter(State.FAULT)
+                        return
                 self.sync_tries += 1
                 self._enter(State.SYNC)
         elif self.state == State.SYNC:
@@ -629,7 +707,7 @@ class FloatController:
             pa += u0
             pb += u0
             pc += u0
-        vdc = self.cfg.converter.vdc_v
+        vdc = max(self.vdc, self.cfg.converter.vdc_floor_v)     # the measured Vdc, floored
         arr = self.arr
         out = []
         for p in (pa, pb, pc):

@@ -15,9 +15,9 @@ import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
-from .config import Config
+from .config import Config, grid_code_values
 from .facts import Facts, facts_for
-from .model import dc_block_constants, estimate_bounds, modulator_reach
+from .model import dc_block_constants, estimate_bounds, modulator_reach, stage_ticks
 from .powerflow import OperatingPoint
 from .range_file import formats_for
 from .ranges import SignalRange
@@ -109,6 +109,39 @@ class FixedParams:
         trip = software_trip(cfg)
         self.i("I_TRIP_LO", trip.i_lo_a, trip.code_lo, "overcurrent below this code [LSB]")
         self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")
+        pr = cfg.protection
+        q4 = 16.0 / ic.phys_per_lsb                # Q4 LSB per A
+        self.i("I_TRIP16", pr.i_trip_a, round(pr.i_trip_a * q4), "overcurrent beyond the zero [Q4 LSB]")
+        self.i("IG_TRIP16", pr.ig_trip_a, round(pr.ig_trip_a * q4), "grid overcurrent beyond the zero [Q4 LSB]")
+        self.i("I_SUM16", pr.i_sum_a, round(pr.i_sum_a * q4), "|ia + ib + ic| limit [Q4 LSB]")
+        self.i("N_ISUM", pr.i_sum_s, max(1, round(pr.i_sum_s / cfg.ts_s)), "samples of current sum before FAULT")
+        self.i("OFF_WIN16", pr.offset_window_lsb, round(pr.offset_window_lsb * 16),
+               "calibrated zero codes within this of the nominal one [Q4 LSB]")
+        self.i("VDC_MAX_Q16", pr.vdc_max_v, round(pr.vdc_max_v * 65536), "DC over-voltage [V Q16]")
+        self.i("VDC_MIN_Q16", pr.vdc_min_v, round(pr.vdc_min_v * 65536), "DC under-voltage [V Q16]")
+        # the grid code's stages, one per sample in turn: clearing times in ticks of N_SLOW samples
+        gc = grid_code_values(cfg)
+        n_slow = 9
+        self.i("N_SLOW", n_slow, n_slow, "grid-code stages, one per sample in turn")
+        tick = n_slow * cfg.ts_s
+        vg = cfg.grid.vg_v
+        for st in ("ov1", "ov2", "uv1", "uv2"):
+            self.i(f"V_{st.upper()}", gc[st + "_pu"] * vg, round(gc[st + "_pu"] * vg * 2 ** F["v"]),
+                   f"grid-code stage {st} [V]")
+            self.i(f"N_{st.upper()}", gc[st + "_s"], stage_ticks(gc[st + "_s"], pr.v_meas_s, tick),
+                   f"clearing time of {st} less the detection time [ticks]")
+        f0 = cfg.grid.f_hz
+        for st, sign in (("of1", 1), ("of2", 1), ("uf1", -1), ("uf2", -1)):
+            f_st = f0 + sign * gc[st + "_hz"]
+            self.i(f"F_{st.upper()}_Q16", f_st, round(f_st * 65536), f"grid-code stage {st} [Hz Q16]")
+            self.i(f"N_{st.upper()}", gc[st + "_s"], stage_ticks(gc[st + "_s"], pr.f_meas_s, tick),
+                   f"clearing time of {st} less the detection time [ticks]")
+        w_ticks = max(1, round(pr.rocof_window_s / tick))
+        self.i("ROCOF_W", pr.rocof_window_s, w_ticks, "ROCOF window [ticks]")
+        self.i("ROCOF_DF", gc["rocof_hz_s"], round(gc["rocof_hz_s"] * w_ticks * tick * 65536),
+               "ROCOF limit: change of f_hat over the window [Hz Q16]")
+        self.i("N_ROCOF", gc["rocof_s"], max(1, math.ceil(gc["rocof_s"] / (w_ticks * tick) - 1e-9)),
+               "ROCOF qualification [windows]")
         # inverse Clarke: sqrt(3)/2 x = x - (1 - sqrt(3)/2) x (the complement fits a high-word product)
         self.q32("C_1M_SQRT3_2", 1.0 - math.sqrt(3.0) / 2.0, "inverse Clarke 1 - sqrt(3)/2")
         # DC-rejecting stage on ig and v (alpha, beta): y = x - m, m+ = m + k y, m(0) from
@@ -214,7 +247,13 @@ class FixedParams:
         self.i("ADV_C31", math.cos(adv_q), min(round(math.cos(adv_q) * 2 ** 31), I32_MAX),
                "cos(advance) Q31: the output angle is the sample's rotated by it")
         self.i("ADV_S31", math.sin(adv_q), round(math.sin(adv_q) * 2 ** 31), "sin(advance) Q31")
-        self.c("CCR_V", self.arr / cfg.converter.vdc_v, F["u"], 0, "timer counts per volt")
+        # the modulator's gain ARR/Vdc from the measured Vdc: g = ARR_NUM // (Vdc 2^8) in
+        # Q(F_CCR_G), ARR_NUM = ARR 2^CCR_S the largest that fits a uint32
+        ccr_s = 31 - self.arr.bit_length()
+        self.i("ARR_NUM", self.arr * 2.0 ** ccr_s, self.arr << ccr_s, "ARR 2^CCR_S (the dividend of ARR/Vdc)")
+        self.i("F_CCR_G", ccr_s - 8, ccr_s - 8, "fraction bits of ARR/Vdc [counts per V]")
+        self.i("VDC_FLOOR_Q16", cfg.converter.vdc_floor_v, round(cfg.converter.vdc_floor_v * 65536),
+               "the modulator divides by at least this Vdc [V Q16]")
         self.i("ARR", self.arr, self.arr, "TIM1 auto-reload (counts)")
         self.i("MINMAX", 1.0 if cfg.converter.modulation == "minmax" else 0.0,
                1 if cfg.converter.modulation == "minmax" else 0, "min-max zero-sequence injection")

@@ -6,7 +6,7 @@ from hypothesis import given, strategies as st
 
 from host_sim.plant import Plant
 from pll_codegen.config import with_overrides
-from pll_codegen.model import FloatController, State, _solve3_spd
+from pll_codegen.model import FLAG_ENABLE, FloatController, State, _solve3_spd
 
 
 @given(st.lists(st.floats(-3, 3), min_size=9, max_size=9), st.lists(st.floats(-10, 10), min_size=3, max_size=3))
@@ -33,7 +33,7 @@ def test_information_matrix_stays_bounded_below_by_I_over_M(cfg):
     pl = Plant(cfg.plant, cfg.ts_s, 50.0, cfg.grid.vg_v)
     worst = np.inf
     for _ in range(3000):
-        out = c.step(*pl.measure())
+        out = c.step(*pl.measure(), FLAG_ENABLE)
         worst = min(worst, np.linalg.eigvalsh(np.array(c.R)).min())
         pl.advance(None)
     assert worst >= 1.0 / cfg.ls.m * (1 - 1e-12)
@@ -49,7 +49,7 @@ def test_regression_is_exact_in_steady_state(cfg, dc_block, tol_w, tol_v):
     c = FloatController(cfg)
     pl = Plant(cfg.plant, cfg.ts_s, 50.0, cfg.grid.vg_v)
     for _ in range(30000):
-        c.step(*pl.measure())
+        c.step(*pl.measure(), FLAG_ENABLE)
         pl.advance(None)
     assert abs(c.th[0] - cfg.omega_nom) < tol_w
     vg_hat = cfg.plant.lg_h * c.h_inv * math.hypot(*c.x_hat)

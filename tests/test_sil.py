@@ -17,7 +17,8 @@ from pll_codegen.config import load_config
 from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
 from pll_codegen.fixed_model import FixedController
 from pll_codegen.quantise import params_for
-from pll_codegen.model import State
+from pll_codegen import abi
+from pll_codegen.model import FLAG_ENABLE, State
 
 from .conftest import cached_run
 
@@ -58,7 +59,7 @@ def _random_state(rng: random.Random) -> tuple:
             if ctype in ("pllc_bam32_t", "uint32_t"):
                 vals.append(rng.randrange(1 << 32))
             elif name == "state":
-                vals.append(rng.randrange(4))
+                vals.append(rng.randrange(len(abi.STATES)))
             elif name == "started":
                 vals.append(rng.randrange(2))
             else:
@@ -70,7 +71,7 @@ def _random_state(rng: random.Random) -> tuple:
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2 ** 32 - 1),
-       codes=st.lists(CODE, min_size=9, max_size=9), flags=st.integers(0, 3))
+       codes=st.lists(CODE, min_size=10, max_size=10), flags=st.integers(0, 7))
 def test_c_step_equals_golden_model_from_random_states(cstep, params, seed, codes, flags):
     state = _random_state(random.Random(seed))
     py = FixedController(params)
@@ -78,8 +79,8 @@ def test_c_step_equals_golden_model_from_random_states(cstep, params, seed, code
     cstep.set_state_tuple(state)
     assert cstep.state_tuple() == state
     for k in range(3):
-        a = py.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags)
-        b = cstep.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags)
+        a = py.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags, codes[9])
+        b = cstep.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags, codes[9])
         assert (a.ccr, a.enable, a.state, a.fault, a.telemetry) == (b.ccr, b.enable, b.state, b.fault, b.telemetry)
         assert py.state_tuple() == cstep.state_tuple()
         codes = codes[1:] + codes[:1]
@@ -96,8 +97,8 @@ def test_c_step_equals_golden_model_along_a_noisy_trajectory(cstep, params):
         ph = 2 * np.pi * 50 * t[k]
         base = [2048 + 900 * np.sin(ph - j * 2 * np.pi / 3) for j in range(3)]
         codes = [tuple(int(np.clip(round(b + rng.normal(0, 3)), 0, 4095)) for b in base) for _ in range(3)]
-        a = py.step(*codes)
-        b = cstep.step(*codes)
+        a = py.step(*codes, FLAG_ENABLE)
+        b = cstep.step(*codes, FLAG_ENABLE)
         assert (a.ccr, a.state, a.telemetry) == (b.ccr, b.state, b.telemetry), k
     assert py.state_tuple() == cstep.state_tuple()
 
@@ -174,25 +175,26 @@ def test_cli_fixed_and_sil_csv_identical(tmp_path):
 HARNESS = r"""
 #include <stdio.h>
 #include "pllc_controller.h"
-/* reads lines of 9 codes and a flag word, one step per line; prints the outputs */
+/* reads lines of 9 codes, the Vdc code and a flag word, one step per line; prints the outputs */
 int main(void)
 {
     ctrl_state_t s;
     ctrl_input_t in;
     ctrl_output_t out;
-    unsigned c[9], f;
+    unsigned c[10], f;
     ctrl_init(&s);
-    while (scanf("%u %u %u %u %u %u %u %u %u %u", &c[0], &c[1], &c[2], &c[3], &c[4], &c[5], &c[6],
-                 &c[7], &c[8], &f) == 10) {
+    while (scanf("%u %u %u %u %u %u %u %u %u %u %u", &c[0], &c[1], &c[2], &c[3], &c[4], &c[5], &c[6],
+                 &c[7], &c[8], &c[9], &f) == 11) {
         for (int k = 0; k < 3; k++) {
             in.i_abc[k] = (uint16_t)c[k];
             in.ig_abc[k] = (uint16_t)c[3 + k];
             in.v_abc[k] = (uint16_t)c[6 + k];
         }
+        in.vdc = (uint16_t)c[9];
         in.flags = f;
         ctrl_step(&s, &in, &out);
         printf("%u %u %u %u %u %u", out.ccr[0], out.ccr[1], out.ccr[2], out.enable, out.state, (unsigned)out.fault);
-        for (int k = 0; k < 8; k++) {
+        for (int k = 0; k < (int)(sizeof out.telemetry / sizeof out.telemetry[0]); k++) {
             printf(" %d", (int)out.telemetry[k]);
         }
         printf("\n");
@@ -229,7 +231,7 @@ def _expected(params, lines):
     out = []
     for ln in lines:
         v = [int(x) for x in ln.split()]
-        o = py.step(tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]), v[9])
+        o = py.step(tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]), v[10], v[9])
         out.append(" ".join(str(x) for x in (*o.ccr, o.enable, o.state, o.fault, *o.telemetry)))
     return out
 
@@ -240,10 +242,10 @@ def test_sanitized_build_full_adc_range_fuzz(sanitized_exe, params):
     for _ in range(4000):
         mode = rng.random()
         if mode < 0.3:
-            codes = [rng.choice((0, 4095)) for _ in range(9)]
+            codes = [rng.choice((0, 4095)) for _ in range(10)]
         else:
-            codes = [rng.randrange(4096) for _ in range(9)]
-        lines.append(" ".join(map(str, codes)) + f" {rng.randrange(4)}")
+            codes = [rng.randrange(4096) for _ in range(10)]
+        lines.append(" ".join(map(str, codes)) + f" {rng.randrange(8)}")
     got = _run_harness(sanitized_exe, lines)
     assert got == _expected(params, lines)
     # the compare values never leave [0, ARR]
@@ -262,9 +264,10 @@ def test_sanitized_build_runs_a_paper_scenario(sanitized_exe, cfg):
     class Recorder(CStep):
         lines: list = []
 
-        def step(self, i_abc, ig_abc, v_abc, flags=0):
-            self.lines.append(" ".join(map(str, (*i_abc, *ig_abc, *v_abc, flags))))
-            return super().step(i_abc, ig_abc, v_abc, flags)
+        def step(self, i_abc, ig_abc, v_abc, flags=0, vdc=None):
+            vdc = self.vdc_nom if vdc is None else vdc
+            self.lines.append(" ".join(map(str, (*i_abc, *ig_abc, *v_abc, vdc, flags))))
+            return super().step(i_abc, ig_abc, v_abc, flags, vdc)
 
     rec = Recorder(cfg)
     orig = runner.make_controller

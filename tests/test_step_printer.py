@@ -23,6 +23,7 @@ from pll_codegen import abi, cprinter
 from pll_codegen.config import load_config
 from pll_codegen.emit import render_sources, runtime_dir
 from pll_codegen.fixed_model import FixedController
+from pll_codegen.model import FLAG_ENABLE
 from pll_codegen.quantise import params_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,7 +98,7 @@ def test_checked_golden_model_equals_fast_along_a_trajectory(params):
         ph = 2 * np.pi * 50 * k / 30000.0
         base = [2048 + 900 * np.sin(ph - j * 2 * np.pi / 3) for j in range(3)]
         codes = [tuple(int(np.clip(round(b + rng.normal(0, 4)), 0, 4095)) for b in base) for _ in range(3)]
-        assert fast.step(*codes) == checked.step(*codes), k
+        assert fast.step(*codes, FLAG_ENABLE) == checked.step(*codes, FLAG_ENABLE), k
     assert fast.state_tuple() == checked.state_tuple()
     assert fast.state == 2                          # it reached RUN: every branch of the step ran
 
@@ -113,7 +114,7 @@ def test_checked_golden_model_equals_fast_from_random_states(params):
                 if f.ctype in ("pllc_bam32_t", "uint32_t"):
                     state.append(rng.randrange(1 << 32))
                 elif f.name == "state":
-                    state.append(rng.randrange(4))
+                    state.append(rng.randrange(len(abi.STATES)))
                 else:
                     state.append(rng.choice([rng.randrange(-(1 << 31), 1 << 31), -(1 << 31), (1 << 31) - 1, 0,
                                              rng.randrange(-(1 << 16), 1 << 16)]))
@@ -121,9 +122,10 @@ def test_checked_golden_model_equals_fast_from_random_states(params):
         fast.set_state_tuple(state)
         checked.set_state_tuple(state)
         codes = [tuple(rng.randrange(4096) for _ in range(3)) for _ in range(3)]
-        flags = rng.randrange(4)
+        flags = rng.randrange(8)
+        vdc = rng.randrange(4096)
         for _ in range(2):
-            assert fast.step(*codes, flags) == checked.step(*codes, flags), trial
+            assert fast.step(*codes, flags, vdc) == checked.step(*codes, flags, vdc), trial
         assert fast.state_tuple() == checked.state_tuple()
 
 
@@ -140,8 +142,8 @@ def test_state_tuple_round_trip_and_size(params):
 def test_struct_layouts_follow_the_table():
     import struct
     # the layouts the DWARF of the firmware shows (tests/test_pil.py checks them there)
-    vals_in = list(range(1, 10)) + [7]
-    assert struct.pack(abi.struct_format(abi.INPUT), *vals_in) == struct.pack("<9H2xI", *vals_in)
-    vals_out = [1, 2, 3, 1, 2, 9] + list(range(8))
-    assert struct.pack(abi.struct_format(abi.OUTPUT), *vals_out) == struct.pack("<3HBBI8i", *vals_out)
+    vals_in = list(range(1, 11)) + [7]
+    assert struct.pack(abi.struct_format(abi.INPUT), *vals_in) == struct.pack("<10HI", *vals_in)
+    vals_out = [1, 2, 3, 1, 2, 9] + list(range(9))
+    assert struct.pack(abi.struct_format(abi.OUTPUT), *vals_out) == struct.pack("<3HBBI9i", *vals_out)
     assert "uint16_t i_abc[3];" in abi.cdef() and "int32_t sync_tries;" in abi.cdef()
