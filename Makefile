@@ -26,11 +26,12 @@ toolchain:
 demo: $(STAMP) toolchain
 	$(BIN)/pll-codegen demo --out $(OUT)
 
+# -n auto: one pytest worker per core (pytest-xdist; CI has two)
 test: $(STAMP) toolchain
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto -m "not slow"
 
 clean:
 	rm -rf $(OUT) build dist *.egg-info host_sim/_build firmware_stm32f407/build

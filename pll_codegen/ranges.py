@@ -41,6 +41,7 @@ from pathlib import Path
 
 from .config import Config, with_overrides
 from .model import modulator_reach
+from .provenance import write_text_atomic
 from .grid_envelope import range_scenarios as envelope_share
 from .scenario import Event, Scenario, builtin_names, load_scenario
 
@@ -267,8 +268,7 @@ def analyse(cfg: Config, use_cache: bool = True) -> dict[str, SignalRange]:
         seen = simulate_ranges(cfg)
         if use_cache:
             try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(json.dumps(seen, sort_keys=True))
+                write_text_atomic(path, json.dumps(seen, sort_keys=True))   # parallel test workers
             except OSError:
                 pass
     return choose_formats(cfg, seen)
