@@ -157,9 +157,15 @@ STATE = (
           "out of bounds"),
     Field("dc", "int32_t", 4, "A, V", "Q(F_I), Q(F_V)", "DC estimates of ig, v (alpha, beta)", (0,) * 4),
     Field("sync_tries", "int32_t", 1, "", "", "synchronisation attempts since the cold start or the last reset"),
-    Field("isum_count", "int32_t", 1, "samples", "", "samples with |ia + ib + ic| beyond the limit"),
-    Field("prot", "int32_t", 9, "ticks", "", "grid-code stages' counters (ov1 ov2 uv1 uv2 of1 of2 uf1 uf2 rocof)",
-          (0,) * 9),
+    Field("trip_lo", "int32_t", 3, "ADC code", "", "software overcurrent window's lowest code, per phase "
+          "(around the configured or calibrated zero)", ("I_TRIP_LO",) * 3),
+    Field("zero16", "int32_t", 1, "ADC code", "Q4", "the sum of the three converter-current zero codes",
+          ("I_ZERO16",)),
+    Field("prot", "int32_t", 16, "ticks", "", "slow checks' counters (ov1 ov2 uv1 uv2 of1 of2 uf1 uf2 rocof, "
+          "current sum, -, grid overcurrent, phase error, estimates out of bounds, under-voltage, DC "
+          "under-voltage)", (0,) * 16),
+    Field("kg", "int32_t", 1, "counts/V", "CCR_V's k / 2", "compare-value gain at the measured Vdc "
+          "(CCR_K VDC_NOM / max(Vdc, floor) / 2)", ("KG0",)),
     Field("prot_k", "int32_t", 1, "", "", "the grid-code stage checked in this sample"),
     Field("rocof_n", "int32_t", 1, "ticks", "", "ticks into the ROCOF window"),
     Field("f_snap", "int32_t", 1, "Hz", "Q16", "f_hat at the start of the ROCOF window", ("F_NOM_Q16",)),

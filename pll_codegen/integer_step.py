@@ -35,9 +35,9 @@ except NameError:
 
 
 # the constants the step relies on (checked here in Python, at compile time in C)
-static_assert(P.I_TRIP16 > 0 and P.IG_TRIP16 > 0 and P.OFF_WIN16 > 0,
-              "the trip windows around a zero are not empty (one unsigned comparison each)")
-static_assert(P.N_SLOW == 9, "one grid-code stage per sample: ctrl_state_t.prot has 9 counters")
+static_assert(P.I_TRIP_LO >= 0 and P.I_TRIP_LO <= P.I_TRIP_HI and P.OFF_WIN16 > 0,
+              "the trip windows are not empty (one unsigned comparison each)")
+static_assert(P.N_SLOW == 16, "one slow check per sample (16: a mask): ctrl_state_t.prot has 16 counters")
 static_assert(not P.ADAPTIVE or (P.F_G - (P.F_U1 + P.F_I - 32) <= 30 and P.F_ERR - (P.F_OM + P.F_TH - 32) <= 30
                                  and P.F_X - (P.F_W + P.F_TH - 32) <= 30 and P.F_X - (P.F_TH - 1) <= 30),
               "the observer's left shifts after high-word products are within PLLC_SHL_SSAT's 30")
@@ -117,17 +117,22 @@ def ctrl_set_reference(s: State, id_ref: i32, iq_ref: i32, phi_ref: u32):
 
 @when("DC_BLOCK")
 @inline
+def dc_start(s: State, x: ConstArr[i32, 4]):
+    """The DC-rejecting stage's start on the first sample of INIT: m = (DC_RR - j DC_R) x,
+    the filter's steady state for a sinusoid."""
+    s.dc[0] = hp(x[0], P.K_DC_RR, x[1], P.K_DC_R)
+    s.dc[1] = hm(x[1], P.K_DC_RR, x[0], P.K_DC_R)
+    s.dc[2] = hp(x[2], P.K_DC_RR, x[3], P.K_DC_R)
+    s.dc[3] = hm(x[3], P.K_DC_RR, x[2], P.K_DC_R)
+
+
+@when("DC_BLOCK")
+@inline
 def dc_block(s: State, x: Arr[i32, 4]):
     """The DC-rejecting stage on ig and v (alpha, beta): y = sat32(x - m),
-    m = sat32(m + hi(y DC_K)); m starts on entering INIT at (DC_RR - j DC_R) x, the
-    filter's steady state for a sinusoid. |m| stays within the inputs' own bound (a
-    low-pass of them), so its sums never saturate; x - m may exceed the format only for
-    m and x of opposite extremes."""
-    if s.state == STATE_INIT and s.count == 0:
-        s.dc[0] = hp(x[0], P.K_DC_RR, x[1], P.K_DC_R)
-        s.dc[1] = hm(x[1], P.K_DC_RR, x[0], P.K_DC_R)
-        s.dc[2] = hp(x[2], P.K_DC_RR, x[3], P.K_DC_R)
-        s.dc[3] = hm(x[3], P.K_DC_RR, x[2], P.K_DC_R)
+    m = sat32(m + hi(y DC_K)) (m starts at dc_start). |m| stays within the inputs' own
+    bound (a low-pass of them), so its sums never saturate; x - m may exceed the format
+    only for m and x of opposite extremes."""
     for k in range(4):
         x[k] = sub_sat32(x[k], s.dc[k])
         s.dc[k] = add_sat32(s.dc[k], mulhr(x[k], P.K_DC_K))
@@ -248,6 +253,14 @@ def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 6], v_al: i
     return e, mulc(th[0], P.FHAT_TH), mulc(mag, P.VG_X)
 
 
+@inline
+def estimates_in_bounds(f_hat: i32, vg_hat: i32) -> i32:
+    """1 when the estimates lie inside the envelope widened by its margins (Q16)."""
+    # lo < x < hi as one unsigned comparison each (u32 arithmetic wraps)
+    return 1 if (u32(u32(f_hat) - u32(P.F_LO_Q16 + 1)) < u32(P.F_HI_Q16 - P.F_LO_Q16 - 1)
+                 and u32(u32(vg_hat) - u32(P.VG_LO_Q16 + 1)) < u32(P.VG_HI_Q16 - P.VG_LO_Q16 - 1)) else 0
+
+
 def enter(s: State, state: i32):
     s.state = state
     s.count = 0
@@ -289,12 +302,9 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
         enter(s, STATE_READY)
         reset_observer(s)
         return
-    if s.count < INT32_MAX:
-        s.count += 1
-    # estimates in bounds: the envelope widened by its margins (f_hat, vg_hat in Q16)
-    in_bounds = (f_hat > P.F_LO_Q16 and f_hat < P.F_HI_Q16
-                 and vg_hat > P.VG_LO_Q16 and vg_hat < P.VG_HI_Q16)
     if s.state == STATE_INIT:
+        if s.count < INT32_MAX:
+            s.count += 1
         if s.count >= P.N_INIT:
             if P.CALIBRATE:
                 # zero code x 16 = (16 sum + n/2) / n, with 32-bit divisions only
@@ -304,24 +314,31 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
                     rem = s.cal_sum[k] % n
                     off = (u64(q) << 4) + ((rem << 4) + (n >> 1)) // n
                     s.off16[k] = INT32_MAX if off > INT32_MAX else i32(off)
+                    # the overcurrent window follows the zero (in whole codes)
+                    s.trip_lo[k] = add_sat32(P.I_TRIP_LO, rshr32(sub_sat32(s.off16[k], P.I_OFF16), 4))
                     # a dead sensor behind a live level shifter reads its nominal zero: no
                     # check can see that; one that reads far from it is named here
                     if u32(add_sat32(sub_sat32(s.off16[k], P.I_OFF16), P.OFF_WIN16)) > u32(2 * P.OFF_WIN16):
                         s.fault = i32(u32(s.fault) | FAULT_SENSOR_OFFSET)
+                s.zero16 = add_sat32(add_sat32(s.off16[0], s.off16[1]), s.off16[2])
                 if s.fault != 0:
                     enter(s, STATE_FAULT)
                     return
             s.sync_tries = s.sync_tries + 1 if s.sync_tries < INT32_MAX else INT32_MAX
             enter(s, STATE_SYNC)
     elif s.state == STATE_SYNC:
-        if e > -P.LOCK_TOL and e < P.LOCK_TOL and in_bounds:
+        if s.count < INT32_MAX:
+            s.count += 1
+        # estimates in bounds: the envelope widened by its margins (f_hat, vg_hat in Q16)
+        in_bounds = estimates_in_bounds(f_hat, vg_hat)
+        if e > -P.LOCK_TOL and e < P.LOCK_TOL and in_bounds != 0:
             if s.lock_count < INT32_MAX:
                 s.lock_count += 1
             s.uv_count = 0
         else:
             s.lock_count = 0
             # in SYNC, uv_count counts the samples with an estimate out of bounds
-            if in_bounds:
+            if in_bounds != 0:
                 s.uv_count = 0
             elif s.uv_count < INT32_MAX:
                 s.uv_count += 1
@@ -337,90 +354,93 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
                 s.sync_tries += 1
                 enter(s, STATE_SYNC)
                 reset_observer(s)
-    else:
-        # RUN and STOP: out of lock: the phase error beyond the limit, or an estimate out of its bounds
-        # (a PLL spinning through every angle, an estimator run away)
-        if e > P.LOST_TOL or e < -P.LOST_TOL or not in_bounds:
-            if s.lock_count < INT32_MAX:
-                s.lock_count += 1                  # in RUN: samples out of lock
-        else:
-            s.lock_count = 0
-        if below_u64(v_sq, sq_below(P.V_MIN)):     # |v| < V_MIN
-            if s.uv_count < INT32_MAX:
-                s.uv_count += 1
-        else:
-            s.uv_count = 0
-        if s.uv_count >= P.N_UV or below_u64(v_sq, sq_below(P.V_SHORT)):
-            s.fault = i32(u32(s.fault) | FAULT_UNDERVOLTAGE)
-            enter(s, STATE_FAULT)
-        elif s.lock_count >= P.N_LOST:
-            s.fault = i32(u32(s.fault) | FAULT_LOST_LOCK)
-            enter(s, STATE_FAULT)
+    elif below_u64(v_sq, sq_below(P.V_SHORT)):
+        # RUN and STOP: a collapse of the PCC voltage trips in the same sample (the loss of
+        # lock and the qualified under-voltage are slow checks)
+        s.fault = i32(u32(s.fault) | FAULT_UNDERVOLTAGE)
+        enter(s, STATE_FAULT)
 
 
-def grid_code(s: State, v_sq: u64, f_hat: i32) -> u32:
-    """The grid code's interface protection in RUN and STOP, one stage per sample in turn
-    (each every N_SLOW samples): over-/under-voltage on |v_pcc|, over-/under-frequency on
-    f_hat, each with its clearing time in ticks; and the rate of change of f_hat over
-    ROCOF_W ticks. The fault bits of the stages that tripped."""
-    k = s.prot_k if u32(s.prot_k) < u32(P.N_SLOW) else 0
-    s.prot_k = 0 if k >= P.N_SLOW - 1 else k + 1
-    if s.state != STATE_RUN and s.state != STATE_STOP:
-        s.prot[k] = 0
-        s.rocof_n = 0
-        s.f_snap = f_hat
-        return 0
+def slow_checks(s: State, inp: Input, y: ConstArr[i32, 6], v_sq: u64, e: i32, f_hat: i32, vg_hat: i32,
+                vdc: i32) -> u32:
+    """The checks that need not run every sample, one per sample in turn (each every N_SLOW
+    samples, a tick), each qualified over ticks; the fault bits of those that tripped.
+    0-7: the grid code's interface protection in RUN and STOP (over-/under-voltage on
+    |v_pcc|, over-/under-frequency on f_hat); 8: the rate of change of f_hat over ROCOF_W
+    ticks; 9: the sum of the three converter currents (a stuck, saturated or lost sensor);
+    10: the modulator's Vdc feed-forward; 11: the grid current's magnitude; in RUN and STOP,
+    12 and 13: the loss of lock (the phase error beyond LOST_TOL, an estimate out of its
+    bounds), 14: the qualified PCC under-voltage; 15: the DC link's under-voltage (SYNC, RUN,
+    STOP)."""
+    k = s.prot_k & (P.N_SLOW - 1)                 # N_SLOW = 16: any stored value is a stage
+    s.prot_k = (k + 1) & (P.N_SLOW - 1)
     hit: i32 = 0
-    n: i32 = 0
-    bit: u32 = 0
-    if k == 0:
-        hit = (0 if below_u64(v_sq, sq_above(P.V_OV1)) else 1)
-        n = P.N_OV1
-        bit = FAULT_GRID_OVERVOLTAGE
-    elif k == 1:
-        hit = (0 if below_u64(v_sq, sq_above(P.V_OV2)) else 1)
-        n = P.N_OV2
-        bit = FAULT_GRID_OVERVOLTAGE
-    elif k == 2:
-        hit = below_u64(v_sq, sq_below(P.V_UV1))
-        n = P.N_UV1
-        bit = FAULT_GRID_UNDERVOLTAGE
-    elif k == 3:
-        hit = below_u64(v_sq, sq_below(P.V_UV2))
-        n = P.N_UV2
-        bit = FAULT_GRID_UNDERVOLTAGE
-    elif k == 4:
-        hit = (1 if f_hat > P.F_OF1_Q16 else 0)
-        n = P.N_OF1
-        bit = FAULT_OVERFREQUENCY
-    elif k == 5:
-        hit = (1 if f_hat > P.F_OF2_Q16 else 0)
-        n = P.N_OF2
-        bit = FAULT_OVERFREQUENCY
-    elif k == 6:
-        hit = (1 if f_hat < P.F_UF1_Q16 else 0)
-        n = P.N_UF1
-        bit = FAULT_UNDERFREQUENCY
-    elif k == 7:
-        hit = (1 if f_hat < P.F_UF2_Q16 else 0)
-        n = P.N_UF2
-        bit = FAULT_UNDERFREQUENCY
-    else:
-        # ROCOF: the change of f_hat over a window of ROCOF_W ticks, qualified in windows
-        if s.rocof_n < P.ROCOF_W - 1:
-            s.rocof_n += 1
+    if k < 9:
+        if s.state != STATE_RUN and s.state != STATE_STOP:
+            s.prot[k] = 0
+            s.rocof_n = 0
+            s.f_snap = f_hat
             return 0
-        s.rocof_n = 0
-        df = sub_sat32(f_hat, s.f_snap)
-        s.f_snap = f_hat
-        hit = (1 if df > P.ROCOF_DF or df < -P.ROCOF_DF else 0)
-        n = P.N_ROCOF
-        bit = FAULT_ROCOF
+        if k < 8:
+            # a stage: its quantity above (ov, of: k & 2 == 0) or below (uv, uf) its level;
+            # |v|^2 by its high word (V^2 in Q(2 F_V - 32)), f_hat in Hz Q16
+            thr: ConstArr[u32, 8] = [P.SQ_OV1, P.SQ_OV2, P.SQ_UV1, P.SQ_UV2,
+                                     P.F_OF1_Q16, P.F_OF2_Q16, P.F_UF1_Q16, P.F_UF2_Q16]
+            x = u32(v_sq >> 32) if k < 4 else u32(f_hat)
+            if (k & 2) == 0:
+                hit = 1 if x > thr[k] else 0
+            else:
+                hit = 1 if x < thr[k] else 0
+        else:
+            # ROCOF: the change of f_hat over a window of ROCOF_W ticks, qualified in windows
+            if s.rocof_n < P.ROCOF_W - 1:
+                s.rocof_n += 1
+                return 0
+            s.rocof_n = 0
+            df = sub_sat32(f_hat, s.f_snap)
+            s.f_snap = f_hat
+            hit = 1 if df > P.ROCOF_DF or df < -P.ROCOF_DF else 0
+    elif k == 9:
+        if s.state == STATE_RUN or s.state == STATE_STOP:
+            # 16 (ia + ib + ic) about the calibrated zeros (their sum zero16; the code sum
+            # 16 (c0 + c1 + c2) <= 196560 is exact)
+            t = sub_sat32((i32(inp.i_abc[0]) + inp.i_abc[1] + inp.i_abc[2]) * 16, s.zero16)
+            hit = 1 if t > P.I_SUM16 or t < -P.I_SUM16 else 0
+    elif k == 10:
+        # the modulator divides by the measured Vdc, at least the floor: kv = VDC_NOM / Vdc
+        # in Q30 by one 32-bit division (KV_NUM < 2^32), kv < 2 (the floor is above VDC_NOM/2),
+        # folded into the compare-value gain: kg = CCR_K kv / 2 < 2^31
+        vd = vdc if vdc > P.VDC_FLOOR_Q16 else P.VDC_FLOOR_Q16
+        kv = i32((u32(P.KV_NUM) // u32(vd >> P.KV_D)) << P.KV_L)
+        s.kg = dbl(mulhr(P.CCR_K, kv))
+        return 0
+    elif k == 11:
+        hit = 0 if below_u64(sq_mag(y[0], y[1]), sq_above(P.IG_MAX)) else 1
+    elif k == 15:
+        if s.state == STATE_SYNC or s.state == STATE_RUN or s.state == STATE_STOP:
+            hit = 1 if vdc < P.VDC_MIN_Q16 else 0
+    elif s.state == STATE_RUN or s.state == STATE_STOP:
+        if k == 12:
+            # out of lock: |e| > LOST_TOL (one unsigned comparison, u32 arithmetic wraps) ...
+            hit = 1 if u32(u32(e) + u32(P.LOST_TOL)) > u32(2 * P.LOST_TOL) else 0
+        elif k == 13:
+            # ... or an estimate out of its bounds (a PLL spinning through every angle, an
+            # estimator run away), each qualified on its own
+            hit = 1 - estimates_in_bounds(f_hat, vg_hat)
+        else:
+            hit = below_u64(v_sq, sq_below(P.V_MIN))
     if hit != 0:
         if s.prot[k] < INT32_MAX:
             s.prot[k] += 1
-        if s.prot[k] >= n:
-            return bit
+        n: ConstArr[i32, 16] = [P.N_OV1, P.N_OV2, P.N_UV1, P.N_UV2, P.N_OF1, P.N_OF2, P.N_UF1, P.N_UF2,
+                                P.N_ROCOF, P.N_ISUM, 1, P.N_IGOC, P.N_LOST_T, P.N_LOST_T, P.N_UV_T, P.N_DCUV]
+        if s.prot[k] >= n[k]:
+            bits: ConstArr[u32, 16] = [FAULT_GRID_OVERVOLTAGE, FAULT_GRID_OVERVOLTAGE, FAULT_GRID_UNDERVOLTAGE,
+                                       FAULT_GRID_UNDERVOLTAGE, FAULT_OVERFREQUENCY, FAULT_OVERFREQUENCY,
+                                       FAULT_UNDERFREQUENCY, FAULT_UNDERFREQUENCY, FAULT_ROCOF,
+                                       FAULT_CURRENT_SUM, 0, FAULT_GRID_OVERCURRENT,
+                                       FAULT_LOST_LOCK, FAULT_LOST_LOCK, FAULT_UNDERVOLTAGE, FAULT_DC_UNDERVOLTAGE]
+            return bits[k]
     else:
         s.prot[k] = 0
     return 0
@@ -437,27 +457,35 @@ def current_pi(s: State, ir1: i32, ir2: i32, y: ConstArr[i32, 6]) -> tuple[i32, 
     ud = add_sat32(add_sat32(add_sat32(mulc(e1, P.KP_I), xi1), vv1), mulc(y[5], P.WL))
     uq = sub_sat32(add_sat32(add_sat32(mulc(e2, P.KP_I), xi2), vv2), mulc(y[4], P.WL))
     if not below_u64(sq_mag(ud, uq), sq_above(P.REACH)):       # |u| > REACH
-        # |u| from the octant ratio (within 2^-18), at least REACH: k <= 1 in Q31;
-        # no integration (conditional integration)
-        mg = mag32(uq, ud)
-        mg = mg if mg > u32(P.REACH) else u32(P.REACH)
-        k = frac_q31(u32(P.REACH), mg)
-        return dbl(mulhr(ud, k)), dbl(mulhr(uq, k)), 1
+        # |u|/2 from below by the circle's chords at 0, 22.5 and 45 deg on the larger and the
+        # smaller of |ud|/2, |uq|/2 (within 1.9 %; the halves keep every sum an int32); the
+        # factor k = REACH cos(pi/16) / |u| in Q30 by one 32-bit division puts k u within
+        # [0.981, 1] REACH (LIM_NUM < 2^32, m >> LIM_D >= 2^12). No integration.
+        a = (ud if ud >= 0 else neg_sat32(ud)) >> 1      # floor halves of non-negative int32
+        b = (uq if uq >= 0 else neg_sat32(uq)) >> 1
+        hi = a if a > b else b
+        lo = b if a > b else a
+        m1 = dbl(hp(hi, P.CH1_C31, lo, P.CH1_S31))
+        m2 = dbl(hp(hi, P.CH2_C31, lo, P.CH2_C31))
+        m = hi if hi > m1 else m1
+        m = m if m > m2 else m2
+        k = i32((u32(P.LIM_NUM) // u32(m >> P.LIM_D)) << P.LIM_L)
+        return dbl(dbl(mulhr(ud, k))), dbl(dbl(mulhr(uq, k))), 1
     s.xi[0] = xi1
     s.xi[1] = xi2
     return ud, uq, 0
 
 
 @inline
-def to_ccr(x: i32, g: u32) -> u16:
-    """ARR/2 + x g clamped to [0, ARR], g = ARR/Vdc in Q(F_CCR_G) counts per volt: the
-    product (|x| < 2^31, g < 2^16) is exact in int64; the sum saturates in 32 bits (QADD)
-    only beyond the clamp, so this is the clamp of the exact sum."""
-    v = add_sat32(P.ARR // 2, rshr_sat32(i64(x) * g, P.F_U + P.F_CCR_G))
+def to_ccr(x: i32, kg: i32) -> u16:
+    """ARR/2 + x ARR/Vdc clamped to [0, ARR]: the counts per volt kg (CCR_V at the measured
+    Vdc, a high-word product and a saturating shift as mulc's); the sum saturates in 32
+    bits (QADD) only beyond the clamp, so this is the clamp of the exact sum."""
+    v = add_sat32(P.ARR // 2, shl_ssat(mulhr(x, kg), P.CCR_M + 1))
     return u16(0 if v < 0 else (P.ARR if v > P.ARR else v))
 
 
-def modulate(rot: Rot31, ud: i32, uq: i32, g: u32, ccr: Arr[u16, 3]):
+def modulate(rot: Rot31, ud: i32, uq: i32, kg: i32, ccr: Arr[u16, 3]):
     """Inverse dq, inverse Clarke, min-max injection, compare values; rot: the sample's angle."""
     # the output angle theta + ADV: rot turned by the constant advance
     ac = dbl(hm(rot.c, P.ADV_C31, rot.s, P.ADV_S31))
@@ -479,17 +507,12 @@ def modulate(rot: Rot31, ud: i32, uq: i32, g: u32, ccr: Arr[u16, 3]):
         for k in range(3):
             p[k] = sub_sat32(p[k], mid)
     for k in range(3):
-        ccr[k] = to_ccr(p[k], g)
+        ccr[k] = to_ccr(p[k], kg)
 
 
 @public
 def ctrl_step(s: State, inp: Input, out: Output):
     """One control period: ADC codes in, compare values out. Pure: no globals."""
-    # offset calibration in INIT: sum the converter-current codes (outputs off: no current)
-    if P.CALIBRATE:
-        if s.state == STATE_INIT:
-            for k in range(3):
-                s.cal_sum[k] = u32(s.cal_sum[k] + inp.i_abc[k])
     # scaling and Clarke (code 16 <= 65535 16 < 2^31 is an int32); ig and v on their
     # configured zero codes, their offsets removed by the DC-rejecting stage
     g_off16: ConstArr[i32, 3] = [P.I_OFF16, P.I_OFF16, P.I_OFF16]
@@ -501,6 +524,14 @@ def ctrl_step(s: State, inp: Input, out: Output):
     # |v|^2 for the protection before the DC-rejecting stage (whose state lags an
     # amplitude step by its time constant); the magnitude needs no rotation
     v_sq = sq_mag(gv[2], gv[3])
+    if s.state == STATE_INIT:
+        # offset calibration: sum the converter-current codes (outputs off: no current)
+        if P.CALIBRATE:
+            for k in range(3):
+                s.cal_sum[k] = u32(s.cal_sum[k] + inp.i_abc[k])
+        if P.DC_BLOCK:
+            if s.count == 0:
+                dc_start(s, gv)
     if P.DC_BLOCK:
         dc_block(s, gv)
     g_al = gv[0]
@@ -519,33 +550,16 @@ def ctrl_step(s: State, inp: Input, out: Output):
     vdc = mulc(i32(inp.vdc) * 16 - P.VDC_OFF16, P.VDC_K)
     # protection, in the same sample
     fault: u32 = 0
-    isum: i32 = 0
     for k in range(3):
-        # |16 code - zero| > TRIP16 as one unsigned comparison, relative to the calibrated
-        # zero (the converter current) or the configured one (the grid current)
-        dc = delta_c(inp.i_abc[k], s.off16[k])
-        if u32(add_sat32(dc, P.I_TRIP16)) > u32(2 * P.I_TRIP16):
+        # code < lo or code > lo + span as one unsigned comparison, around the calibrated zero
+        if u32(u32(inp.i_abc[k]) - u32(s.trip_lo[k])) > u32(P.I_TRIP_HI - P.I_TRIP_LO):
             fault |= FAULT_OVERCURRENT
-        if u32(add_sat32(delta_c(inp.ig_abc[k], P.I_OFF16), P.IG_TRIP16)) > u32(2 * P.IG_TRIP16):
-            fault |= FAULT_GRID_OVERCURRENT
-        isum = add_sat32(isum, dc)
-    # the three converter currents sum to zero: beyond I_SUM16 for N_ISUM samples, a
-    # sensor is stuck, saturated or lost
-    if isum > P.I_SUM16 or isum < -P.I_SUM16:
-        if s.isum_count < INT32_MAX:
-            s.isum_count += 1
-        if s.isum_count >= P.N_ISUM:
-            fault |= FAULT_CURRENT_SUM
-    else:
-        s.isum_count = 0
     if (inp.flags & IN_BREAK) != 0:
         fault |= FAULT_BREAK
     if not below_u64(v_sq, sq_above(P.V_MAX)):      # |v| > V_MAX
         fault |= FAULT_OVERVOLTAGE
     if vdc > P.VDC_MAX_Q16:
         fault |= FAULT_DC_OVERVOLTAGE
-    elif vdc < P.VDC_MIN_Q16 and s.state != STATE_READY and s.state != STATE_INIT:
-        fault |= FAULT_DC_UNDERVOLTAGE
 
     # phase detector (not in INIT: the offsets are being measured)
     e: i32 = 0
@@ -574,7 +588,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
     s.u1 = i32(u1)
     s.theta = bam_add(theta, mulc(s.u1, P.DTH))
 
-    fault |= grid_code(s, v_sq, f_hat)
+    fault |= slow_checks(s, inp, y, v_sq, e, f_hat, vg_hat, vdc)
     state_machine(s, fault, inp.flags, e, f_hat, vg_hat, v_sq)
 
     # current loop and modulation
@@ -589,11 +603,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
         ir1 = dbl(mulhr(s.ref_id, s.ramp))          # ramp in Q31
         ir2 = dbl(mulhr(s.ref_iq, s.ramp))
         ud, uq, sat = current_pi(s, ir1, ir2, y)
-        # the measured Vdc feed-forward: timer counts per volt ARR/Vdc, Vdc at least the
-        # floor (a 32-bit division: ARR_NUM = ARR 2^CCR_S < 2^32, Vdc in V 2^8 > 2^16)
-        vd = vdc if vdc > P.VDC_FLOOR_Q16 else P.VDC_FLOOR_Q16
-        g = u32(P.ARR_NUM) // u32(vd >> 8)
-        modulate(rot, ud, uq, g, out.ccr)
+        modulate(rot, ud, uq, s.kg, out.ccr)       # kg: the measured Vdc's (slow checks)
         out.enable = 1
     else:
         s.ramp = 0

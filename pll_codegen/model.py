@@ -70,7 +70,7 @@ class State:
     NAMES = tuple(name for name, _ in abi.STATES)
 
 
-_N_SLOW = 9                             #: grid-code stages, one per sample in turn (PLLC_N_SLOW)
+N_SLOW = 16                             #: slow checks, one per sample in turn (PLLC_N_SLOW)
 FLAG_BREAK = abi.FLAG_BITS["BREAK"]     #: input flag: hardware break (BKIN) seen
 FLAG_RESET = abi.FLAG_BITS["RESET"]     #: input flag: fault acknowledge
 FLAG_ENABLE = abi.FLAG_BITS["ENABLE"]   #: input flag: operator enable (level)
@@ -189,6 +189,19 @@ class _Tustin2:
         return y0, y1
 
 
+_COS_PI_16 = math.cos(math.pi / 16)
+_CH = ((1.0, 0.0), (math.cos(math.pi / 8), math.sin(math.pi / 8)), (math.cos(math.pi / 4), math.sin(math.pi / 4)))
+
+
+def limit_estimate(ud: float, uq: float) -> float:
+    """|(ud, uq)| from below by the circle's chords at 0, 22.5 and 45 deg (within 1.9 %): the
+    voltage limit's magnitude in C (integer_step.current_pi), which scales by
+    REACH cos(pi/16) / this, so that the limited command lies in [0.981, 1] REACH."""
+    a, b = abs(ud), abs(uq)
+    hi, lo = (a, b) if a > b else (b, a)
+    return max(c * hi + s * lo for c, s in _CH)
+
+
 def stage_ticks(clear_s: float, meas_s: float, tick_s: float) -> int:
     """A grid-code stage's qualification [ticks of tick_s]: its clearing time less the
     detection time of the measurement, at least one tick."""
@@ -250,11 +263,10 @@ class FloatController:
         self.n_lost = max(1, round(st.lost_lock_s / self.ts))
         self.n_uv = max(1, round(cfg.protection.v_min_s / self.ts))
         self.n_sync = max(1, round(st.sync_timeout_s / self.ts))
-        pr = cfg.protection
-        self.n_isum = max(1, round(pr.i_sum_s / self.ts))
+        pr, st_ = cfg.protection, cfg.startup
         self.offset_window_a = pr.offset_window_lsb * self.facts.current_chain.phys_per_lsb
         gc = grid_code_values(cfg)
-        tick = _N_SLOW * self.ts
+        tick = N_SLOW * self.ts
         vg, f0 = cfg.grid.vg_v, cfg.grid.f_hz
         #: (level, above?, ticks, fault bit) of the stages ov1 ov2 uv1 uv2 of1 of2 uf1 uf2
         self.stages = [(gc[k + "_pu"] * vg, k[0] == "o", stage_ticks(gc[k + "_s"], pr.v_meas_s, tick),
@@ -264,7 +276,14 @@ class FloatController:
                          _FB["overfrequency" if k[0] == "o" else "underfrequency"]) for k in ("of1", "of2", "uf1", "uf2")]
         self.rocof_w = max(1, round(pr.rocof_window_s / tick))
         self.rocof_df = gc["rocof_hz_s"] * self.rocof_w * tick
-        self.n_rocof = max(1, math.ceil(gc["rocof_s"] / (self.rocof_w * tick) - 1e-9))
+        n_rocof = max(1, math.ceil(gc["rocof_s"] / (self.rocof_w * tick) - 1e-9))
+        #: qualification [ticks] and fault bit of each slow check (integer_step.slow_checks)
+        nt = lambda t: max(1, math.ceil(t / tick - 1e-9))
+        self.slow_ticks = [st[2] for st in self.stages] + [n_rocof, nt(pr.i_sum_s), 1, 1, nt(st_.lost_lock_s),
+                                                           nt(st_.lost_lock_s), nt(pr.v_min_s), 1]
+        self.slow_bits = [st[3] for st in self.stages] + [_FB["rocof"], _FB["current_sum"], 0, _FB["grid_overcurrent"],
+                                                          FAULT_LOST_LOCK, FAULT_LOST_LOCK, FAULT_UNDERVOLTAGE,
+                                                          _FB["dc_undervoltage"]]
         self.bounds = estimate_bounds(cfg)
         self.dcb = dc_block_constants(cfg)
         self.k_dc, self.d0, self.d1, self.h_inv = self.dcb.k, self.dcb.d0, self.dcb.d1, self.dcb.h_inv
@@ -298,12 +317,11 @@ class FloatController:
         self.xi = [0.0, 0.0]
         self.ramp = 0.0
         self.e_phi = 0.0
-        self.isum_count = 0
-        self.prot = [0] * _N_SLOW
+        self.prot = [0] * N_SLOW
         self.prot_k = 0
         self.rocof_n = 0
         self.f_snap = cfg.grid.f_hz
-        self.vdc = cfg.converter.vdc_v
+        self.kv = 1.0               # the Vdc feed-forward VDC_NOM / max(Vdc, floor)
         self._reset_observer()
 
     def _reset_observer(self) -> None:
@@ -395,24 +413,13 @@ class FloatController:
         # relative to the calibrated zero (converter current) or the configured one (grid)
         if max(abs(i_abc[0]), abs(i_abc[1]), abs(i_abc[2])) > pr.i_trip_a:
             fault |= FAULT_OVERCURRENT
-        if max(abs(ig_abc[0]), abs(ig_abc[1]), abs(ig_abc[2])) > pr.ig_trip_a:
-            fault |= _FB["grid_overcurrent"]
-        if abs(i_abc[0] + i_abc[1] + i_abc[2]) > pr.i_sum_a:
-            self.isum_count += 1
-            if self.isum_count >= self.n_isum:
-                fault |= _FB["current_sum"]
-        else:
-            self.isum_count = 0
         if flags & FLAG_BREAK:
             fault |= FAULT_BREAK
         if v_amp > pr.v_max_v:
             fault |= FAULT_OVERVOLTAGE
         vdc = cfg.converter.vdc_v if vdc_v is None else vdc_v
-        self.vdc = vdc
         if vdc > pr.vdc_max_v:
             fault |= _FB["dc_overvoltage"]
-        elif vdc < pr.vdc_min_v and self.state not in (State.READY, State.INIT):
-            fault |= _FB["dc_undervoltage"]
 
         # --- observer (not in INIT: the offsets are being measured) ---
         if self.state in (State.INIT, State.READY):
@@ -444,7 +451,7 @@ class FloatController:
         self.theta = (theta + ts * u1) % TWO_PI
 
         # --- state machine ---
-        fault |= self._grid_code(v_amp, f_hat)
+        fault |= self._slow_checks(v_amp, e, f_hat, vg_hat, vdc, i_abc, (y1, y2))
         self._state_machine(fault, flags, e, f_hat, vg_hat, v_amp)
 
         if self.sig is not None:
@@ -466,7 +473,7 @@ class FloatController:
             ir = (self.ramp * self.i_target[0], self.ramp * self.i_target[1])
             ud, uq, sat = self._current_pi(ir, y5, y6, y3, y4)
             ang = theta + self.adv
-            ccr = self._modulate(ud, uq, ang)
+            ccr = self._modulate(ud * self.kv, uq * self.kv, ang)   # the measured-Vdc feed-forward
             enable = True
         else:
             ir = (0.0, 0.0)
@@ -559,30 +566,50 @@ class FloatController:
             e = (math.sin(phi) * x1 - math.cos(phi) * x2) / self.x_norm
         return e, th[0] / TWO_PI, cfg.plant.lg_h * self.h_inv * math.hypot(x1, x2)
 
-    def _grid_code(self, v_amp: float, f_hat: float) -> int:
-        """The grid code's stages in RUN and STOP, one per sample in turn (as in C)."""
+    def _slow_checks(self, v_amp: float, e: float, f_hat: float, vg_hat: float, vdc: float, i_abc, ig_dq) -> int:
+        """The checks run one per sample in turn, as in C (integer_step.slow_checks)."""
         k = self.prot_k
-        self.prot_k = 0 if k >= _N_SLOW - 1 else k + 1
-        if self.state not in (State.RUN, State.STOP):
-            self.prot[k] = 0
-            self.rocof_n = 0
-            self.f_snap = f_hat
-            return 0
-        if k < 8:
-            level, over, n, bit = self.stages[k]
-            hit = (v_amp > level if over else v_amp < level) if k < 4 else (f_hat > level if over else f_hat < level)
-        else:
-            if self.rocof_n < self.rocof_w - 1:
-                self.rocof_n += 1
+        self.prot_k = (k + 1) % N_SLOW
+        running = self.state in (State.RUN, State.STOP)
+        hit = False
+        if k < 9:
+            if not running:
+                self.prot[k] = 0
+                self.rocof_n = 0
+                self.f_snap = f_hat
                 return 0
-            self.rocof_n = 0
-            hit = abs(f_hat - self.f_snap) > self.rocof_df
-            self.f_snap = f_hat
-            n, bit = self.n_rocof, _FB["rocof"]
+            if k < 8:
+                level, over, _, _ = self.stages[k]
+                x = v_amp if k < 4 else f_hat
+                hit = x > level if over else x < level
+            else:
+                if self.rocof_n < self.rocof_w - 1:
+                    self.rocof_n += 1
+                    return 0
+                self.rocof_n = 0
+                hit = abs(f_hat - self.f_snap) > self.rocof_df
+                self.f_snap = f_hat
+        elif k == 9:
+            hit = running and abs(i_abc[0] + i_abc[1] + i_abc[2]) > self.cfg.protection.i_sum_a
+        elif k == 10:
+            self.kv = self.cfg.converter.vdc_v / max(vdc, self.cfg.converter.vdc_floor_v)
+            return 0
+        elif k == 11:
+            hit = math.hypot(*ig_dq) > self.cfg.protection.ig_trip_a
+        elif k == 15:
+            hit = self.state in (State.SYNC, State.RUN, State.STOP) and vdc < self.cfg.protection.vdc_min_v
+        elif running:
+            if k == 12:
+                hit = abs(e) > math.radians(self.cfg.startup.lost_lock_deg)
+            elif k == 13:
+                f_lo, f_hi, v_lo, v_hi = self.bounds
+                hit = not (f_lo < f_hat < f_hi and v_lo < vg_hat < v_hi)
+            else:
+                hit = v_amp < self.cfg.protection.v_min_v
         if hit:
             self.prot[k] += 1
-            if self.prot[k] >= n:
-                return bit
+            if self.prot[k] >= self.slow_ticks[k]:
+                return self.slow_bits[k]
         else:
             self.prot[k] = 0
         return 0
@@ -651,20 +678,11 @@ class FloatController:
                     self.sync_tries += 1
                     self._enter(State.SYNC)
                     self._reset_observer()
-        else:
-            # RUN and STOP: out of lock: the phase error beyond the limit, or an estimate out of its
-            # bounds (a PLL spinning through every angle, an estimator run away)
-            if abs(e) > math.radians(st.lost_lock_deg) or not in_bounds:
-                self.lock_count += 1              # in RUN: samples out of lock
-            else:
-                self.lock_count = 0
-            self.uv_count = self.uv_count + 1 if v_amp < cfg.protection.v_min_v else 0
-            if self.uv_count >= self.n_uv or v_amp < cfg.protection.v_short_v:
-                self.fault |= FAULT_UNDERVOLTAGE
-                self._enter(State.FAULT)
-            elif self.lock_count >= self.n_lost:
-                self.fault |= FAULT_LOST_LOCK
-                self._enter(State.FAULT)
+        elif v_amp < cfg.protection.v_short_v:
+            # RUN and STOP: a collapse trips in the same sample (lost lock and the qualified
+            # under-voltage are slow checks)
+            self.fault |= FAULT_UNDERVOLTAGE
+            self._enter(State.FAULT)
 
     def _enter(self, state: int) -> None:
         self.state = state
@@ -692,7 +710,7 @@ class FloatController:
             self.sig["u"] = (ud, uq, xi1, xi2, ff1, ff2, kp * e1, kp * e2)
             self.sig["ierr"] = (e1, e2)
         if mag > self.reach:
-            k = self.reach / mag
+            k = self.reach * _COS_PI_16 / limit_estimate(ud, uq)
             ud *= k
             uq *= k
             return ud, uq, True          # conditional integration: xi held
@@ -707,7 +725,7 @@ class FloatController:
             pa += u0
             pb += u0
             pc += u0
-        vdc = max(self.vdc, self.cfg.converter.vdc_floor_v)     # the measured Vdc, floored
+        vdc = self.cfg.converter.vdc_v
         arr = self.arr
         out = []
         for p in (pa, pb, pc):

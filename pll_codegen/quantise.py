@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from .config import Config, grid_code_values
 from .facts import Facts, facts_for
-from .model import dc_block_constants, estimate_bounds, modulator_reach, stage_ticks
+from .model import N_SLOW, dc_block_constants, estimate_bounds, modulator_reach, stage_ticks
 from .powerflow import OperatingPoint
 from .range_file import formats_for
 from .ranges import SignalRange
@@ -100,6 +100,7 @@ class FixedParams:
         self.c("V_BE", vc.phys_per_lsb / math.sqrt(3.0), 4 + 9, F["v"], "V per LSB / sqrt(3) (input: d1 - d2, Q13)")
         self.i("I_OFF16", ic.code_zero * 16, round(ic.code_zero * 16), "current zero code x 16")
         self.i("V_OFF16", vc.code_zero * 16, round(vc.code_zero * 16), "voltage zero code x 16")
+        self.i("I_ZERO16", ic.code_zero * 48, 3 * self.k("I_OFF16"), "the three current zero codes' sum x 16")
         # the DC link: vdc [V Q16] = (16 code - VDC_OFF16) VDC_K, with the input in Q4 LSB
         dc = facts.vdc_chain
         self.i("VDC_OFF16", dc.code_zero * 16, round(dc.code_zero * 16), "DC-link zero code x 16")
@@ -110,24 +111,23 @@ class FixedParams:
         self.i("I_TRIP_LO", trip.i_lo_a, trip.code_lo, "overcurrent below this code [LSB]")
         self.i("I_TRIP_HI", trip.i_hi_a, trip.code_hi, "overcurrent above this code [LSB]")
         pr = cfg.protection
-        q4 = 16.0 / ic.phys_per_lsb                # Q4 LSB per A
-        self.i("I_TRIP16", pr.i_trip_a, round(pr.i_trip_a * q4), "overcurrent beyond the zero [Q4 LSB]")
-        self.i("IG_TRIP16", pr.ig_trip_a, round(pr.ig_trip_a * q4), "grid overcurrent beyond the zero [Q4 LSB]")
-        self.i("I_SUM16", pr.i_sum_a, round(pr.i_sum_a * q4), "|ia + ib + ic| limit [Q4 LSB]")
-        self.i("N_ISUM", pr.i_sum_s, max(1, round(pr.i_sum_s / cfg.ts_s)), "samples of current sum before FAULT")
+        software_trip(cfg, "ig_trip_a")          # refuses a limit beyond the channel's range
+        self.i("IG_MAX", pr.ig_trip_a, round(pr.ig_trip_a * 2 ** F["i"]), "grid overcurrent: |ig| beyond [A]")
+        self.i("I_SUM16", pr.i_sum_a, round(pr.i_sum_a * 16.0 / ic.phys_per_lsb), "|ia + ib + ic| limit [Q4 LSB]")
         self.i("OFF_WIN16", pr.offset_window_lsb, round(pr.offset_window_lsb * 16),
                "calibrated zero codes within this of the nominal one [Q4 LSB]")
         self.i("VDC_MAX_Q16", pr.vdc_max_v, round(pr.vdc_max_v * 65536), "DC over-voltage [V Q16]")
         self.i("VDC_MIN_Q16", pr.vdc_min_v, round(pr.vdc_min_v * 65536), "DC under-voltage [V Q16]")
-        # the grid code's stages, one per sample in turn: clearing times in ticks of N_SLOW samples
+        # the slow checks, one per sample in turn: qualification times in ticks of N_SLOW samples
         gc = grid_code_values(cfg)
-        n_slow = 9
-        self.i("N_SLOW", n_slow, n_slow, "grid-code stages, one per sample in turn")
+        n_slow = N_SLOW
+        self.i("N_SLOW", n_slow, n_slow, "slow checks, one per sample in turn")
         tick = n_slow * cfg.ts_s
         vg = cfg.grid.vg_v
         for st in ("ov1", "ov2", "uv1", "uv2"):
-            self.i(f"V_{st.upper()}", gc[st + "_pu"] * vg, round(gc[st + "_pu"] * vg * 2 ** F["v"]),
-                   f"grid-code stage {st} [V]")
+            lv = gc[st + "_pu"] * vg
+            self.i(f"SQ_{st.upper()}", lv, math.floor((lv * 2 ** F["v"]) ** 2 / 2 ** 32),
+                   f"grid-code stage {st}: |v|^2 high word [V^2 Q(2 F_V - 32)]")
             self.i(f"N_{st.upper()}", gc[st + "_s"], stage_ticks(gc[st + "_s"], pr.v_meas_s, tick),
                    f"clearing time of {st} less the detection time [ticks]")
         f0 = cfg.grid.f_hz
@@ -136,6 +136,21 @@ class FixedParams:
             self.i(f"F_{st.upper()}_Q16", f_st, round(f_st * 65536), f"grid-code stage {st} [Hz Q16]")
             self.i(f"N_{st.upper()}", gc[st + "_s"], stage_ticks(gc[st + "_s"], pr.f_meas_s, tick),
                    f"clearing time of {st} less the detection time [ticks]")
+        self.i("N_ISUM", pr.i_sum_s, max(1, math.ceil(pr.i_sum_s / tick - 1e-9)),
+               "ticks of current sum before FAULT current_sum")
+        self.i("N_DCUV", tick, 1, "ticks of DC under-voltage before FAULT dc_undervoltage")
+        self.i("N_IGOC", tick, 1, "ticks of grid overcurrent before FAULT grid_overcurrent")
+        self.i("N_LOST_T", cfg.startup.lost_lock_s, max(1, math.ceil(cfg.startup.lost_lock_s / tick - 1e-9)),
+               "RUN: ticks out of lock before FAULT lost_lock")
+        self.i("N_UV_T", pr.v_min_s, max(1, math.ceil(pr.v_min_s / tick - 1e-9)),
+               "RUN: ticks under-voltage before FAULT undervoltage")
+        # kv = VDC_NOM / Vdc in Q30 by one 32-bit division: (KV_NUM // (Vdc_Q16 >> KV_D)) << KV_L
+        vnom = cfg.converter.vdc_v
+        kv_l = 14
+        kv_d = max(0, 46 - kv_l - math.floor(math.log2((2 ** 32 - 1) / vnom)))
+        self.i("KV_L", kv_l, kv_l, "kv: the quotient's left shift to Q30")
+        self.i("KV_D", kv_d, kv_d, "kv: the divisor is Vdc [V Q16] >> KV_D")
+        self.i("KV_NUM", vnom, round(vnom * 2.0 ** (46 - kv_l - kv_d)), "kv: VDC_NOM 2^(46 - KV_L - KV_D)")
         w_ticks = max(1, round(pr.rocof_window_s / tick))
         self.i("ROCOF_W", pr.rocof_window_s, w_ticks, "ROCOF window [ticks]")
         self.i("ROCOF_DF", gc["rocof_hz_s"], round(gc["rocof_hz_s"] * w_ticks * tick * 65536),
@@ -247,13 +262,29 @@ class FixedParams:
         self.i("ADV_C31", math.cos(adv_q), min(round(math.cos(adv_q) * 2 ** 31), I32_MAX),
                "cos(advance) Q31: the output angle is the sample's rotated by it")
         self.i("ADV_S31", math.sin(adv_q), round(math.sin(adv_q) * 2 ** 31), "sin(advance) Q31")
-        # the modulator's gain ARR/Vdc from the measured Vdc: g = ARR_NUM // (Vdc 2^8) in
-        # Q(F_CCR_G), ARR_NUM = ARR 2^CCR_S the largest that fits a uint32
-        ccr_s = 31 - self.arr.bit_length()
-        self.i("ARR_NUM", self.arr * 2.0 ** ccr_s, self.arr << ccr_s, "ARR 2^CCR_S (the dividend of ARR/Vdc)")
-        self.i("F_CCR_G", ccr_s - 8, ccr_s - 8, "fraction bits of ARR/Vdc [counts per V]")
+        self.c("CCR_V", self.arr / cfg.converter.vdc_v, F["u"], 0, "timer counts per volt at the nominal Vdc")
+        ccr = self.consts["CCR_V"]
+        if not ccr.hi:
+            raise ValueError(f"CCR_V = {ccr.value}: the compare-value gain needs the high-word form")
+        self.i("CCR_K", ccr.quantised, ccr.k, "CCR_V's factor (the Vdc feed-forward scales it)")
+        self.i("CCR_M", ccr.m, ccr.m, "CCR_V's left shift")
+        self.i("KG0", ccr.quantised, ccr.k >> 1, "the compare-value gain at the nominal Vdc: CCR_K / 2")
+        # the voltage limit: the circle's chords at 22.5 and 45 deg (Q31), and
+        # k = REACH/2 cos(pi/16) / m in Q30 as (LIM_NUM // (m >> LIM_D)) << LIM_L
+        for name, ang in (("CH1", math.pi / 8), ("CH2", math.pi / 4)):
+            self.i(f"{name}_C31", math.cos(ang), round(math.cos(ang) * 2 ** 31), f"cos {math.degrees(ang):g} deg Q31")
+            self.i(f"{name}_S31", math.sin(ang), round(math.sin(ang) * 2 ** 31), f"sin {math.degrees(ang):g} deg Q31")
+        r2c = self.k("REACH") / 2.0 * math.cos(math.pi / 16)
+        lim_l = 14
+        lim_d = max(0, math.ceil(math.log2(r2c) + 30 - lim_l - 32 + 1e-9))
+        lim_num = math.floor(r2c * 2.0 ** (30 - lim_l - lim_d))
+        if lim_num >= 2 ** 32 or r2c / 2 ** lim_d < 2 ** 12:
+            raise ValueError(f"the voltage limit's division: REACH = {self.k('REACH')} gives no 32-bit form")
+        self.i("LIM_L", lim_l, lim_l, "voltage limit: the quotient's left shift to Q30")
+        self.i("LIM_D", lim_d, lim_d, "voltage limit: the divisor is |u|/2 >> LIM_D")
+        self.i("LIM_NUM", r2c, lim_num, "voltage limit: REACH/2 cos(pi/16) 2^(30 - LIM_L - LIM_D)")
         self.i("VDC_FLOOR_Q16", cfg.converter.vdc_floor_v, round(cfg.converter.vdc_floor_v * 65536),
-               "the modulator divides by at least this Vdc [V Q16]")
+               "the feed-forward divides by at least this Vdc [V Q16]")
         self.i("ARR", self.arr, self.arr, "TIM1 auto-reload (counts)")
         self.i("MINMAX", 1.0 if cfg.converter.modulation == "minmax" else 0.0,
                1 if cfg.converter.modulation == "minmax" else 0, "min-max zero-sequence injection")

@@ -408,19 +408,20 @@ class SoftwareTrip:
     i_hi_a: float
 
 
-def software_trip(cfg: Config) -> SoftwareTrip:
-    """ADC thresholds of ``protection.i_trip_a`` on the current channels.
+def software_trip(cfg: Config, field: str = "i_trip_a") -> SoftwareTrip:
+    """ADC thresholds of ``protection.<field>`` (``i_trip_a``: the converter current,
+    ``ig_trip_a``: the grid current) on the current channels, around the nominal zero.
 
     Raises
     ------
     ConfigError
         If the limit lies outside the ADC's range (the step could never trip).
     """
-    ch, i = current_chain(cfg), cfg.protection.i_trip_a
+    ch, i = current_chain(cfg), getattr(cfg.protection, field)
     hi = math.floor(ch.code_zero + i / ch.phys_per_lsb)
     lo = math.ceil(ch.code_zero - i / ch.phys_per_lsb)
     if hi >= ch.code_max or lo <= 0:
-        raise ConfigError("protection.i_trip_a", i, f"outside the current channel's range "
+        raise ConfigError(f"protection.{field}", i, f"outside the current channel's range "
                           f"+{ch.rail_hi:.3f} / {ch.rail_lo:.3f} A")
     return SoftwareTrip(i_trip_a=i, code_lo=lo, code_hi=hi,
                         i_lo_a=float(ch.to_phys(lo)), i_hi_a=float(ch.to_phys(hi)))

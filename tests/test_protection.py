@@ -9,11 +9,12 @@ import pytest
 from host_sim.synthetic import Bench
 from pll_codegen import abi
 from pll_codegen.config import PRESETS, Config, grid_code_values, with_overrides
-from pll_codegen.model import FLAG_ENABLE
+from pll_codegen.model import FLAG_ENABLE, N_SLOW
 
 #: the default configuration with the stage-1 clearing times cut to 0.3 s (the mechanism is
 #: the same for any clearing time; 2.5 s stages would cost the suite a minute)
 CFG = with_overrides(Config(), protection={f"{st}_s": 0.3 for st in ("ov1", "uv1", "of1", "uf1")})
+TICK = N_SLOW * CFG.ts_s         #: the slow checks run one per sample in turn: each once a tick
 STAGES = ("ov1", "ov2", "uv1", "uv2", "of1", "of2", "uf1", "uf2")
 
 
@@ -110,7 +111,7 @@ def test_dc_link_trips(vdc, in_run, fault):
     t, names = b.trip_time(0.01)
     assert names == ([fault] if fault else []), names
     if fault:
-        assert t <= 2 * CFG.ts_s
+        assert t <= TICK + CFG.ts_s        # over-voltage: the same sample; under-voltage: a slow check
 
 
 @pytest.mark.parametrize("k, fault", [(1.03, ["grid_overcurrent"]), (0.97, [])])
@@ -146,7 +147,7 @@ def test_current_sum_names_a_stuck_sensor(k, fault):
     t, names = b.trip_time(CFG.protection.i_sum_s + 0.01)
     assert names == fault, (t, names)
     if fault:
-        assert t <= CFG.protection.i_sum_s + 2 * CFG.ts_s
+        assert t <= CFG.protection.i_sum_s + TICK
 
 
 @pytest.mark.parametrize("k, fault", [(1.1, ["sensor_offset"]), (0.9, [])])

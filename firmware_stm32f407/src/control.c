@@ -112,16 +112,13 @@ static void read_inputs(ctrl_input_t *in)
     in->flags = input_flags();
 }
 
-static inline uint32_t ccr_clamp(uint32_t c)
-{
-    return c > PWM_ARR ? PWM_ARR : c;
-}
-
 static void write_outputs(const ctrl_output_t *out)
 {
-    TIM_CCR1(TIM1_BASE) = ccr_clamp(out->ccr[0]);  /* phase a, active at the next update */
-    TIM_CCR2(TIM1_BASE) = ccr_clamp(out->ccr[1]);  /* phase b */
-    TIM_CCR3(TIM1_BASE) = ccr_clamp(out->ccr[2]);  /* phase c */
+    /* ctrl_step clamps its compare values to [0, PLLC_ARR] = [0, PWM_ARR] (checked above;
+     * the SIL fuzz over every input code tests the clamp): written as they are */
+    TIM_CCR1(TIM1_BASE) = out->ccr[0];             /* phase a, active at the next update */
+    TIM_CCR2(TIM1_BASE) = out->ccr[1];             /* phase b */
+    TIM_CCR3(TIM1_BASE) = out->ccr[2];             /* phase c */
     /* A trip (fault word or a break) keeps the outputs off whatever enable says. Test and
      * write with interrupts off: a short BKIN pulse arriving in between must not see its
      * hardware MOE clear undone before the break handler has latched it. */
