@@ -31,6 +31,25 @@ longer than the comparator's 0.2 us and the gate driver's 0.5 us).
 
 Grid voltage in abc: ``Vg [sin(th), sin(th - 2pi/3), sin(th + 2pi/3)]`` with the
 grid angle ``th``; in (alpha, beta): ``Vg [sin th, -cos th]``.
+
+DC link: a DC source of voltage ``E`` behind ``R_s`` (``plant.dc_source_ohm``)
+feeds the DC-link capacitor ``C_dc`` (``plant.dc_link_f``), from which the
+bridge (ideal switches) draws ``i_dc = sum_k u_k i_k / Vdc``, the power balance
+of the pole voltages it applies (``1.5 (u_alpha i_alpha + u_beta i_beta)`` in
+the amplitude-invariant frame):
+
+    C_dc dVdc/dt = (E - Vdc) / R_s - i_dc
+
+With ``i_dc`` held over the period (the pole voltages are, and the current is
+taken as its trapezoidal mean over the period, or over each sub-step) this is
+integrated exactly: ``Vdc <- Veq + (Vdc - Veq) exp(-Ts / (R_s C_dc))`` with
+``Veq = E - R_s i_dc``; ``R_s = 0`` is a stiff source (``Vdc = E``). The link is
+not coupled back into the LC-filter's transition (the pole voltages the caller
+applies carry ``Vdc``: :mod:`host_sim.closed_loop` computes them from
+:attr:`Plant.vdc`). The energy of a current taken to zero when the outputs go
+off returns to the capacitor. While the outputs are off the bridge's diodes are
+assumed to block; a DC link sagged below the PCC's line-to-line peak (about
+615 V) would rectify in reality, which is not modelled.
 """
 from __future__ import annotations
 
@@ -39,7 +58,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from pll_codegen.config import PlantConfig
+from pll_codegen.config import ConverterConfig, PlantConfig
 from pll_codegen.frames import clarke, inv_clarke
 
 __all__ = ["Plant", "SUBSTEPS"]
@@ -59,11 +78,23 @@ class Plant:
         Control period [s].
     f_hz, vg_v : float
         Initial grid frequency [Hz] and amplitude [V, phase peak].
+    vdc_v : float, optional
+        Voltage of the DC source [V] (``converter.vdc_v``; None: its default).
+        The DC link starts charged to it (no load before the start).
     """
 
-    def __init__(self, plant: PlantConfig, ts: float, f_hz: float, vg_v: float):
+    def __init__(self, plant: PlantConfig, ts: float, f_hz: float, vg_v: float, vdc_v: float | None = None):
         self.p = plant
         self.ts = ts
+        e = ConverterConfig().vdc_v if vdc_v is None else float(vdc_v)
+        if not e > 0.0:
+            raise ValueError(f"DC source voltage must be > 0 V, got {e!r}")
+        self.e_dc = e                # DC source voltage [V]
+        self._vdc = e                # DC-link (capacitor) voltage [V]
+        rc = plant.dc_source_ohm * plant.dc_link_f
+        self._dc_decay = math.exp(-ts / rc) if rc > 0.0 else 0.0     # per period
+        self._dc_decay_sub = math.exp(-ts / SUBSTEPS / rc) if rc > 0.0 else 0.0
+        self.i_dc = 0.0              # current the bridge drew in the last period [A]
         self._cache: dict = {}
         self._version = 0            # bumped whenever the dynamics change
         self._cur_on = self._cur_off = None
@@ -171,6 +202,46 @@ class Plant:
         self.r_short = r_ohm
         self._version += 1
 
+    # -- DC link ----------------------------------------------------------------------
+    def set_dc_source(self, vdc_v: float) -> None:
+        """The DC source's voltage steps to ``vdc_v`` [V] (the capacitor follows with R_s C_dc)."""
+        if not vdc_v > 0.0:
+            raise ValueError(f"DC source voltage must be > 0 V, got {vdc_v!r}")
+        self.e_dc = float(vdc_v)
+
+    @property
+    def vdc(self) -> float:
+        """Present DC-link (capacitor) voltage [V]."""
+        return self._vdc
+
+    @property
+    def i_source(self) -> float:
+        """Present current out of the DC source [A]."""
+        rs = self.p.dc_source_ohm
+        return 0.0 if rs == 0.0 else (self.e_dc - self._vdc) / rs
+
+    def _dc_step(self, p_w: float, decay: float) -> None:
+        """Advance the DC link over one period (or sub-step, ``decay``) with the bridge
+        drawing the power ``p_w`` [W] (from the DC link's voltage at its start)."""
+        rs = self.p.dc_source_ohm
+        v = self._vdc
+        if rs == 0.0:
+            self._vdc = self.e_dc
+            self.i_dc = p_w / v
+            return
+        i_dc = p_w / v if v > 1.0 else 0.0     # a collapsed link delivers nothing
+        self.i_dc = i_dc
+        veq = self.e_dc - rs * i_dc
+        self._vdc = veq + (v - veq) * decay
+
+    def _current_off(self, x) -> None:
+        """The outputs go off: the converter current is taken to zero and the energy of
+        the filter inductors (``1.5 L |i|^2 / 2``) returns to the DC link."""
+        w = 0.75 * self.p.l_h * (x[0] * x[0] + x[1] * x[1])
+        if w:
+            self._vdc = math.sqrt(self._vdc * self._vdc + 2.0 * w / self.p.dc_link_f)
+        x[0] = x[1] = 0.0
+
     # -- dynamics -------------------------------------------------------------------
     def _phi(self, enabled: bool, sub: bool = False) -> np.ndarray:
         # the two full-period matrices of the present grid are kept at hand (hot path)
@@ -225,31 +296,43 @@ class Plant:
         iu = len(x) - 2
         if enabled:
             a, b, c = u_abc
-            x[iu] = (2.0 * a - b - c) * (1.0 / 3.0)
-            x[iu + 1] = (b - c) * _INV_SQRT3
+            ua = x[iu] = (2.0 * a - b - c) * (1.0 / 3.0)
+            ub = x[iu + 1] = (b - c) * _INV_SQRT3
         else:
-            x[0] = x[1] = 0.0
+            if x[0] or x[1]:
+                self._current_off(x)
             x[iu] = x[iu + 1] = 0.0
         # |i_alpha,beta| bounds every phase current: sub-steps only near the limit
         if enabled and hw_limit is not None and (self.r_short is not None or
                                                  math.hypot(x[0], x[1]) > 0.5 * hw_limit):
             m = self._phi(True, sub=True)
+            decay = self._dc_decay_sub
             for j in range(SUBSTEPS):
+                i0a, i0b = x[0], x[1]
                 x = m @ x
+                # the sub-step's power: 1.5 u . (i0 + i1) / 2
+                self._dc_step(0.75 * (ua * (i0a + x[0]) + ub * (i0b + x[1])), decay)
                 pk = self._phase_peak(x)
                 self.i_peak = max(self.i_peak, pk)
                 if pk > hw_limit:
                     # BKIN: outputs off for the rest of the period
-                    x[0] = x[1] = 0.0
+                    self._current_off(x)
                     x[iu] = x[iu + 1] = 0.0
                     moff = self._phi(False, sub=True)
                     for _ in range(SUBSTEPS - 1 - j):
                         x = moff @ x
+                        self._dc_step(0.0, decay)
+                    self.i_dc = 0.0
                     self.x = x
                     return True
             self.x = x
             return False
-        self.x = self._phi(enabled) @ x
+        i0a, i0b = x[0], x[1]
+        self.x = x = self._phi(enabled) @ x
+        if enabled:
+            self._dc_step(0.75 * (ua * (i0a + x[0]) + ub * (i0b + x[1])), self._dc_decay)
+        else:
+            self._dc_step(0.0, self._dc_decay)
         return False
 
     def _phase_peak(self, x=None) -> float:
