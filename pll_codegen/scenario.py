@@ -6,6 +6,7 @@
     description = "600 W, grid frequency 50 -> 52 Hz at 1.0 s"
     duration = 2.0          # [s]
     p_ref = 600.0           # initial active-power reference [W]
+    enable_t = 0.0          # [s] the operator enable rises (optional; 0: enabled from the start)
 
     [grid]
     frequency = 50.0        # [Hz]
@@ -19,6 +20,10 @@
     t = 1.5
     grid_sag_pct = 50.0     # kinds that last take a duration [s]
     duration = 0.1
+
+    [[event]]
+    t = 1.8
+    disable = true          # the operator enable falls (RUN ramps down: STOP, then READY)
 
     [plant]                 # optional: the plant's Lg and rg against the controller's
     lg_scale = 1.3
@@ -42,8 +47,8 @@ from .config import ConfigError, read_toml
 __all__ = ["Event", "Scenario", "EVENT_KINDS", "STRUCT_KINDS", "CHANNELS", "builtin_names", "load_scenario",
            "parse_scenario"]
 
-#: channels a sensor fault can name (converter current, grid current, PCC voltage)
-CHANNELS = ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc")
+#: channels a sensor fault can name (converter current, grid current, PCC voltage, DC-link voltage)
+CHANNELS = ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc", "vdc")
 
 #: numeric event kinds -> (unit, lower bound, upper bound, duration: "no" | "optional" | "required")
 EVENT_KINDS: dict[str, tuple[str, float, float, str]] = {
@@ -57,7 +62,10 @@ EVENT_KINDS: dict[str, tuple[str, float, float, str]] = {
     "unbalance_pct": ("%", 0.0, 50.0, "no"),
     "pcc_short_ohm": ("ohm", 0.0, 1e6, "optional"),
     "adc_noise_lsb": ("LSB rms", 0.0, 100.0, "no"),
+    "vdc_v": ("V", 0.0, 2000.0, "no"),           # the DC source steps to it (> 0; converter.vdc_v's bound)
 }
+#: numeric kinds whose lower bound is excluded
+_LO_OPEN = ("grid_amplitude", "grid_sag_pct", "grid_swell_pct", "pcc_short_ohm", "vdc_v")
 #: event kinds with structured values
 STRUCT_KINDS = {
     "harmonics": "array of [order, % of the fundamental] pairs, e.g. [[5, 5.0], [7, 5.0]]",
@@ -65,10 +73,16 @@ STRUCT_KINDS = {
     "sensor_gain_pct": "table {channel, value}: gain error of the channel [%]",
     "sensor_stuck": "channel name: the code freezes at its present value",
     "sensor_saturate": "channel name: the reading sits at the upper rail",
-    "reset": "true: operator reset request (clears a latched trip)",
+    "reset": "true: operator reset request (clears a latched trip), the same as ack",
+    "ack": "true: fault acknowledge (FAULT -> READY once the fault is gone; clears a latched trip)",
+    "enable": "true: the operator enable rises (a level, held until a disable)",
+    "disable": "true: the operator enable falls (RUN ramps the current down: STOP, then READY)",
+    "mcu_reset": "true: the MCU reboots (cold start, READY; a fault it had recorded latches: FAULT)",
 }
+#: the structured kinds whose only value is true (instantaneous)
+_TRUE_KINDS = ("reset", "ack", "enable", "disable", "mcu_reset")
 _STRUCT_DURATION = {"sensor_offset": "optional", "sensor_gain_pct": "optional", "sensor_stuck": "optional",
-                    "sensor_saturate": "optional", "harmonics": "no", "reset": "no"}
+                    "sensor_saturate": "optional", "harmonics": "no", **{k: "no" for k in _TRUE_KINDS}}
 
 
 @dataclass(frozen=True)
@@ -94,6 +108,8 @@ class Scenario:
     #: plant parameters against the controller's: multipliers of the configured Lg and rg
     lg_scale: float = 1.0
     rg_scale: float = 1.0
+    #: time the operator enable rises [s] (0: from the start)
+    enable_t: float = 0.0
 
 
 def _num(field: str, value: Any, lo: float, hi: float, unit: str, *, lo_open=False) -> float:
@@ -118,7 +134,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     """
     if not isinstance(data, dict):
         raise ConfigError("scenario", data, "must be a table")
-    known = {"name", "description", "duration", "p_ref", "grid", "event", "plant"}
+    known = {"name", "description", "duration", "p_ref", "grid", "event", "plant", "enable_t"}
     for key in data:
         if key not in known:
             near = difflib.get_close_matches(str(key), sorted(known), n=1)
@@ -135,6 +151,8 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         raise ConfigError("description", desc, "must be a string")
     duration = _num("duration", data["duration"], 0.0, 100.0, "s", lo_open=True)
     p_ref = _num("p_ref", data["p_ref"], *EVENT_KINDS["p_ref"][1:3], "W")
+    # enable_t = duration: never enabled within the run
+    enable_t = _num("enable_t", data.get("enable_t", 0.0), 0.0, duration, "s")
     grid = data["grid"]
     if not isinstance(grid, dict):
         raise ConfigError("grid", grid, "must be a table with frequency and amplitude")
@@ -182,8 +200,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         kind = kinds[0]
         if kind in EVENT_KINDS:
             unit, lo, hi, dur_rule = EVENT_KINDS[kind]
-            value = _num(f"{where}.{kind}", ev[kind], lo, hi, unit,
-                         lo_open=kind in ("grid_amplitude", "grid_sag_pct", "grid_swell_pct", "pcc_short_ohm"))
+            value = _num(f"{where}.{kind}", ev[kind], lo, hi, unit, lo_open=kind in _LO_OPEN)
         else:
             dur_rule = _STRUCT_DURATION[kind]
             value = _struct_value(f"{where}.{kind}", kind, ev[kind])
@@ -197,7 +214,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         events.append(Event(t=t, kind=kind, value=value, duration=dur))
     return Scenario(name=name, duration=duration, p_ref=p_ref, grid_frequency=f,
                     grid_amplitude=amp, events=tuple(events), description=desc, source=source,
-                    lg_scale=lg_scale, rg_scale=rg_scale)
+                    lg_scale=lg_scale, rg_scale=rg_scale, enable_t=enable_t)
 
 
 def _channel(field: str, value: Any) -> str:
@@ -207,7 +224,7 @@ def _channel(field: str, value: Any) -> str:
 
 
 def _struct_value(field: str, kind: str, value: Any):
-    if kind == "reset":
+    if kind in _TRUE_KINDS:
         if value is not True:
             raise ConfigError(field, value, "must be true")
         return True

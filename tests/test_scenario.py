@@ -64,3 +64,49 @@ def test_fuzz_scenario_parser(data):
         parse_scenario(data)
     except ConfigError as exc:
         assert "\n" not in str(exc) and str(exc).startswith(exc.field)
+
+
+# --- issue 14: the operator enable, the acknowledge, the MCU reboot, the DC source -------------
+
+def test_enable_t_defaults_to_the_start():
+    assert parse_scenario(GOOD).enable_t == 0.0
+    assert parse_scenario({**GOOD, "enable_t": 0.05}).enable_t == 0.05
+    assert all(load_scenario(n).enable_t == 0.0 for n in builtin_names())
+
+
+def test_new_events_parse():
+    evs = [{"t": 0.1, "enable": True}, {"t": 0.2, "disable": True}, {"t": 0.3, "ack": True},
+           {"t": 0.4, "reset": True}, {"t": 0.5, "mcu_reset": True}, {"t": 0.6, "vdc_v": 600.0},
+           {"t": 0.7, "sensor_offset": {"channel": "vdc", "value": -20.0}},
+           {"t": 0.7, "sensor_gain_pct": {"channel": "vdc", "value": 5.0}, "duration": 0.1},
+           {"t": 0.8, "sensor_stuck": "vdc"}, {"t": 0.9, "sensor_saturate": "vdc", "duration": 0.05}]
+    s = parse_scenario({**GOOD, "event": evs})
+    assert [(e.kind, e.value) for e in s.events] == [
+        ("enable", True), ("disable", True), ("ack", True), ("reset", True), ("mcu_reset", True),
+        ("vdc_v", 600.0), ("sensor_offset", ("vdc", -20.0)), ("sensor_gain_pct", ("vdc", 5.0)),
+        ("sensor_stuck", "vdc"), ("sensor_saturate", "vdc")]
+
+
+@pytest.mark.parametrize("patch, field, reason", [
+    ({"enable_t": -0.1}, "enable_t", ">= 0"),
+    ({"enable_t": 2.0}, "enable_t", "<= 1"),
+    ({"enable_t": "soon"}, "enable_t", "must be a number [s]"),
+    ({"enable_t": True}, "enable_t", "must be a number"),
+    ({"enable_tt": 0.1}, "enable_tt", "did you mean enable_t"),
+    ({"event": [{"t": 0.5, "enable": 1}]}, "event[0].enable", "must be true"),
+    ({"event": [{"t": 0.5, "disable": False}]}, "event[0].disable", "must be true"),
+    ({"event": [{"t": 0.5, "ack": "yes"}]}, "event[0].ack", "must be true"),
+    ({"event": [{"t": 0.5, "mcu_reset": True, "duration": 0.1}]}, "event[0].duration", "takes no duration"),
+    ({"event": [{"t": 0.5, "vdc_v": 0.0}]}, "event[0].vdc_v", "> 0"),
+    ({"event": [{"t": 0.5, "vdc_v": -600.0}]}, "event[0].vdc_v", "> 0"),
+    ({"event": [{"t": 0.5, "vdc_v": 5000.0}]}, "event[0].vdc_v", "<= 2000 [V]"),
+    ({"event": [{"t": 0.5, "vdc_v": float("nan")}]}, "event[0].vdc_v", "finite"),
+    ({"event": [{"t": 0.5, "vdc_v": 600.0, "duration": 0.1}]}, "event[0].duration", "takes no duration"),
+    ({"event": [{"t": 0.5, "sensor_stuck": "vd"}]}, "event[0].sensor_stuck", "vdc"),
+])
+def test_bad_new_keys_name_field_value_and_reason(patch, field, reason):
+    with pytest.raises(ConfigError) as ei:
+        parse_scenario({**GOOD, **patch})
+    assert ei.value.field == field
+    msg = str(ei.value)
+    assert msg.startswith(field) and reason in msg and "\n" not in msg
