@@ -25,7 +25,7 @@ import numpy as np
 
 from pll_codegen.config import Config
 from pll_codegen.facts import Facts, facts_for
-from pll_codegen.model import FLAG_BREAK, FLAG_ENABLE, FLAG_RESET
+from pll_codegen.model import FLAG_BREAK, FLAG_ENABLE, FLAG_RESET, State
 from pll_codegen.scenario import CHANNELS, Scenario
 
 from .plant import Plant
@@ -48,6 +48,8 @@ COLUMNS = {
     "state": "", "enable": "", "fault": "", "saturated": "",
     "i_phase_peak_a": "A",     # largest |converter phase current| at the sample
     "sync_tries": "",          # synchronisation attempts since the cold start or the last reset
+    "vdc_v": "V",              # the plant's DC-link voltage at the sample (true value)
+    "enabled": "",             # the operator enable level given to the controller (0/1)
 }
 
 
@@ -70,25 +72,31 @@ class MeasurementFaults:
     """Sensor faults and ADC noise between the plant and the controller, in
     physical units (the integer controllers' ADC model then quantises them).
 
-    Channels ``ia ib ic iga igb igc va vb vc``. A fault is an offset [V or A],
+    Channels ``ia ib ic iga igb igc va vb vc vdc`` (:data:`CHANNELS`; ``vdc``, index 9,
+    through :meth:`apply_vdc`). A fault is an offset [V or A],
     a gain error [%], a stuck reading (held at its value when the fault began)
     or a saturated one (at the chain's upper rail). Noise is Gaussian, given in
     LSB rms of each chain, added before the ADC rounds; its generator is seeded
-    from the scenario's name, so a run is reproducible.
+    from the scenario's name, so a run is reproducible (the DC-link channel draws
+    from a generator of its own, so the nine AC channels see the noise they saw
+    before it existed).
     """
+
+    VDC = CHANNELS.index("vdc")
 
     def __init__(self, cfg: Config, seed: int, facts: Facts | None = None):
         facts = facts_for(cfg) if facts is None else facts
-        ic, vc = facts.current_chain, facts.voltage_chain
-        self.lsb = [ic.phys_per_lsb] * 6 + [vc.phys_per_lsb] * 3
-        self.rail = [ic.rail_hi] * 6 + [vc.rail_hi] * 3
-        self.offset = [0.0] * 9
-        self.gain = [1.0] * 9
+        ic, vc, dc = facts.current_chain, facts.voltage_chain, facts.vdc_chain
+        self.lsb = [ic.phys_per_lsb] * 6 + [vc.phys_per_lsb] * 3 + [dc.phys_per_lsb]
+        self.rail = [ic.rail_hi] * 6 + [vc.rail_hi] * 3 + [dc.rail_hi]
+        self.offset = [0.0] * 10
+        self.gain = [1.0] * 10
         self.stuck: dict[int, float | None] = {}
         self.saturate: set[int] = set()
         self.noise_lsb = 0.0
         self.rng = np.random.default_rng(seed)
-        self.last = [0.0] * 9
+        self.rng_vdc = np.random.default_rng([seed, 1])
+        self.last = [0.0] * 10
 
     @property
     def active(self) -> bool:
@@ -96,6 +104,7 @@ class MeasurementFaults:
                     any(g != 1.0 for g in self.gain))
 
     def apply(self, i_abc, ig_abc, v_abc):
+        """The nine AC channels as the controller reads them."""
         vals = [*i_abc, *ig_abc, *v_abc]
         noise = self.rng.normal(0.0, self.noise_lsb, 9) if self.noise_lsb else None
         for j in range(9):
@@ -109,8 +118,23 @@ class MeasurementFaults:
                     self.stuck[j] = self.last[j]
                 x = self.stuck[j]
             vals[j] = x
-        self.last = vals
+        self.last[0:9] = vals
         return tuple(vals[0:3]), tuple(vals[3:6]), tuple(vals[6:9])
+
+    def apply_vdc(self, vdc: float) -> float:
+        """The DC-link voltage as the controller reads it [V]."""
+        j = self.VDC
+        x = vdc * self.gain[j] + self.offset[j]
+        if self.noise_lsb:
+            x += self.rng_vdc.normal(0.0, self.noise_lsb) * self.lsb[j]
+        if j in self.saturate:
+            x = self.rail[j]
+        if j in self.stuck:
+            if self.stuck[j] is None:
+                self.stuck[j] = self.last[j]
+            x = self.stuck[j]
+        self.last[j] = x
+        return x
 
 
 def _schedule(scn: Scenario, ts: float) -> tuple[dict[int, list], list[int]]:
@@ -138,7 +162,22 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     whose internal signals are then recorded in ``ctrl.sig`` (range analysis).
     The hardware overcurrent trip (TLC372 -> BKIN) is modelled in the plant
     (:meth:`Plant.advance`); once it trips, the outputs stay off and the
-    controller's input carries the break flag until a ``reset`` event.
+    controller's input carries the break flag until a ``reset`` (``ack``) or an
+    ``mcu_reset`` event finds the current gone.
+
+    The operator enable (the ENABLE flag, a level) rises at ``scn.enable_t`` and
+    follows the ``enable`` and ``disable`` events. The controller is given the
+    plant's DC-link voltage (``vdc_v``, through the measurement faults of the
+    ``vdc`` channel); the pole voltages it commands are applied with the plant's
+    actual DC link. The firmware's backup-domain fault record is modelled: it
+    holds the output's fault word whenever that is non-zero (the firmware writes
+    it at a trip) and is cleared when the controller leaves FAULT after an
+    acknowledge; an ``mcu_reset`` event reboots the controller with it
+    (``ctrl.mcu_reset(record)``: READY, or FAULT when a fault was recorded), and
+    the outputs are off from the reboot on.
+
+    The controller is called as ``ctrl.step(i_abc, ig_abc, v_abc, flags, vdc_v)``,
+    every argument positional (wrappers must take a fifth one).
     ``on_step(k, ctrl)``, if given, is called before step ``k`` (tests use it to
     put a controller into a chosen state). ``facts``: those of ``cfg`` (the sensor
     chains, the rated operating point), when the caller has them.
@@ -150,7 +189,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
         ctrl.sig = {}
     plant_cfg = dataclasses.replace(cfg.plant, lg_h=cfg.plant.lg_h * scn.lg_scale,
                                     rg_ohm=cfg.plant.rg_ohm * scn.rg_scale)
-    plant = Plant(plant_cfg, ts, scn.grid_frequency, scn.grid_amplitude)
+    plant = Plant(plant_cfg, ts, scn.grid_frequency, scn.grid_amplitude, cfg.converter.vdc_v)
     meas = MeasurementFaults(cfg, seed=int.from_bytes(scn.name.encode()[:8].ljust(8, b"\0"), "little"),
                              facts=facts)
     ev_at, ev_samples = _schedule(scn, ts)
@@ -159,7 +198,6 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     op = facts.operating_point(scn.p_ref)
     phi_ref, target = op.phi_ref_rad, op.i_ref
     i_rated = facts.i_rated_a
-    vdc = cfg.converter.vdc_v
     arr = ctrl.arr
     hw_limit = cfg.protection.i_hw_trip_a
     pending = None              # pole voltages for the next period (None: outputs off)
@@ -170,15 +208,24 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     v_nominal = scn.grid_amplitude
     # the loop only appends; the derived signals are computed afterwards, vectorised
     outs = []                   # StepOutput per period
-    truth = []                  # (i_a, i_b, vg_a, vg_b, f_grid, vg_amp, phi_ref, id*, iq*)
+    truth = []                  # (i_a, i_b, vg_a, vg_b, f_grid, vg_amp, phi_ref, id*, iq*, vdc, enabled)
     t0 = time.perf_counter()
     step_report = max(1, n // 100)
     step = ctrl.step
     measure = plant.measure
     advance = plant.advance
     faults_on = False
+    k_enable = int(round(scn.enable_t / ts))
+    enabled = k_enable <= 0     # the operator enable level
+    record = 0                  # the firmware's backup-domain fault record
+    prev_state = None
+    # the readings of the previous sample (a stuck channel freezes at them)
+    i_abc, ig_abc, v_abc = measure()
+    vdc_meas = plant.vdc
     for k in range(n):
-        flags = FLAG_ENABLE
+        if k == k_enable:
+            enabled = True
+        flags = 0
         evs = ev_at.get(k)
         if evs:
             for action, ev in evs:
@@ -213,6 +260,8 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
                     meas.noise_lsb = val
                 elif kind in ("sensor_offset", "sensor_gain_pct", "sensor_stuck", "sensor_saturate"):
                     ch = CHANNELS.index(val[0] if isinstance(val, tuple) else val)
+                    if start and kind == "sensor_stuck":
+                        meas.last[0:10] = [*i_abc, *ig_abc, *v_abc, vdc_meas]
                     if kind == "sensor_offset":
                         meas.offset[ch] = val[1] if start else 0.0
                     elif kind == "sensor_gain_pct":
@@ -226,30 +275,57 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
                         meas.saturate.add(ch)
                     else:
                         meas.saturate.discard(ch)
-                elif kind == "reset":
+                elif kind in ("reset", "ack"):
                     if plant._phase_peak() < hw_limit:
                         hw_latched = False
                     flags |= FLAG_RESET
+                elif kind == "enable":
+                    enabled = True
+                elif kind == "disable":
+                    enabled = False
+                elif kind == "mcu_reset":
+                    # the reboot clears TIM1 (and its break latch, if the overcurrent is gone);
+                    # the PWM stops at once, the backup domain survives
+                    if plant._phase_peak() < hw_limit:
+                        hw_latched = False
+                    pending = None
+                    ctrl.mcu_reset(record)
+                elif kind == "vdc_v":
+                    plant.set_dc_source(val)
             faults_on = meas.active
         if ramp_rate and k % ramp_every == 0:
             plant.set_frequency(plant.f_hz + ramp_rate * ramp_every * ts)
         i_abc, ig_abc, v_abc = measure()
+        vdc_true = vdc_meas = plant.vdc
         if faults_on:
             i_abc, ig_abc, v_abc = meas.apply(i_abc, ig_abc, v_abc)
+            vdc_meas = meas.apply_vdc(vdc_true)
+        if enabled:
+            flags |= FLAG_ENABLE
         if hw_latched:
             flags |= FLAG_BREAK
         if on_step is not None:
             on_step(k, ctrl)
-        out = step(i_abc, ig_abc, v_abc, flags)
+        out = step(i_abc, ig_abc, v_abc, flags, vdc_meas)
         if probe is not None:
             probe(ctrl)
+        # the backup record: written at a trip, cleared when an acknowledge takes FAULT away
+        state = out.state
+        if out.fault:
+            record = out.fault
+        elif record and prev_state == State.FAULT and state != State.FAULT:
+            record = 0
+        prev_state = state
         x = plant.x
         outs.append(out)
-        truth.append((x[0], x[1], x[6], x[7], plant.f_hz, plant.vg_amp, phi_ref, target[0], target[1]))
+        truth.append((x[0], x[1], x[6], x[7], plant.f_hz, plant.vg_amp, phi_ref, target[0], target[1],
+                      vdc_true, enabled))
         if advance(None if hw_latched else pending, hw_limit):
             hw_latched = True
         if out.enable and not hw_latched:
+            # the pole voltages over the next period, from the DC link at its start
             c1, c2, c3 = out.ccr
+            vdc = plant.vdc
             pending = (vdc * (c1 / arr - 0.5), vdc * (c2 / arr - 0.5), vdc * (c3 / arr - 0.5))
         else:
             pending = None
@@ -268,7 +344,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
 def _columns(ctrl, outs, truth, ts) -> dict[str, np.ndarray]:
     """The recorded columns from the per-period outputs and plant truth."""
     n = len(outs)
-    tr = np.array(truth, dtype=float).reshape(n, 9)
+    tr = np.array(truth, dtype=float).reshape(n, 11)
     o = ctrl.decode(outs)
     th = o["theta"]
     s, c = np.sin(th), np.cos(th)
@@ -299,6 +375,8 @@ def _columns(ctrl, outs, truth, ts) -> dict[str, np.ndarray]:
         "state": o["state"], "enable": o["enable"], "fault": o["fault"], "saturated": o["saturated"],
         "i_phase_peak_a": i_phase_peak,
         "sync_tries": o["sync_tries"],
+        "vdc_v": tr[:, 9],
+        "enabled": tr[:, 10],
     }
     assert set(cols) == set(COLUMNS)
     return cols

@@ -34,7 +34,7 @@ FINAL_WINDOW_S = 0.05
 WAVEFORM_COLUMNS = ["t_s", "phi_err_deg", "id_a", "iq_a", "id_ref_a", "iq_ref_a", "f_hat_hz",
                     "vg_hat_v", "ccr1", "ccr2", "ccr3", "phi_deg", "phi_ref_deg", "id_target_a", "iq_target_a", "f_true_hz",
                     "vg_true_v", "e_phi_deg", "state", "enable", "fault", "saturated", "i_phase_peak_a",
-                    "sync_tries"]
+                    "sync_tries", "vdc_v", "enabled"]
 
 
 
@@ -124,7 +124,7 @@ def write_waveforms(res: RunResult, path: Path, decimate: int = 1) -> None:
     """Write ``waveforms.csv``: one row per control period (every ``decimate``-th)."""
     d = res.data
     assert set(WAVEFORM_COLUMNS) == set(COLUMNS)
-    ints = {"ccr1", "ccr2", "ccr3", "state", "enable", "fault", "saturated", "sync_tries"}
+    ints = {"ccr1", "ccr2", "ccr3", "state", "enable", "fault", "saturated", "sync_tries", "enabled"}
     n = len(d["t_s"])
     with path.open("w", newline="", encoding="utf-8") as fh:
         wr = csv.writer(fh)
