@@ -1,5 +1,6 @@
 """Plots in the manner of the paper's figures: dq currents with references,
-the angle phi in degrees, the frequency and amplitude estimates."""
+the angle phi in degrees, the frequency and amplitude estimates; then the DC link
+with the operator enable."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,7 +19,7 @@ __all__ = ["plot_run"]
 def _panel_set(res: RunResult, sl: slice, title: str, path: Path) -> None:
     d = res.data
     t = d["t_s"][sl]
-    fig, ax = plt.subplots(4, 1, figsize=(8.0, 9.0), sharex=True)
+    fig, ax = plt.subplots(5, 1, figsize=(8.0, 11.0), sharex=True)
     ax[0].plot(t, d["id_a"][sl], label="$i_d$", color="C0")
     ax[0].plot(t, d["iq_a"][sl], label="$i_q$", color="C1")
     ax[0].plot(t, d["id_target_a"][sl], "--", label="$i_d^*$", color="C0", alpha=0.7)
@@ -33,7 +34,14 @@ def _panel_set(res: RunResult, sl: slice, title: str, path: Path) -> None:
     ax[3].plot(t, d["vg_hat_v"][sl], label=r"$\hat V_g$", color="C4")
     ax[3].plot(t, d["vg_true_v"][sl], "--", label="$V_g$ (grid)", color="k", alpha=0.7)
     ax[3].set_ylabel("amplitude [V]")
-    ax[3].set_xlabel("t [s]")
+    ax[4].plot(t, d["vdc_v"][sl], label="$V_{dc}$ (plant)", color="C5")
+    ax[4].set_ylabel("DC link [V]")
+    en = ax[4].twinx()
+    en.step(t, d["enabled"][sl], where="post", color="k", alpha=0.5, label="enable (operator)")
+    en.set_ylim(-0.1, 1.1)
+    en.set_yticks([0, 1])
+    en.legend(loc="lower right", fontsize=8)
+    ax[4].set_xlabel("t [s]")
     for a in ax:
         a.grid(True, alpha=0.3)
         a.legend(loc="upper right", fontsize=8, ncol=4)
@@ -62,6 +70,15 @@ def plot_run(res: RunResult, out_dir: Path) -> list[Path]:
         k1 = min(n, k + int(0.3 / ts))
         ev = res.scenario.events[j - 1]
         p = out_dir / f"event_{j}.png"
-        _panel_set(res, slice(k0, k1), f"{title}\nevent {j}: {ev.kind} = {ev.value:g} at {ev.t:g} s", p)
+        _panel_set(res, slice(k0, k1), f"{title}\nevent {j}: {ev.kind} = {_value(ev.value)} at {ev.t:g} s", p)
         paths.append(p)
     return paths
+
+
+def _value(v) -> str:
+    """An event's value for a title: a number, true, a channel, or a (channel, value) pair."""
+    if v is True:
+        return "true"
+    if isinstance(v, (int, float)):
+        return f"{v:g}"
+    return str(v)
