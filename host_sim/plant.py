@@ -225,12 +225,11 @@ class Plant:
         drawing the power ``p_w`` [W] (from the DC link's voltage at its start)."""
         rs = self.p.dc_source_ohm
         v = self._vdc
-        if rs == 0.0:
-            self._vdc = self.e_dc
-            self.i_dc = p_w / v
-            return
         i_dc = p_w / v if v > 1.0 else 0.0     # a collapsed link delivers nothing
         self.i_dc = i_dc
+        if rs == 0.0:
+            self._vdc = self.e_dc
+            return
         veq = self.e_dc - rs * i_dc
         self._vdc = veq + (v - veq) * decay
 
@@ -327,12 +326,23 @@ class Plant:
                     return True
             self.x = x
             return False
-        i0a, i0b = x[0], x[1]
-        self.x = x = self._phi(enabled) @ x
+        # the hot path: the DC link inline, on Python floats
+        v = self._vdc
         if enabled:
-            self._dc_step(0.75 * (ua * (i0a + x[0]) + ub * (i0b + x[1])), self._dc_decay)
+            i0a, i0b = x.item(0), x.item(1)
+            self.x = x = self._phi(True) @ x
+            i_dc = 0.75 * (ua * (i0a + x.item(0)) + ub * (i0b + x.item(1))) / v if v > 1.0 else 0.0
         else:
-            self._dc_step(0.0, self._dc_decay)
+            self.x = self._phi(False) @ x
+            i_dc = 0.0
+        self.i_dc = i_dc
+        e = self.e_dc
+        rs = self.p.dc_source_ohm
+        if rs == 0.0:
+            self._vdc = e
+        elif i_dc or v != e:
+            veq = e - rs * i_dc
+            self._vdc = veq + (v - veq) * self._dc_decay
         return False
 
     def _phase_peak(self, x=None) -> float:
