@@ -174,26 +174,26 @@ def test_cli_fixed_and_sil_csv_identical(tmp_path):
 HARNESS = r"""
 #include <stdio.h>
 #include "pllc_controller.h"
-/* reads lines of 9 codes, a flag word and the Vdc code, one step per line; prints the outputs */
+/* reads lines of 9 codes, the Vdc code and a flag word, one step per line; prints the outputs */
 int main(void)
 {
     ctrl_state_t s;
-    ctrl_input_t in = {0};
+    ctrl_input_t in;
     ctrl_output_t out;
-    unsigned c[9], f, vdc;
+    unsigned c[10], f;
     ctrl_init(&s);
     while (scanf("%u %u %u %u %u %u %u %u %u %u %u", &c[0], &c[1], &c[2], &c[3], &c[4], &c[5], &c[6],
-                 &c[7], &c[8], &f, &vdc) == 11) {
+                 &c[7], &c[8], &c[9], &f) == 11) {
         for (int k = 0; k < 3; k++) {
             in.i_abc[k] = (uint16_t)c[k];
             in.ig_abc[k] = (uint16_t)c[3 + k];
             in.v_abc[k] = (uint16_t)c[6 + k];
         }
+        in.vdc = (uint16_t)c[9];
         in.flags = f;
-        in.vdc = (uint16_t)vdc;
         ctrl_step(&s, &in, &out);
         printf("%u %u %u %u %u %u", out.ccr[0], out.ccr[1], out.ccr[2], out.enable, out.state, (unsigned)out.fault);
-        for (unsigned k = 0; k < sizeof out.telemetry / sizeof out.telemetry[0]; k++) {
+        for (int k = 0; k < (int)(sizeof out.telemetry / sizeof out.telemetry[0]); k++) {
             printf(" %d", (int)out.telemetry[k]);
         }
         printf("\n");
@@ -230,7 +230,7 @@ def _expected(params, lines):
     out = []
     for ln in lines:
         v = [int(x) for x in ln.split()]
-        o = py.step(tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]), v[9], v[10])
+        o = py.step(tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]), v[10], v[9])
         out.append(" ".join(str(x) for x in (*o.ccr, o.enable, o.state, o.fault, *o.telemetry)))
     return out
 
@@ -241,11 +241,10 @@ def test_sanitized_build_full_adc_range_fuzz(sanitized_exe, params):
     for _ in range(4000):
         mode = rng.random()
         if mode < 0.3:
-            codes = [rng.choice((0, 4095)) for _ in range(9)]
+            codes = [rng.choice((0, 4095)) for _ in range(10)]
         else:
-            codes = [rng.randrange(4096) for _ in range(9)]
-        vdc = rng.choice((0, 4095, rng.randrange(4096), params.k("VDC_NOM_CODE")))
-        lines.append(" ".join(map(str, codes)) + f" {rng.randrange(8)} {vdc}")
+            codes = [rng.randrange(4096) for _ in range(10)]
+        lines.append(" ".join(map(str, codes)) + f" {rng.randrange(8)}")
     got = _run_harness(sanitized_exe, lines)
     assert got == _expected(params, lines)
     # the compare values never leave [0, ARR]
@@ -265,9 +264,8 @@ def test_sanitized_build_runs_a_paper_scenario(sanitized_exe, cfg):
         lines: list = []
 
         def step(self, i_abc, ig_abc, v_abc, flags=0, vdc=None):
-            # the adapter passes the Vdc code as the fifth argument, positionally
             vdc = self.vdc_nom if vdc is None else vdc
-            self.lines.append(" ".join(map(str, (*i_abc, *ig_abc, *v_abc, flags, vdc))))
+            self.lines.append(" ".join(map(str, (*i_abc, *ig_abc, *v_abc, vdc, flags))))
             return super().step(i_abc, ig_abc, v_abc, flags, vdc)
 
     rec = Recorder(cfg)
