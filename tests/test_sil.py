@@ -17,7 +17,8 @@ from pll_codegen.config import load_config
 from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
 from pll_codegen.fixed_model import FixedController
 from pll_codegen.quantise import params_for
-from pll_codegen.model import State
+from pll_codegen import abi
+from pll_codegen.model import FLAG_ENABLE, State
 
 from .conftest import cached_run
 
@@ -58,7 +59,7 @@ def _random_state(rng: random.Random) -> tuple:
             if ctype in ("pllc_bam32_t", "uint32_t"):
                 vals.append(rng.randrange(1 << 32))
             elif name == "state":
-                vals.append(rng.randrange(4))
+                vals.append(rng.randrange(len(abi.STATES)))
             elif name == "started":
                 vals.append(rng.randrange(2))
             else:
@@ -70,7 +71,7 @@ def _random_state(rng: random.Random) -> tuple:
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2 ** 32 - 1),
-       codes=st.lists(CODE, min_size=9, max_size=9), flags=st.integers(0, 3))
+       codes=st.lists(CODE, min_size=10, max_size=10), flags=st.integers(0, 7))
 def test_c_step_equals_golden_model_from_random_states(cstep, params, seed, codes, flags):
     state = _random_state(random.Random(seed))
     py = FixedController(params)
@@ -78,8 +79,8 @@ def test_c_step_equals_golden_model_from_random_states(cstep, params, seed, code
     cstep.set_state_tuple(state)
     assert cstep.state_tuple() == state
     for k in range(3):
-        a = py.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags)
-        b = cstep.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags)
+        a = py.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags, codes[9])
+        b = cstep.step(tuple(codes[0:3]), tuple(codes[3:6]), tuple(codes[6:9]), flags, codes[9])
         assert (a.ccr, a.enable, a.state, a.fault, a.telemetry) == (b.ccr, b.enable, b.state, b.fault, b.telemetry)
         assert py.state_tuple() == cstep.state_tuple()
         codes = codes[1:] + codes[:1]
@@ -96,8 +97,8 @@ def test_c_step_equals_golden_model_along_a_noisy_trajectory(cstep, params):
         ph = 2 * np.pi * 50 * t[k]
         base = [2048 + 900 * np.sin(ph - j * 2 * np.pi / 3) for j in range(3)]
         codes = [tuple(int(np.clip(round(b + rng.normal(0, 3)), 0, 4095)) for b in base) for _ in range(3)]
-        a = py.step(*codes)
-        b = cstep.step(*codes)
+        a = py.step(*codes, FLAG_ENABLE)
+        b = cstep.step(*codes, FLAG_ENABLE)
         assert (a.ccr, a.state, a.telemetry) == (b.ccr, b.state, b.telemetry), k
     assert py.state_tuple() == cstep.state_tuple()
 
