@@ -206,3 +206,22 @@ def test_a_vdc_sensor_fault_reaches_the_controller_not_the_plant(cfg):
     assert np.array_equal(seen[k1:k2], v[k1:k2])
     # stuck: frozen at the reading before the fault, not at 0
     assert np.all(seen[k2:] == seen[k2 - 1]) and seen[k2] > 690.0
+
+
+def test_dc_sag_trips_and_the_record_survives_a_reboot_in_sil(cfg):
+    # the C controller through the integer adapter: the DC source sags below protection.vdc_min_v,
+    # the trip is recorded, the reboot latches it again, the acknowledge (source back) clears it
+    from host_sim.runner import run_scenario
+    from pll_codegen.model import FAULT_NAMES
+    bit = next(b for b, name in FAULT_NAMES.items() if name == "dc_undervoltage")
+    assert 500.0 < cfg.protection.vdc_min_v
+    scn = parse_scenario({**_BASE, "event": [_ev(0.2, vdc_v=500.0), _ev(0.25, vdc_v=700.0),
+                                             _ev(0.27, mcu_reset=True), _ev(0.3, ack=True)]})
+    res = run_scenario(cfg, scn, "sil")
+    d, st = res.data, res.data["state"]
+    k_trip = int(np.argmax(st == State.FAULT))
+    assert 0.2 < d["t_s"][k_trip] < 0.21 and int(d["fault"][k_trip]) & bit
+    assert np.all(st[k_trip:_k(res, 0.3)] == State.FAULT)
+    assert int(d["fault"][_k(res, 0.27)]) & bit            # latched from the record at the boot
+    assert not (st[_k(res, 0.3):] == State.FAULT).any()
+    assert d["vdc_v"][_k(res, 0.2) + 50] < 510.0 and d["vdc_v"][-1] > 699.0
