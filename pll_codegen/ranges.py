@@ -115,11 +115,20 @@ def range_scenarios(cfg: Config) -> list[Scenario]:
     return out + envelope_share(cfg)
 
 
+#: the grid code's stages and the slow plausibility checks held off in the analysis: its
+#: runs go beyond the envelope on purpose (a 20 % swell, 40 deg jumps), and a trip would end
+#: the very run that shows a signal's largest value
+_NO_TRIPS = {"preset": "custom", **{f"{st}_s": 600.0 for st in ("ov1", "ov2", "uv1", "uv2", "of1", "of2",
+                                                                 "uf1", "uf2")},
+             "rocof_s": 600.0, "i_sum_s": 10.0}
+
+
 def analysed_config(cfg: Config) -> Config:
     """The configuration the analysis runs: the adaptive PLL of the configured detector
-    (the observer's formats are needed whatever PLL runs)."""
+    (the observer's formats are needed whatever PLL runs), without the grid code's trips
+    (:data:`_NO_TRIPS`)."""
     adaptive = "adaptive_" + cfg.pll.kind.split("_", 1)[1]
-    return cfg if cfg.pll.kind == adaptive else with_overrides(cfg, pll={"kind": adaptive})
+    return with_overrides(cfg, pll={"kind": adaptive}, protection=_NO_TRIPS)
 
 
 def simulate_ranges(cfg: Config) -> dict[str, float]:
@@ -193,7 +202,17 @@ IRRELEVANT_FIELDS = {
     "board.pwm_pins": "wiring",
     "board.bkin_pin": "wiring",
     "adc.sample_cycles": "the ADC's sample time (the model samples at the turning point)",
-    **{f"adc.ch_{c}": "wiring (the ADC channel)" for c in ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc")},
+    **{f"adc.ch_{c}": "wiring (the ADC channel)" for c in ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc",
+                                                           "vdc")},
+    "board.enable_pin": "wiring", "board.enable_active_high": "the enable input's polarity: wiring",
+    **{f"vdc_sensor.{f}": "the float model reads the DC link without the sensor chain" for f in
+       ("r_top_ohm", "r_bottom_ohm", "amc_input_ohm", "amc_gain", "amc_linear_v", "amc_clip_v", "diffamp_gain",
+        "offset_v")},
+    **{f"protection.{f}": "held off in the analysis (analysed_config)" for f in
+       ("preset", "ov1_pu", "ov1_s", "ov2_pu", "ov2_s", "uv1_pu", "uv1_s", "uv2_pu", "uv2_s", "of1_hz", "of1_s",
+        "of2_hz", "of2_s", "uf1_hz", "uf1_s", "uf2_hz", "uf2_s", "rocof_hz_s", "rocof_s", "rocof_window_s",
+        "v_meas_s", "f_meas_s", "i_sum_a", "i_sum_s")},
+    "protection.offset_window_lsb": "the analysis's sensors have no offset: the calibration window never acts",
     **{f"budget.{f}": "what bench and the report judge against" for f in
        ("isr_instructions_max", "isr_instructions_aim", "cpu_load_max_pct", "flash_bytes_max", "ram_bytes_max")},
 }

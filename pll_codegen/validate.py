@@ -19,7 +19,7 @@ __all__ = ["check_buildable", "check_operating_point", "check_sensors"]
 
 def check_sensors(cfg: Config) -> None:
     """The measurement chains can see what the controller and the protection need."""
-    from .sensors import current_chain, hardware_trip, software_trip, voltage_chain
+    from .sensors import current_chain, hardware_trip, software_trip, vdc_chain, voltage_chain
     cs, p = cfg.current_sensor, cfg.protection
     ch = current_chain(cfg)
     if ch.clip_hi < p.i_hw_trip_a:
@@ -34,6 +34,12 @@ def check_sensors(cfg: Config) -> None:
         raise ConfigError("protection.v_max_v", p.v_max_v,
                           f"the voltage channel measures at most {seen:.4g} V (voltage_sensor and adc): "
                           "the over-voltage trip could never act")
+    software_trip(cfg, "ig_trip_a")
+    dc = vdc_chain(cfg)
+    if p.vdc_max_v >= min(dc.clip_hi, dc.rail_hi):
+        raise ConfigError("protection.vdc_max_v", p.vdc_max_v,
+                          f"the DC-link channel measures at most {min(dc.clip_hi, dc.rail_hi):.4g} V (vdc_sensor "
+                          "and adc): the DC over-voltage trip could never act")
     if cfg.v_ref_peak_v >= p.v_max_v:
         raise ConfigError("reference.v_ref_v_ll_rms", cfg.reference.v_ref_v_ll_rms,
                           f"its phase peak {cfg.v_ref_peak_v:.1f} V is at or above protection.v_max_v = "

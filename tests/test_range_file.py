@@ -225,6 +225,17 @@ OTHER = {
     "adc.ch_va": 12, "adc.ch_vb": 11, "adc.ch_vc": 0,
     "budget.isr_instructions_max": 1200, "budget.isr_instructions_aim": 700, "budget.cpu_load_max_pct": 50.0,
     "budget.flash_bytes_max": 500000, "budget.ram_bytes_max": 100000,
+    "adc.ch_vdc": 13, "board.enable_pin": "PD1", "board.enable_active_high": False,
+    "vdc_sensor.r_top_ohm": 3e6, "vdc_sensor.r_bottom_ohm": 1.2e3, "vdc_sensor.amc_input_ohm": 20e3,
+    "vdc_sensor.amc_gain": 8.0, "vdc_sensor.amc_linear_v": 0.24, "vdc_sensor.amc_clip_v": 0.3,
+    "vdc_sensor.diffamp_gain": 1.2, "vdc_sensor.offset_v": 0.25,
+    "protection.preset": "en50549-1", "protection.ov1_pu": 1.13, "protection.ov1_s": 2.0, "protection.ov2_pu": 1.2,
+    "protection.ov2_s": 0.1, "protection.uv1_pu": 0.75, "protection.uv1_s": 2.0, "protection.uv2_pu": 0.45,
+    "protection.uv2_s": 0.1, "protection.of1_hz": 2.0, "protection.of1_s": 2.0, "protection.of2_hz": 2.3,
+    "protection.of2_s": 0.1, "protection.uf1_hz": 3.0, "protection.uf1_s": 2.0, "protection.uf2_hz": 3.2,
+    "protection.uf2_s": 0.1, "protection.rocof_hz_s": 4.0, "protection.rocof_s": 0.4,
+    "protection.rocof_window_s": 0.2, "protection.v_meas_s": 0.01, "protection.f_meas_s": 0.03,
+    "protection.i_sum_a": 0.5, "protection.i_sum_s": 0.003, "protection.offset_window_lsb": 120.0,
 }
 
 

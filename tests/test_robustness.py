@@ -184,7 +184,9 @@ def test_trip_latches_until_reset_then_resyncs(cfg):
     scn = scenario([{"t": 0.4, "pcc_short_ohm": 1.0, "duration": 0.02}, {"t": 0.6, "reset": True}],
                    duration=1.0)
     res = run_scenario(cfg, scn, "sil")
-    assert _states(res) == [State.INIT, State.SYNC, State.RUN, State.FAULT, State.INIT, State.SYNC, State.RUN]
+    # the acknowledge leads to READY (issue 14), from which the enable, still on, starts again
+    assert _states(res) == [State.INIT, State.SYNC, State.RUN, State.FAULT, State.READY, State.INIT, State.SYNC,
+                            State.RUN]
     st, t = res.data["state"], res.data["t_s"]
     # outputs off from the trip to the new RUN
     k_trip = int(np.argmax(st == State.FAULT))
