@@ -9,8 +9,10 @@ sources, so the same configuration reuses its build.
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import subprocess
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,9 +92,40 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=
             h.update(p.read_bytes())
     from host_sim.cbuild import compiler_id
     h.update(compiler_id("arm-none-eabi-gcc").encode())
-    # absolute: make runs in the firmware directory (-C), where a relative path would point elsewhere
-    root = Path(root).resolve() if root is not None else _default_root() / h.hexdigest()[:16]
-    check_make_path(root, "--out" if root_given else "firmware build folder (PLLC_BUILD_DIR, XDG_CACHE_HOME or HOME)")
+    if root_given:
+        # absolute: make runs in the firmware directory (-C), where a relative path would point elsewhere
+        return _make(cfg, params, fw, Path(root).resolve(), jobs)
+    root = _default_root() / h.hexdigest()[:16]
+    check_make_path(root, "firmware build folder (PLLC_BUILD_DIR, XDG_CACHE_HOME or HOME)")
+    done = _paths(root, "")
+    if done.elf.exists() and (root / "build.log").exists():
+        return _paths(root, (root / "build.log").read_text())
+    # the cached build: made in a folder of its own, then renamed into place, so that
+    # processes building the same image at once (test workers) never share a folder
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=root.name + ".", dir=root.parent))
+    try:
+        built = _make(cfg, params, fw, tmp, jobs)
+        (tmp / "build.log").write_text(built.log)
+        try:
+            os.rename(tmp, root)
+        except OSError:                 # another process finished first, or an older unfinished folder
+            if not done.elf.exists():
+                shutil.rmtree(root, ignore_errors=True)
+                os.rename(tmp, root)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return _paths(root, (root / "build.log").read_text())
+
+
+def _paths(root: Path, log: str) -> FirmwareBuild:
+    build = root / "build"
+    return FirmwareBuild(root=root, generated=root / "generated", elf=build / "firmware.elf",
+                         bin=build / "firmware.bin", hex=build / "firmware.hex", map=build / "firmware.map", log=log)
+
+
+def _make(cfg: Config, params, fw: Path, root: Path, jobs: int) -> FirmwareBuild:
+    check_make_path(root)
     gen = root / "generated"
     generate(cfg, gen, params)
     build = root / "build"
@@ -102,5 +135,4 @@ def build_firmware(cfg: Config, root: Path | None = None, jobs: int = 2, params=
     if r.returncode != 0:
         tail = " | ".join(log.strip().splitlines()[-6:])
         raise ConfigError("firmware build", str(build), f"make failed: {tail}")
-    return FirmwareBuild(root=root, generated=gen, elf=build / "firmware.elf", bin=build / "firmware.bin",
-                         hex=build / "firmware.hex", map=build / "firmware.map", log=log)
+    return _paths(root, log)
