@@ -15,13 +15,13 @@ from __future__ import annotations
 import math
 
 from pll_codegen import abi
-from pll_codegen.config import Config
+from pll_codegen.config import PRESETS, Config, grid_code_values, with_overrides
 from pll_codegen.facts import facts_for
 from pll_codegen.quantise import params_for
 
 from .adapters import SensorFrontEnd
 
-__all__ = ["Bench", "first_fault"]
+__all__ = ["Bench", "first_fault", "trip_table", "trip_markdown", "STAGES"]
 
 _RUN = abi.STATE_CODES["RUN"]
 _ENABLE = abi.FLAG_BITS["ENABLE"]
@@ -92,3 +92,85 @@ class Bench:
         """Run until a fault: (time [s] or None, the fault names)."""
         t = self.run(seconds, lambda o: o.fault != 0)
         return t, first_fault(self.out.fault)
+
+
+#: the grid-code stages, in the order of the table
+STAGES = ("ov1", "ov2", "uv1", "uv2", "of1", "of2", "uf1", "uf2")
+_FAULT_OF = {"ov": "grid_overvoltage", "uv": "grid_undervoltage", "of": "overfrequency", "uf": "underfrequency"}
+
+
+def stage_bench(cfg: Config, stage: str, beyond: bool, impl=None) -> Bench:
+    """A bench in RUN with the grid set just beyond (or just inside) ``stage``: the
+    voltage 2 % beyond (inside) its threshold, the frequency 0.1 Hz."""
+    gc = grid_code_values(cfg)
+    b = Bench(cfg, impl)
+    b.to_run()
+    over = stage[0] == "o"
+    if stage[1] == "v":
+        b.amp = gc[stage + "_pu"] * cfg.grid.vg_v * (1.02 if beyond == over else 0.98)
+    else:
+        f = cfg.grid.f_hz + (gc[stage + "_hz"] if over else -gc[stage + "_hz"])
+        b.f = f + (0.1 if beyond == over else -0.1)
+    return b
+
+
+def trip_table(cfg: Config, presets=None, max_clear_s: float = 400.0, progress=None) -> list[dict]:
+    """The measured trip time of every grid-code stage of each preset (default: the
+    configured one and every named preset), the grid set just beyond the threshold, and of
+    the ROCOF limit (a ramp at 1.15 times it). Stages that clear slower than
+    ``max_clear_s`` are listed without a measurement. Rows: preset, stage, threshold (text),
+    clear_s, allowed_s (the clearing time; for ROCOF, plus twice its measuring window),
+    trip_s (None: no trip), fault (the names; None: not run), expected."""
+    presets = list(presets) if presets else ["custom", *PRESETS]
+    rows = []
+    for preset in presets:
+        c = with_overrides(cfg, protection={"preset": preset})
+        gc = grid_code_values(c)
+        for stage in STAGES:
+            clear = gc[stage + "_s"]
+            if stage[1] == "v":
+                thr = f"{'>' if stage[0] == 'o' else '<'} {gc[stage + '_pu']:.3f} pu"
+            else:
+                sign = 1 if stage[0] == "o" else -1
+                thr = f"{'>' if sign > 0 else '<'} {c.grid.f_hz + sign * gc[stage + '_hz']:.3f} Hz"
+            row = {"preset": preset, "stage": stage, "threshold": thr, "clear_s": clear, "allowed_s": clear,
+                   "trip_s": None, "fault": None}
+            if clear <= max_clear_s:
+                if progress:
+                    progress(f"bench --protection: {preset} {stage} (clears in {clear:g} s)")
+                t, names = stage_bench(c, stage, True).trip_time(clear + 0.2)
+                row.update(trip_s=t, fault=names, expected=_FAULT_OF[stage[:2]])
+            rows.append(row)
+        # a ramp at 1.15 times the limit, downward, stopped before a frequency stage that
+        # would clear within the run (the ROCOF limit is what is measured)
+        window = c.protection.rocof_window_s
+        allowed = gc["rocof_s"] + 2 * window        # df/dt is measured over the window
+        rate = 1.15 * gc["rocof_hz_s"]
+        run = allowed + 0.2
+        near = [gc[st + "_hz"] for st in ("uf1", "uf2") if gc[st + "_s"] < run]
+        if near:
+            run = min(run, 0.9 * min(near) / rate)
+        b = Bench(c)
+        b.to_run()
+        b.rocof = -rate
+        t, names = b.trip_time(run)
+        rows.append({"preset": preset, "stage": "rocof", "threshold": f"> {gc['rocof_hz_s']:g} Hz/s",
+                     "clear_s": gc["rocof_s"], "allowed_s": allowed, "trip_s": t, "fault": names,
+                     "expected": "rocof"})
+    return rows
+
+
+def trip_markdown(rows: list[dict]) -> str:
+    """The table of :func:`trip_table` as Markdown."""
+    out = ["| preset | stage | threshold | clearing time [s] | allowed [s] | measured trip [s] | fault |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["fault"] is None:
+            meas, fault = "not run (longer than --protection-max-s)", ""
+        else:
+            meas = "no trip" if r["trip_s"] is None else f"{r['trip_s']:.4f}"
+            fault = ", ".join(r["fault"]) or "-"
+            if r["fault"] != [r["expected"]]:
+                fault += f" (expected {r['expected']})"
+        out.append(f"| {r['preset']} | {r['stage']} | {r['threshold']} | {r['clear_s']:g} | {r['allowed_s']:g} | {meas} | {fault} |")
+    return "\n".join(out) + "\n"

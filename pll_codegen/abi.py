@@ -168,7 +168,8 @@ STATE = (
           "(CCR_K VDC_NOM / max(Vdc, floor) / 2)", ("KG0",)),
     Field("prot_k", "int32_t", 1, "", "", "the grid-code stage checked in this sample"),
     Field("rocof_n", "int32_t", 1, "ticks", "", "ticks into the ROCOF window"),
-    Field("f_snap", "int32_t", 1, "Hz", "Q16", "f_hat at the start of the ROCOF window", ("F_NOM_Q16",)),
+    Field("f_sum", "int32_t", 1, "Hz", "Q(16 - ROCOF_SH)", "the ROCOF window's sum of f_hat - F_NOM so far"),
+    Field("f_prev", "int32_t", 1, "Hz", "Q(16 - ROCOF_SH)", "the previous ROCOF window's sum of f_hat - F_NOM"),
 )
 #: number of int32 words in the flattened state
 STATE_SIZE = sum(f.n for f in STATE)

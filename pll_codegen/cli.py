@@ -7,6 +7,7 @@ reason.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
@@ -430,10 +431,32 @@ def cmd_battery(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
     cfg = _cfg(args, build=True)
-    _need_pil("bench", "pil")
     out = _writable_file(args.out, "--out") if args.out else None
+    if args.protection:
+        return _bench_protection(args, cfg, out)
+    _need_pil("bench", "pil")
     _design(args, cfg)
     run_bench(cfg, out, progress=_note)
+    return 0
+
+
+def _bench_protection(args, cfg, out) -> int:
+    """``bench --protection``: the measured trip time of each grid-code stage (SIL)."""
+    from host_sim.synthetic import trip_markdown, trip_table
+    if not args.protection_max_s > 0:
+        raise ConfigError("--protection-max-s", args.protection_max_s, "must be a positive time [s]")
+    _design(args, cfg)
+    rows = trip_table(cfg, max_clear_s=args.protection_max_s, progress=_note)
+    sys.stdout.write(trip_markdown(rows))
+    if out is not None:
+        out.write_text(json.dumps({"protection": rows}, indent=1) + "\n")
+        print(f"wrote {out}")
+    bad = [r for r in rows if r["fault"] is not None and (r["fault"] != [r["expected"]] or r["trip_s"] is None
+                                                          or r["trip_s"] > r["allowed_s"])]
+    if bad:
+        _note("bench --protection: " + ", ".join(f"{r['preset']} {r['stage']}" for r in bad)
+              + " did not trip as expected within the clearing time")
+        return 1
     return 0
 
 
@@ -662,6 +685,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_config(be)
     add_ranges(be)
     be.add_argument("--out", metavar="FILE", default=None, help="also write the figures as JSON to FILE")
+    be.add_argument("--protection", action="store_true",
+                    help="instead: the measured trip time of every grid-code stage and ROCOF, for the "
+                         "configured values and each preset (SIL on a synthetic grid)")
+    be.add_argument("--protection-max-s", type=float, default=400.0, metavar="S",
+                    help="with --protection: skip stages that clear slower than this [s] (default 400)")
 
     rp = cmd("report", "the report: stability, formats, sensors, ISR cost, scenarios, battery "
              "(report.md, report.html)", cmd_report)

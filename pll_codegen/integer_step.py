@@ -366,8 +366,8 @@ def slow_checks(s: State, inp: Input, y: ConstArr[i32, 6], v_sq: u64, e: i32, f_
     """The checks that need not run every sample, one per sample in turn (each every N_SLOW
     samples, a tick), each qualified over ticks; the fault bits of those that tripped.
     0-7: the grid code's interface protection in RUN and STOP (over-/under-voltage on
-    |v_pcc|, over-/under-frequency on f_hat); 8: the rate of change of f_hat over ROCOF_W
-    ticks; 9: the sum of the three converter currents (a stuck, saturated or lost sensor);
+    |v_pcc|, over-/under-frequency on f_hat); 8: the rate of change of f_hat (the means of
+    consecutive windows of ROCOF_W ticks); 9: the sum of the three converter currents (a stuck, saturated or lost sensor);
     10: the modulator's Vdc feed-forward; 11: the grid current's magnitude; in RUN and STOP,
     12 and 13: the loss of lock (the phase error beyond LOST_TOL, an estimate out of its
     bounds), 14: the qualified PCC under-voltage; 15: the DC link's under-voltage (SYNC, RUN,
@@ -375,31 +375,33 @@ def slow_checks(s: State, inp: Input, y: ConstArr[i32, 6], v_sq: u64, e: i32, f_
     k = s.prot_k & (P.N_SLOW - 1)                 # N_SLOW = 16: any stored value is a stage
     s.prot_k = (k + 1) & (P.N_SLOW - 1)
     hit: i32 = 0
-    if k < 9:
-        if s.state != STATE_RUN and s.state != STATE_STOP:
+    running = s.state == STATE_RUN or s.state == STATE_STOP
+    if k < 8:
+        if not running:
             s.prot[k] = 0
-            s.rocof_n = 0
-            s.f_snap = f_hat
             return 0
-        if k < 8:
-            # a stage: its quantity above (ov, of: k & 2 == 0) or below (uv, uf) its level;
-            # |v|^2 by its high word (V^2 in Q(2 F_V - 32)), f_hat in Hz Q16
-            thr: ConstArr[u32, 8] = [P.SQ_OV1, P.SQ_OV2, P.SQ_UV1, P.SQ_UV2,
-                                     P.F_OF1_Q16, P.F_OF2_Q16, P.F_UF1_Q16, P.F_UF2_Q16]
-            x = u32(v_sq >> 32) if k < 4 else u32(f_hat)
-            if (k & 2) == 0:
-                hit = 1 if x > thr[k] else 0
-            else:
-                hit = 1 if x < thr[k] else 0
+        # a stage: its quantity above (ov, of: k & 2 == 0) or below (uv, uf) its level;
+        # |v|^2 by its high word (V^2 in Q(2 F_V - 32)), f_hat in Hz Q16
+        thr: ConstArr[u32, 8] = [P.SQ_OV1, P.SQ_OV2, P.SQ_UV1, P.SQ_UV2,
+                                 P.F_OF1_Q16, P.F_OF2_Q16, P.F_UF1_Q16, P.F_UF2_Q16]
+        x = u32(v_sq >> 32) if k < 4 else u32(f_hat)
+        if (k & 2) == 0:
+            hit = 1 if x > thr[k] else 0
         else:
-            # ROCOF: the change of f_hat over a window of ROCOF_W ticks, qualified in windows
-            if s.rocof_n < P.ROCOF_W - 1:
-                s.rocof_n += 1
-                return 0
-            s.rocof_n = 0
-            df = sub_sat32(f_hat, s.f_snap)
-            s.f_snap = f_hat
-            hit = 1 if df > P.ROCOF_DF or df < -P.ROCOF_DF else 0
+            hit = 1 if x < thr[k] else 0
+    elif k == 8:
+        # ROCOF: the mean of f_hat over a window of ROCOF_W ticks against the previous
+        # window's (a mean, not two samples: a 100 Hz ripple of f_hat under unbalance
+        # averages out), qualified in windows; the windows run in every state
+        s.f_sum = add_sat32(s.f_sum, sub_sat32(f_hat, P.F_NOM_Q16) >> P.ROCOF_SH)
+        if s.rocof_n < P.ROCOF_W - 1:
+            s.rocof_n += 1
+            return 0
+        s.rocof_n = 0
+        df = sub_sat32(s.f_sum, s.f_prev)
+        s.f_prev = s.f_sum
+        s.f_sum = 0
+        hit = 1 if running and (df > P.ROCOF_DFW or df < -P.ROCOF_DFW) else 0
     elif k == 9:
         if s.state == STATE_RUN or s.state == STATE_STOP:
             # 16 (ia + ib + ic) about the calibrated zeros (their sum zero16; the code sum
@@ -597,7 +599,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
     sat: i32 = 0
     if s.state == STATE_RUN or s.state == STATE_STOP:
         if s.state == STATE_RUN:
-            s.ramp = INT32_MAX if s.ramp > INT32_MAX - P.RAMP_STEP else s.ramp + P.RAMP_STEP
+            s.ramp = add_sat32(s.ramp, P.RAMP_STEP)    # 0 <= ramp: up to INT32_MAX
         else:
             s.ramp = 0 if s.ramp < P.RAMP_STEP else s.ramp - P.RAMP_STEP
         ir1 = dbl(mulhr(s.ref_id, s.ramp))          # ramp in Q31

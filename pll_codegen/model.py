@@ -275,7 +275,8 @@ class FloatController:
                          stage_ticks(gc[k + "_s"], pr.f_meas_s, tick),
                          _FB["overfrequency" if k[0] == "o" else "underfrequency"]) for k in ("of1", "of2", "uf1", "uf2")]
         self.rocof_w = max(1, round(pr.rocof_window_s / tick))
-        self.rocof_df = gc["rocof_hz_s"] * self.rocof_w * tick
+        # consecutive windows' sums of f_hat - f_nom differ by rate (W tick) W on a ramp
+        self.rocof_dfw = gc["rocof_hz_s"] * self.rocof_w * tick * self.rocof_w
         n_rocof = max(1, math.ceil(gc["rocof_s"] / (self.rocof_w * tick) - 1e-9))
         #: qualification [ticks] and fault bit of each slow check (integer_step.slow_checks)
         nt = lambda t: max(1, math.ceil(t / tick - 1e-9))
@@ -320,7 +321,8 @@ class FloatController:
         self.prot = [0] * N_SLOW
         self.prot_k = 0
         self.rocof_n = 0
-        self.f_snap = cfg.grid.f_hz
+        self.rocof_sum = 0.0        # the ROCOF window's sum of f_hat - f_nom [Hz]
+        self.rocof_prev = 0.0       # the previous window's [Hz]
         self.kv = 1.0               # the Vdc feed-forward VDC_NOM / max(Vdc, floor)
         self._reset_observer()
 
@@ -572,23 +574,22 @@ class FloatController:
         self.prot_k = (k + 1) % N_SLOW
         running = self.state in (State.RUN, State.STOP)
         hit = False
-        if k < 9:
+        if k < 8:
             if not running:
                 self.prot[k] = 0
-                self.rocof_n = 0
-                self.f_snap = f_hat
                 return 0
-            if k < 8:
-                level, over, _, _ = self.stages[k]
-                x = v_amp if k < 4 else f_hat
-                hit = x > level if over else x < level
-            else:
-                if self.rocof_n < self.rocof_w - 1:
-                    self.rocof_n += 1
-                    return 0
-                self.rocof_n = 0
-                hit = abs(f_hat - self.f_snap) > self.rocof_df
-                self.f_snap = f_hat
+            level, over, _, _ = self.stages[k]
+            x = v_amp if k < 4 else f_hat
+            hit = x > level if over else x < level
+        elif k == 8:
+            # the means of consecutive windows (integer_step.slow_checks)
+            self.rocof_sum += f_hat - self.cfg.grid.f_hz
+            if self.rocof_n < self.rocof_w - 1:
+                self.rocof_n += 1
+                return 0
+            self.rocof_n = 0
+            hit = running and abs(self.rocof_sum - self.rocof_prev) > self.rocof_dfw
+            self.rocof_prev, self.rocof_sum = self.rocof_sum, 0.0
         elif k == 9:
             hit = running and abs(i_abc[0] + i_abc[1] + i_abc[2]) > self.cfg.protection.i_sum_a
         elif k == 10:

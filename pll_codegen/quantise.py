@@ -153,8 +153,13 @@ class FixedParams:
         self.i("KV_NUM", vnom, round(vnom * 2.0 ** (46 - kv_l - kv_d)), "kv: VDC_NOM 2^(46 - KV_L - KV_D)")
         w_ticks = max(1, round(pr.rocof_window_s / tick))
         self.i("ROCOF_W", pr.rocof_window_s, w_ticks, "ROCOF window [ticks]")
-        self.i("ROCOF_DF", gc["rocof_hz_s"], round(gc["rocof_hz_s"] * w_ticks * tick * 65536),
-               "ROCOF limit: change of f_hat over the window [Hz Q16]")
+        # the windows' sums of (f_hat - f_nom) >> ROCOF_SH: a ramp r makes consecutive sums differ
+        # by r (W tick) W; the shift keeps that limit (and the sums, f_hat in its bounds) in 31 bits
+        dfw = gc["rocof_hz_s"] * w_ticks * tick * w_ticks * 65536
+        sh = max(4, math.ceil(math.log2(dfw / 2 ** 29))) if dfw > 0 else 4
+        self.i("ROCOF_SH", sh, sh, "ROCOF: the window sums add (f_hat - F_NOM) [Hz Q16] >> ROCOF_SH")
+        self.i("ROCOF_DFW", gc["rocof_hz_s"], round(dfw / 2 ** sh),
+               "ROCOF limit: the change of the window sum between consecutive windows")
         self.i("N_ROCOF", gc["rocof_s"], max(1, math.ceil(gc["rocof_s"] / (w_ticks * tick) - 1e-9)),
                "ROCOF qualification [windows]")
         # inverse Clarke: sqrt(3)/2 x = x - (1 - sqrt(3)/2) x (the complement fits a high-word product)

@@ -286,8 +286,9 @@ def test_pwm_20khz_changes_arr_and_the_image(fw, default_cfg, tmp_path_factory):
     assert board_macro(b, "PWM_ARR") == "4200u"                          # 168 MHz / (2 x 20 kHz)
     assert b.bin.read_bytes() != fw.bin.read_bytes()
     img20 = E.ElfImage(b.elf)
-    assert 4200 in immediates(img20, "ADC_IRQHandler")                   # the CCR clamp
-    assert 2800 not in immediates(img20, "ADC_IRQHandler")
+    # the compare values are limited in the step (the ISR shell writes them as they are)
+    assert 4200 in immediates(img20, "ctrl_step") and 2100 in immediates(img20, "ctrl_step")
+    assert 2800 not in immediates(img20, "ctrl_step") | immediates(img20, "ADC_IRQHandler")
     rep = E.firmware_report(b)
     assert rep["isr_fp_instructions"] == [] and rep["soft_double_symbols"] == []
     assert rep["flash_bytes"] < rep["flash_limit"] and rep["unknown"] == []

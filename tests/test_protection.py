@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from host_sim.synthetic import Bench
+from host_sim.synthetic import STAGES, Bench, stage_bench
 from pll_codegen import abi
 from pll_codegen.config import PRESETS, Config, grid_code_values, with_overrides
 from pll_codegen.model import FLAG_ENABLE, N_SLOW
@@ -15,23 +15,6 @@ from pll_codegen.model import FLAG_ENABLE, N_SLOW
 #: the same for any clearing time; 2.5 s stages would cost the suite a minute)
 CFG = with_overrides(Config(), protection={f"{st}_s": 0.3 for st in ("ov1", "uv1", "of1", "uf1")})
 TICK = N_SLOW * CFG.ts_s         #: the slow checks run one per sample in turn: each once a tick
-STAGES = ("ov1", "ov2", "uv1", "uv2", "of1", "of2", "uf1", "uf2")
-
-
-def _stage_bench(cfg: Config, stage: str, beyond: bool) -> Bench:
-    """A bench in RUN with the grid set just beyond (or just inside) ``stage``."""
-    gc = grid_code_values(cfg)
-    b = Bench(cfg)
-    b.to_run()
-    over = stage[0] == "o"
-    if stage[1] == "v":
-        level = gc[stage + "_pu"] * cfg.grid.vg_v
-        k = 1.02 if beyond == over else 0.98
-        b.amp = level * k
-    else:
-        f = cfg.grid.f_hz + (gc[stage + "_hz"] if over else -gc[stage + "_hz"])
-        b.f = f + (0.1 if beyond == over else -0.1)
-    return b
 
 
 NAME = {"ov": "grid_overvoltage", "uv": "grid_undervoltage", "of": "overfrequency", "uf": "underfrequency"}
@@ -40,7 +23,7 @@ NAME = {"ov": "grid_overvoltage", "uv": "grid_undervoltage", "of": "overfrequenc
 @pytest.mark.parametrize("stage", STAGES)
 def test_a_grid_code_stage_trips_beyond_its_threshold_within_its_clearing_time(stage):
     clear = grid_code_values(CFG)[stage + "_s"]
-    t, names = _stage_bench(CFG, stage, True).trip_time(clear + 0.1)
+    t, names = stage_bench(CFG, stage, True).trip_time(clear + 0.1)
     assert names == [NAME[stage[:2]]], (t, names)
     assert t <= clear, t
     # not much sooner either: the stage qualifies for its clearing time less the detection time
@@ -50,7 +33,7 @@ def test_a_grid_code_stage_trips_beyond_its_threshold_within_its_clearing_time(s
 @pytest.mark.parametrize("stage", STAGES)
 def test_a_grid_code_stage_holds_just_inside_its_threshold(stage):
     clear = grid_code_values(CFG)[stage + "_s"]
-    t, names = _stage_bench(CFG, stage, False).trip_time(1.5 * clear + 0.1)
+    t, names = stage_bench(CFG, stage, False).trip_time(1.5 * clear + 0.1)
     assert t is None, names
 
 
@@ -63,11 +46,11 @@ def test_each_preset_stage_trips_within_its_clearing_time(preset, stage):
     # the stages of 10 s and 300 s (IEEE 1547) are measured by `pll-codegen bench --protection`
     cfg = with_overrides(CFG, protection={"preset": preset})
     clear = grid_code_values(cfg)[stage + "_s"]
-    t, names = _stage_bench(cfg, stage, True).trip_time(clear + 0.1)
+    t, names = stage_bench(cfg, stage, True).trip_time(clear + 0.1)
     assert names == [NAME[stage[:2]]] and t <= clear, (t, names)
     # just inside: a stage 2 is then still beyond its stage 1 (which may clear as fast)
     if stage[2] == "1" and clear <= 0.5:
-        t, names = _stage_bench(cfg, stage, False).trip_time(clear + 0.1)
+        t, names = stage_bench(cfg, stage, False).trip_time(clear + 0.1)
         assert t is None, names
 
 

@@ -101,7 +101,8 @@ void ctrl_init(ctrl_state_t *s)
     s->kg = PLLC_KG0;
     s->prot_k = 0;
     s->rocof_n = 0;
-    s->f_snap = PLLC_F_NOM_Q16;
+    s->f_sum = 0;
+    s->f_prev = 0;
     reset_observer(s);
 }
 
@@ -492,8 +493,8 @@ static void state_machine(ctrl_state_t *s,
 /* The checks that need not run every sample, one per sample in turn (each every N_SLOW
  * samples, a tick), each qualified over ticks; the fault bits of those that tripped.
  * 0-7: the grid code's interface protection in RUN and STOP (over-/under-voltage on
- * |v_pcc|, over-/under-frequency on f_hat); 8: the rate of change of f_hat over ROCOF_W
- * ticks; 9: the sum of the three converter currents (a stuck, saturated or lost sensor);
+ * |v_pcc|, over-/under-frequency on f_hat); 8: the rate of change of f_hat (the means of
+ * consecutive windows of ROCOF_W ticks); 9: the sum of the three converter currents (a stuck, saturated or lost sensor);
  * 10: the modulator's Vdc feed-forward; 11: the grid current's magnitude; in RUN and STOP,
  * 12 and 13: the loss of lock (the phase error beyond LOST_TOL, an estimate out of its
  * bounds), 14: the qualified PCC under-voltage; 15: the DC link's under-voltage (SYNC, RUN,
@@ -510,34 +511,35 @@ static uint32_t slow_checks(ctrl_state_t *s,
     int32_t k = s->prot_k & (PLLC_N_SLOW - 1);  /* N_SLOW = 16: any stored value is a stage */
     s->prot_k = (k + 1) & (PLLC_N_SLOW - 1);
     int32_t hit = 0;
-    if (k < 9) {
-        if (s->state != CTRL_STATE_RUN && s->state != CTRL_STATE_STOP) {
+    int running = s->state == CTRL_STATE_RUN || s->state == CTRL_STATE_STOP;
+    if (k < 8) {
+        if (!running) {
             s->prot[k] = 0;
-            s->rocof_n = 0;
-            s->f_snap = f_hat;
             return 0;
         }
-        if (k < 8) {
-            /* a stage: its quantity above (ov, of: k & 2 == 0) or below (uv, uf) its level;
-             * |v|^2 by its high word (V^2 in Q(2 F_V - 32)), f_hat in Hz Q16 */
-            static const uint32_t thr[8] = {PLLC_SQ_OV1, PLLC_SQ_OV2, PLLC_SQ_UV1, PLLC_SQ_UV2, PLLC_F_OF1_Q16, PLLC_F_OF2_Q16, PLLC_F_UF1_Q16, PLLC_F_UF2_Q16};
-            uint32_t x = k < 4 ? (uint32_t)(v_sq >> 32) : (uint32_t)f_hat;
-            if ((k & 2) == 0) {
-                hit = x > thr[k] ? 1 : 0;
-            } else {
-                hit = x < thr[k] ? 1 : 0;
-            }
+        /* a stage: its quantity above (ov, of: k & 2 == 0) or below (uv, uf) its level;
+         * |v|^2 by its high word (V^2 in Q(2 F_V - 32)), f_hat in Hz Q16 */
+        static const uint32_t thr[8] = {PLLC_SQ_OV1, PLLC_SQ_OV2, PLLC_SQ_UV1, PLLC_SQ_UV2, PLLC_F_OF1_Q16, PLLC_F_OF2_Q16, PLLC_F_UF1_Q16, PLLC_F_UF2_Q16};
+        uint32_t x = k < 4 ? (uint32_t)(v_sq >> 32) : (uint32_t)f_hat;
+        if ((k & 2) == 0) {
+            hit = x > thr[k] ? 1 : 0;
         } else {
-            /* ROCOF: the change of f_hat over a window of ROCOF_W ticks, qualified in windows */
-            if (s->rocof_n < PLLC_ROCOF_W - 1) {
-                s->rocof_n += 1;
-                return 0;
-            }
-            s->rocof_n = 0;
-            int32_t df = pllc_sub_sat32(f_hat, s->f_snap);
-            s->f_snap = f_hat;
-            hit = df > PLLC_ROCOF_DF || df < -PLLC_ROCOF_DF ? 1 : 0;
+            hit = x < thr[k] ? 1 : 0;
         }
+    } else if (k == 8) {
+        /* ROCOF: the mean of f_hat over a window of ROCOF_W ticks against the previous
+         * window's (a mean, not two samples: a 100 Hz ripple of f_hat under unbalance
+         * averages out), qualified in windows; the windows run in every state */
+        s->f_sum = pllc_add_sat32(s->f_sum, pllc_sub_sat32(f_hat, PLLC_F_NOM_Q16) >> PLLC_ROCOF_SH);
+        if (s->rocof_n < PLLC_ROCOF_W - 1) {
+            s->rocof_n += 1;
+            return 0;
+        }
+        s->rocof_n = 0;
+        int32_t df = pllc_sub_sat32(s->f_sum, s->f_prev);
+        s->f_prev = s->f_sum;
+        s->f_sum = 0;
+        hit = running && (df > PLLC_ROCOF_DFW || df < -PLLC_ROCOF_DFW) ? 1 : 0;
     } else if (k == 9) {
         if (s->state == CTRL_STATE_RUN || s->state == CTRL_STATE_STOP) {
             /* 16 (ia + ib + ic) about the calibrated zeros (their sum zero16; the code sum
@@ -770,7 +772,7 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
     int32_t sat = 0;
     if (s->state == CTRL_STATE_RUN || s->state == CTRL_STATE_STOP) {
         if (s->state == CTRL_STATE_RUN) {
-            s->ramp = s->ramp > INT32_MAX - PLLC_RAMP_STEP ? INT32_MAX : s->ramp + PLLC_RAMP_STEP;
+            s->ramp = pllc_add_sat32(s->ramp, PLLC_RAMP_STEP);  /* 0 <= ramp: up to INT32_MAX */
         } else {
             s->ramp = s->ramp < PLLC_RAMP_STEP ? 0 : s->ramp - PLLC_RAMP_STEP;
         }

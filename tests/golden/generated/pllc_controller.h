@@ -110,7 +110,8 @@ typedef struct ctrl_state {
     int32_t      kg;          /* compare-value gain at the measured Vdc (CCR_K VDC_NOM / max(Vdc, floor) / 2) [counts/V, CCR_V's k / 2] */
     int32_t      prot_k;      /* the grid-code stage checked in this sample */
     int32_t      rocof_n;     /* ticks into the ROCOF window [ticks] */
-    int32_t      f_snap;      /* f_hat at the start of the ROCOF window [Hz, Q16] */
+    int32_t      f_sum;       /* the ROCOF window's sum of f_hat - F_NOM so far [Hz, Q(16 - ROCOF_SH)] */
+    int32_t      f_prev;      /* the previous ROCOF window's sum of f_hat - F_NOM [Hz, Q(16 - ROCOF_SH)] */
 } ctrl_state_t;
 
 /** Cold start: state READY (outputs off until an enable), references of the configured

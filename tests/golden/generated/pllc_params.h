@@ -195,7 +195,8 @@
 #define PLLC_KV_D           10  /* kv: the divisor is Vdc [V Q16] >> KV_D (real value 10) */
 #define PLLC_KV_NUM         2936012800u  /* kv: VDC_NOM 2^(46 - KV_L - KV_D) (real value 700) */
 #define PLLC_ROCOF_W        188  /* ROCOF window [ticks] (real value 0.1) */
-#define PLLC_ROCOF_DF       32855  /* ROCOF limit: change of f_hat over the window [Hz Q16] (real value 5) */
+#define PLLC_ROCOF_SH       4  /* ROCOF: the window sums add (f_hat - F_NOM) [Hz Q16] >> ROCOF_SH (real value 4) */
+#define PLLC_ROCOF_DFW      386051  /* ROCOF limit: the change of the window sum between consecutive windows (real value 5) */
 #define PLLC_N_ROCOF        3  /* ROCOF qualification [windows] (real value 0.3) */
 #define PLLC_DC_BLOCK       1  /* 1: ig and v pass the DC-rejecting stage (real value 1) */
 #define PLLC_DC_D0          4273212657u  /* phase compensation of the stage at w0 [binary angle] (real value -0.03182525467) */
