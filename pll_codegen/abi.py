@@ -167,7 +167,8 @@ STATE = (
     Field("kg", "int32_t", 1, "counts/V", "CCR_V's k / 2", "compare-value gain at the measured Vdc "
           "(CCR_K VDC_NOM / max(Vdc, floor) / 2)", ("KG0",)),
     Field("prot_k", "int32_t", 1, "", "", "the grid-code stage checked in this sample"),
-    Field("rocof_n", "int32_t", 1, "ticks", "", "ticks into the ROCOF window"),
+    Field("rocof_n", "int32_t", 1, "ticks", "", "ticks into the ROCOF window (from -ROCOF_W: the priming "
+          "window after RUN's entry, set outside RUN and STOP)"),
     Field("f_sum", "int32_t", 1, "Hz", "Q(16 - ROCOF_SH)", "the ROCOF window's sum of f_hat - F_NOM so far"),
     Field("f_prev", "int32_t", 1, "Hz", "Q(16 - ROCOF_SH)", "the previous ROCOF window's sum of f_hat - F_NOM"),
 )

@@ -392,16 +392,24 @@ def slow_checks(s: State, inp: Input, y: ConstArr[i32, 6], v_sq: u64, e: i32, f_
     elif k == 8:
         # ROCOF: the mean of f_hat over a window of ROCOF_W ticks against the previous
         # window's (a mean, not two samples: a 100 Hz ripple of f_hat under unbalance
-        # averages out), qualified in windows; the windows run in every state
-        s.f_sum = add_sat32(s.f_sum, sub_sat32(f_hat, P.F_NOM_Q16) >> P.ROCOF_SH)
-        if s.rocof_n < P.ROCOF_W - 1:
-            s.rocof_n += 1
+        # averages out), qualified in windows. Outside RUN and STOP the windows stop; the
+        # first window after them only primes f_prev (rocof_n counts from -ROCOF_W to 0)
+        if not running:
+            s.prot[8] = 0
+            s.rocof_n = -P.ROCOF_W
+            s.f_sum = 0
             return 0
-        s.rocof_n = 0
+        s.f_sum = add_sat32(s.f_sum, (f_hat >> P.ROCOF_SH) - (P.F_NOM_Q16 >> P.ROCOF_SH))
+        s.rocof_n += 1
+        if s.rocof_n != 0 and s.rocof_n != P.ROCOF_W:
+            return 0
         df = sub_sat32(s.f_sum, s.f_prev)
         s.f_prev = s.f_sum
         s.f_sum = 0
-        hit = 1 if running and (df > P.ROCOF_DFW or df < -P.ROCOF_DFW) else 0
+        if s.rocof_n == 0:
+            return 0
+        s.rocof_n = 0
+        hit = 1 if df > P.ROCOF_DFW or df < -P.ROCOF_DFW else 0
     elif k == 9:
         if s.state == STATE_RUN or s.state == STATE_STOP:
             # 16 (ia + ib + ic) about the calibrated zeros (their sum zero16; the code sum

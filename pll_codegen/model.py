@@ -320,7 +320,7 @@ class FloatController:
         self.e_phi = 0.0
         self.prot = [0] * N_SLOW
         self.prot_k = 0
-        self.rocof_n = 0
+        self.rocof_n = 0            # set to -rocof_w outside RUN and STOP
         self.rocof_sum = 0.0        # the ROCOF window's sum of f_hat - f_nom [Hz]
         self.rocof_prev = 0.0       # the previous window's [Hz]
         self.kv = 1.0               # the Vdc feed-forward VDC_NOM / max(Vdc, floor)
@@ -582,14 +582,23 @@ class FloatController:
             x = v_amp if k < 4 else f_hat
             hit = x > level if over else x < level
         elif k == 8:
-            # the means of consecutive windows (integer_step.slow_checks)
+            # the means of consecutive windows in RUN and STOP, the first one priming
+            # (integer_step.slow_checks)
+            if not running:
+                self.prot[8] = 0
+                self.rocof_n = -self.rocof_w
+                self.rocof_sum = 0.0
+                return 0
             self.rocof_sum += f_hat - self.cfg.grid.f_hz
-            if self.rocof_n < self.rocof_w - 1:
-                self.rocof_n += 1
+            self.rocof_n += 1
+            if self.rocof_n != 0 and self.rocof_n != self.rocof_w:
+                return 0
+            df = self.rocof_sum - self.rocof_prev
+            self.rocof_prev, self.rocof_sum = self.rocof_sum, 0.0
+            if self.rocof_n == 0:
                 return 0
             self.rocof_n = 0
-            hit = running and abs(self.rocof_sum - self.rocof_prev) > self.rocof_dfw
-            self.rocof_prev, self.rocof_sum = self.rocof_sum, 0.0
+            hit = abs(df) > self.rocof_dfw
         elif k == 9:
             hit = running and abs(i_abc[0] + i_abc[1] + i_abc[2]) > self.cfg.protection.i_sum_a
         elif k == 10:

@@ -529,17 +529,27 @@ static uint32_t slow_checks(ctrl_state_t *s,
     } else if (k == 8) {
         /* ROCOF: the mean of f_hat over a window of ROCOF_W ticks against the previous
          * window's (a mean, not two samples: a 100 Hz ripple of f_hat under unbalance
-         * averages out), qualified in windows; the windows run in every state */
-        s->f_sum = pllc_add_sat32(s->f_sum, pllc_sub_sat32(f_hat, PLLC_F_NOM_Q16) >> PLLC_ROCOF_SH);
-        if (s->rocof_n < PLLC_ROCOF_W - 1) {
-            s->rocof_n += 1;
+         * averages out), qualified in windows. Outside RUN and STOP the windows stop; the
+         * first window after them only primes f_prev (rocof_n counts from -ROCOF_W to 0) */
+        if (!running) {
+            s->prot[8] = 0;
+            s->rocof_n = -PLLC_ROCOF_W;
+            s->f_sum = 0;
             return 0;
         }
-        s->rocof_n = 0;
+        s->f_sum = pllc_add_sat32(s->f_sum, (f_hat >> PLLC_ROCOF_SH) - (PLLC_F_NOM_Q16 >> PLLC_ROCOF_SH));
+        s->rocof_n += 1;
+        if (s->rocof_n != 0 && s->rocof_n != PLLC_ROCOF_W) {
+            return 0;
+        }
         int32_t df = pllc_sub_sat32(s->f_sum, s->f_prev);
         s->f_prev = s->f_sum;
         s->f_sum = 0;
-        hit = running && (df > PLLC_ROCOF_DFW || df < -PLLC_ROCOF_DFW) ? 1 : 0;
+        if (s->rocof_n == 0) {
+            return 0;
+        }
+        s->rocof_n = 0;
+        hit = df > PLLC_ROCOF_DFW || df < -PLLC_ROCOF_DFW ? 1 : 0;
     } else if (k == 9) {
         if (s->state == CTRL_STATE_RUN || s->state == CTRL_STATE_STOP) {
             /* 16 (ia + ib + ic) about the calibrated zeros (their sum zero16; the code sum

@@ -109,7 +109,7 @@ typedef struct ctrl_state {
     int32_t      prot[16];    /* slow checks' counters (ov1 ov2 uv1 uv2 of1 of2 uf1 uf2 rocof, current sum, -, grid overcurrent, phase error, estimates out of bounds, under-voltage, DC under-voltage) [ticks] */
     int32_t      kg;          /* compare-value gain at the measured Vdc (CCR_K VDC_NOM / max(Vdc, floor) / 2) [counts/V, CCR_V's k / 2] */
     int32_t      prot_k;      /* the grid-code stage checked in this sample */
-    int32_t      rocof_n;     /* ticks into the ROCOF window [ticks] */
+    int32_t      rocof_n;     /* ticks into the ROCOF window (from -ROCOF_W: the priming window after RUN's entry, set outside RUN and STOP) [ticks] */
     int32_t      f_sum;       /* the ROCOF window's sum of f_hat - F_NOM so far [Hz, Q(16 - ROCOF_SH)] */
     int32_t      f_prev;      /* the previous ROCOF window's sum of f_hat - F_NOM [Hz, Q(16 - ROCOF_SH)] */
 } ctrl_state_t;
