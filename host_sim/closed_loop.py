@@ -166,7 +166,12 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     ``mcu_reset`` event finds the current gone.
 
     The operator enable (the ENABLE flag, a level) rises at ``scn.enable_t`` and
-    follows the ``enable`` and ``disable`` events. The controller is given the
+    follows the ``enable`` and ``disable`` events; the controller starts on an enable
+    it has seen released first: the loop steps it once with the enable released before
+    t = 0 (the board powered and waiting; not recorded) and releases the enable in the
+    period of a ``reset`` event (the old acknowledge-and-restart); an ``ack`` is the acknowledge alone (with the enable held,
+    READY until a ``disable`` and an ``enable``), and after an ``mcu_reset`` the enable
+    held starts nothing either. The controller is given the
     plant's DC-link voltage (``vdc_v``, through the measurement faults of the
     ``vdc`` channel); the pole voltages it commands are applied with the plant's
     actual DC link. The firmware's backup-domain fault record is modelled: it
@@ -222,10 +227,14 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     # the readings of the previous sample (a stuck channel freezes at them)
     i_abc, ig_abc, v_abc = measure()
     vdc_meas = plant.vdc
+    # the controller has booted and waits in READY with the enable released, one period
+    # before t = 0 (not recorded): it starts only on an enable it has seen released
+    step(i_abc, ig_abc, v_abc, 0, vdc_meas)
     for k in range(n):
         if k == k_enable:
             enabled = True
         flags = 0
+        release = False             # a `reset` event releases the enable in its period
         evs = ev_at.get(k)
         if evs:
             for action, ev in evs:
@@ -279,6 +288,8 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
                     if plant._phase_peak() < hw_limit:
                         hw_latched = False
                     flags |= FLAG_RESET
+                    if kind == "reset":
+                        release = True      # the operator releases the enable as they acknowledge
                 elif kind == "enable":
                     enabled = True
                 elif kind == "disable":
@@ -300,7 +311,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
         if faults_on:
             i_abc, ig_abc, v_abc = meas.apply(i_abc, ig_abc, v_abc)
             vdc_meas = meas.apply_vdc(vdc_true)
-        if enabled:
+        if enabled and not release:
             flags |= FLAG_ENABLE
         if hw_latched:
             flags |= FLAG_BREAK
@@ -319,7 +330,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
         x = plant.x
         outs.append(out)
         truth.append((x[0], x[1], x[6], x[7], plant.f_hz, plant.vg_amp, phi_ref, target[0], target[1],
-                      vdc_true, enabled))
+                      vdc_true, 1 if flags & FLAG_ENABLE else 0))
         if advance(None if hw_latched else pending, hw_limit):
             hw_latched = True
         if out.enable and not hw_latched:

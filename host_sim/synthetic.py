@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from pll_codegen import abi
-from pll_codegen.config import PRESETS, Config, grid_code_values, with_overrides
+from pll_codegen.config import PRESETS, Config, grid_code_values, with_preset
 from pll_codegen.facts import facts_for
 from pll_codegen.quantise import params_for
 
@@ -64,7 +64,10 @@ class Bench:
 
     def step(self):
         ic, gc, vc, dc = self._codes()
-        self.out = self.impl.step(ic, gc, vc, self.flags, dc)
+        # the first sample sees the enable released (the controller starts only on an
+        # enable it has seen released: a power-up with the switch open)
+        flags = self.flags & ~_ENABLE if self.t == 0.0 else self.flags
+        self.out = self.impl.step(ic, gc, vc, flags, dc)
         self.f += self.rocof * self.ts
         self.phase = (self.phase + 2.0 * math.pi * self.f * self.ts) % (2.0 * math.pi)
         self.t += self.ts
@@ -124,7 +127,7 @@ def trip_table(cfg: Config, presets=None, max_clear_s: float = 400.0, progress=N
     presets = list(presets) if presets else ["custom", *PRESETS]
     rows = []
     for preset in presets:
-        c = with_overrides(cfg, protection={"preset": preset})
+        c = with_preset(cfg, preset)
         gc = grid_code_values(c)
         for stage in STAGES:
             clear = gc[stage + "_s"]

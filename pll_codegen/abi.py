@@ -81,7 +81,7 @@ TELEMETRY = (
     (4, "id_ref", "A, Q16"),
     (5, "iq_ref", "A, Q16"),
     (6, "saturated", "1 when the voltage command was limited"),
-    (7, "sync_tries", "synchronisation attempts since the cold start or the last reset"),
+    (7, "sync_tries", "synchronisation attempts since the last start"),
     (8, "vdc", "V, Q16 (the measured DC-link voltage)"),
 )
 
@@ -156,7 +156,9 @@ STATE = (
     Field("uv_count", "int32_t", 1, "samples", "", "RUN: samples under-voltage; SYNC: samples with estimates "
           "out of bounds"),
     Field("dc", "int32_t", 4, "A, V", "Q(F_I), Q(F_V)", "DC estimates of ig, v (alpha, beta)", (0,) * 4),
-    Field("sync_tries", "int32_t", 1, "", "", "synchronisation attempts since the cold start or the last reset"),
+    Field("sync_tries", "int32_t", 1, "", "", "synchronisation attempts since the last start (READY -> INIT)"),
+    Field("armed", "int32_t", 1, "", "", "1: the enable has been seen released in READY, so an enable starts "
+          "(0 after ctrl_init and after an acknowledge with the enable held)"),
     Field("trip_lo", "int32_t", 3, "ADC code", "", "software overcurrent window's lowest code, per phase "
           "(around the configured or calibrated zero)", ("I_TRIP_LO",) * 3),
     Field("zero16", "int32_t", 1, "ADC code", "Q4", "the sum of the three converter-current zero codes",

@@ -31,6 +31,7 @@ from typing import Any, Mapping
 __all__ = [
     "ConfigError",
     "PRESETS",
+    "with_preset",
     "PRESET_F_BASE",
     "GRID_CODE_FIELDS",
     "grid_code_values",
@@ -255,7 +256,7 @@ class ProtectionConfig:
     v_min_v: float = _f(100.0, "V", "PCC under-voltage limit (amplitude) in RUN ...", ge=0.0)
     v_min_s: float = _f(0.01, "s", "... when it lasts this long (rides through the LC ringing of a sag)", ge=0.0, le=10.0)  # bounds: as startup.lock_hold_s
     v_short_v: float = _f(40.0, "V", "PCC collapse (short circuit) in RUN: trips in the same sample", ge=0.0)
-    ig_trip_a: float = _f(4.0, "A", "grid-current overcurrent limit, any phase (instantaneous)", gt=0.0, le=1e4)  # bounds: as i_trip_a
+    ig_trip_a: float = _f(4.0, "A", "grid-current overcurrent limit: |ig| (the dq magnitude), checked once per 16 samples", gt=0.0, le=1e4)  # bounds: as i_trip_a
     vdc_max_v: float = _f(850.0, "V", "DC-link over-voltage trip (any state)", gt=0.0, le=4000.0)  # bounds: the 1700 V device class with margin; the Vdc channel's range is checked
     vdc_min_v: float = _f(560.0, "V", "DC-link under-voltage trip in SYNC, RUN and STOP", ge=0.0, le=4000.0)  # bounds: as vdc_max_v
     offset_window_lsb: float = _f(100.0, "LSB", "calibrated current zero codes further than this from the nominal one: "
@@ -458,6 +459,16 @@ PRESET_F_BASE = {"en50549-1": 50.0, "ieee1547-cat2": 60.0}
 GRID_CODE_FIELDS = tuple(PRESETS["en50549-1"])
 
 
+def with_preset(cfg: "Config", preset: str) -> "Config":
+    """``cfg`` with ``protection.preset`` set (a named preset's stage fields back to their
+    defaults, which it replaces; ``custom`` keeps them)."""
+    over: dict = {"preset": preset}
+    if preset != "custom":
+        dflt = ProtectionConfig()
+        over.update({k: getattr(dflt, k) for k in GRID_CODE_FIELDS})
+    return with_overrides(cfg, protection=over)
+
+
 def grid_code_values(cfg: "Config") -> dict[str, float]:
     """The effective interface-protection stages: the preset's (frequency offsets scaled to
     grid.f_hz), or the ``protection`` fields with ``preset = "custom"``."""
@@ -544,6 +555,21 @@ def _check_cross(cfg: Config) -> None:
     if cfg.converter.vdc_floor_v > pr.vdc_min_v:
         raise ConfigError("converter.vdc_floor_v", cfg.converter.vdc_floor_v,
                           f"must be <= protection.vdc_min_v = {pr.vdc_min_v} [V] (the floor acts below the trip)")
+    if cfg.converter.vdc_floor_v <= 0.5 * cfg.converter.vdc_v:
+        raise ConfigError("converter.vdc_floor_v", cfg.converter.vdc_floor_v,
+                          f"must be above half of converter.vdc_v = {cfg.converter.vdc_v} [V]: the feed-forward "
+                          "VDC_NOM / Vdc is held below 2 (Q30)")
+    if pr.preset != "custom":
+        dflt = ProtectionConfig()
+        for k in GRID_CODE_FIELDS:
+            if getattr(pr, k) != getattr(dflt, k):
+                raise ConfigError(f"protection.{k}", getattr(pr, k),
+                                  f"is set, but protection.preset = {pr.preset!r} sets the stages: use "
+                                  "preset = \"custom\" to set them one by one")
+    n_ramp = round(cfg.startup.ramp_s * cfg.converter.f_pwm_hz)
+    if n_ramp < 2:
+        raise ConfigError("startup.ramp_s", cfg.startup.ramp_s,
+                          f"is {n_ramp} control period(s): at least 2 (a ramp step of 2^31 is not a ramp)")
     gc = grid_code_values(cfg)
     f_lo, f_hi = cfg.envelope.f_bounds_hz(cfg.grid.f_hz)
     for st, sign in (("of1", 1), ("of2", 1), ("uf1", -1), ("uf2", -1)):

@@ -28,6 +28,7 @@ from .provenance import write_text_atomic  # noqa: F401  (re-exported)
 from .templating import comment_safe_name, template_environment  # noqa: F401  (re-exported)
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
+           "render_link_sources",
            "generate", "GENERATED_FILES", "comment_safe_name", "write_text_atomic"]
 
 #: (template, output file)
@@ -92,6 +93,22 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
         out[name] = env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx)
     out["board_config.h"] = render_board_config_h(cfg)
     return out
+
+
+#: the operator link's codec (pll_codegen.link_schema): (template, output file)
+LINK_TEMPLATES = (("pllc_link.h.jinja", "pllc_link.h"), ("pllc_link.c.jinja", "pllc_link.c"))
+
+
+def render_link_sources(cfg: Config) -> dict[str, str]:
+    """The operator link's C codec (from :mod:`pll_codegen.link_schema`), by file name."""
+    from . import link_schema as L
+    env = template_environment()
+    msgs = [dict(name=m.name, code=m.code, direction=m.direction, doc=m.doc, fields=m.fields,
+                 size=L.body_size(m)) for m in L.MESSAGES]
+    ctx = dict(version=L.PROTOCOL_VERSION, frame_max=L.frame_max(),
+               raw_max=L.HEADER_BYTES + max(L.body_size(m) for m in L.MESSAGES) + L.CRC_BYTES,
+               header=L.HEADER_BYTES, crc=L.CRC_BYTES, messages=msgs, results=L.RESULTS, ctypes=L.CTYPES)
+    return {name: env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx) for tpl, name in LINK_TEMPLATES}
 
 
 def generate(cfg: Config, out_dir: Path, params: FixedParams | None = None) -> list[Path]:

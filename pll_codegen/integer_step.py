@@ -281,6 +281,9 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
             enter(s, STATE_READY)
             s.fault = 0
             s.sync_tries = 0
+            # an acknowledge with the enable held does not start the converter: the enable
+            # must be released first (armed)
+            s.armed = 1 if (flags & IN_ENABLE) == 0 else 0
             reset_observer(s)
         return
     if fault != 0:
@@ -295,7 +298,12 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
             enter(s, STATE_READY)
             reset_observer(s)
     if s.state == STATE_READY:
-        if (flags & IN_ENABLE) != 0:
+        # an enable starts only once it has been seen released in READY (armed): after a
+        # reset (ctrl_init) or an acknowledge, an enable held all along starts nothing
+        if (flags & IN_ENABLE) == 0:
+            s.armed = 1
+        elif s.armed != 0:
+            s.sync_tries = 0
             enter(s, STATE_INIT)
         return
     if s.state == STATE_STOP and s.ramp == 0:
@@ -354,7 +362,7 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
                 s.sync_tries += 1
                 enter(s, STATE_SYNC)
                 reset_observer(s)
-    elif below_u64(v_sq, sq_below(P.V_SHORT)):
+    elif i32(v_sq >> 33) < P.SQ_V_SHORT:           # |v|^2 / 2^33 (below 2^30: an int32)
         # RUN and STOP: a collapse of the PCC voltage trips in the same sample (the loss of
         # lock and the qualified under-voltage are slow checks)
         s.fault = i32(u32(s.fault) | FAULT_UNDERVOLTAGE)
@@ -400,7 +408,10 @@ def slow_checks(s: State, inp: Input, y: ConstArr[i32, 6], v_sq: u64, e: i32, f_
             s.f_sum = 0
             return 0
         s.f_sum = add_sat32(s.f_sum, (f_hat >> P.ROCOF_SH) - (P.F_NOM_Q16 >> P.ROCOF_SH))
-        s.rocof_n += 1
+        n = s.rocof_n
+        if n < -P.ROCOF_W or n >= P.ROCOF_W:
+            n = 0                       # any stored value is a place in a window
+        s.rocof_n = n + 1
         if s.rocof_n != 0 and s.rocof_n != P.ROCOF_W:
             return 0
         df = sub_sat32(s.f_sum, s.f_prev)
@@ -566,7 +577,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
             fault |= FAULT_OVERCURRENT
     if (inp.flags & IN_BREAK) != 0:
         fault |= FAULT_BREAK
-    if not below_u64(v_sq, sq_above(P.V_MAX)):      # |v| > V_MAX
+    if u32(v_sq >> 32) > u32(P.SQ_V_MAX):          # |v| > V_MAX (by the high word of |v|^2)
         fault |= FAULT_OVERVOLTAGE
     if vdc > P.VDC_MAX_Q16:
         fault |= FAULT_DC_OVERVOLTAGE

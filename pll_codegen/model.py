@@ -166,7 +166,7 @@ class StepOutput:
     i_ref: tuple[float, float]      #: current reference given to the PI [A]
     u_dq: tuple[float, float]       #: voltage command [V]
     saturated: bool
-    sync_tries: int = 0             #: synchronisation attempts since the cold start or the last reset
+    sync_tries: int = 0             #: synchronisation attempts since the last start
 
 
 @dataclass
@@ -204,8 +204,10 @@ def limit_estimate(ud: float, uq: float) -> float:
 
 def stage_ticks(clear_s: float, meas_s: float, tick_s: float) -> int:
     """A grid-code stage's qualification [ticks of tick_s]: its clearing time less the
-    detection time of the measurement, at least one tick."""
-    return max(1, math.ceil((clear_s - meas_s) / tick_s - 1e-9))
+    detection time of the measurement and one tick (the condition may begin up to a tick
+    before its slow check first sees it), in whole ticks, at least one: the trip lands
+    inside the clearing time."""
+    return max(1, math.floor((clear_s - meas_s) / tick_s + 1e-9) - 1)
 
 
 class FloatController:
@@ -313,7 +315,8 @@ class FloatController:
         self.uv_count = 0           # samples under-voltage in RUN
         self.theta = 0.0
         self.offset = [0.0] * 3     # calibrated DC offsets of the converter current i (abc) [A]
-        self.sync_tries = 0         # synchronisation attempts since the cold start or the last reset
+        self.sync_tries = 0         # synchronisation attempts since the last start
+        self.armed = False          # the enable seen released in READY: an enable starts
         self.dc = None              # DC estimates of ig, v (alpha, beta), set at the first sample
         self.xi = [0.0, 0.0]
         self.ramp = 0.0
@@ -633,6 +636,7 @@ class FloatController:
                 self._enter(State.READY)
                 self.fault = 0
                 self.sync_tries = 0
+                self.armed = not flags & FLAG_ENABLE    # held through the acknowledge: release it first
                 self._reset_observer()
             return
         if fault:
@@ -647,7 +651,11 @@ class FloatController:
                 self._enter(State.READY)
                 self._reset_observer()
         if self.state == State.READY:
-            if flags & FLAG_ENABLE:
+            # an enable starts once it has been seen released (integer_step.state_machine)
+            if not flags & FLAG_ENABLE:
+                self.armed = True
+            elif self.armed:
+                self.sync_tries = 0
                 self._enter(State.INIT)
                 self.dc = None              # the DC estimator starts again with INIT
             return

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from .config import Config, ConfigError
 
-__all__ = ["OperatingPoint", "operating_point"]
+__all__ = ["OperatingPoint", "operating_point", "pq_operating_point"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,44 @@ def operating_point(cfg: Config, p_w: float) -> OperatingPoint:
     vgq = b - rg * igq
     cw = w * pl.c_f
     i_ref = (igd, igq - cw * vv)            # i = ig - w C J v, J v = [0, V]
+    ud = vv + pl.r_ohm * i_ref[0] + w * pl.l_h * i_ref[1]
+    uq = pl.r_ohm * i_ref[1] - w * pl.l_h * i_ref[0]
+    return OperatingPoint(p_w=p_w, v_dq=(vv, 0.0), vg_dq=(vgd, vgq), ig_ref=(igd, igq),
+                          i_ref=i_ref, u_dq=(ud, uq), phi_ref_rad=math.atan2(vgq, vgd))
+
+
+def pq_operating_point(cfg: Config, p_w: float, q_var: float) -> OperatingPoint:
+    """The steady state that delivers ``p_w`` [W] and ``q_var`` [var] at the PCC to the
+    configured nominal grid (the operator link's ``set_power``). The PCC voltage is then not
+    the reference's but what the grid makes of that current: with ``v = [V, 0]`` and
+    ``ig = 2/(3V) [P, -Q]``, ``|v - Z ig| = Vg`` is a quadratic in ``u = V^2``,
+    ``u^2 - (2A + Vg^2) u + A^2 + B^2 = 0`` with ``A = rg P' - X Q'``, ``B = rg Q' + X P'``,
+    ``P' = 2P/3``, ``Q' = 2Q/3``; the larger root is the stable (high-voltage) solution.
+    With ``q_var`` = :func:`operating_point`'s ``q_var`` it is that operating point.
+
+    Raises
+    ------
+    ConfigError
+        If no steady state delivers ``p_w`` and ``q_var``.
+    """
+    pl = cfg.plant
+    w = cfg.omega_nom
+    vg = cfg.grid.vg_v
+    x, rg = w * pl.lg_h, pl.rg_ohm
+    p2, q2 = 2.0 * p_w / 3.0, 2.0 * q_var / 3.0
+    a = rg * p2 - x * q2
+    b = rg * q2 + x * p2
+    bb = 2.0 * a + vg * vg
+    disc = bb * bb - 4.0 * (a * a + b * b)
+    if disc < 0.0:
+        raise ConfigError("set_power", (p_w, q_var), f"no steady state: the grid (Lg = {pl.lg_h} H, rg = {rg} ohm, "
+                          f"Vg = {vg:.1f} V) cannot carry this power")
+    vv = math.sqrt(0.5 * (bb + math.sqrt(disc)))
+    igd, igq = p2 / vv, -q2 / vv
+    vgd = vv - rg * igd - x * igq
+    vgq = -rg * igq + x * igd
+    cw = w * pl.c_f
+    i_ref = (igd, igq - cw * vv)
     ud = vv + pl.r_ohm * i_ref[0] + w * pl.l_h * i_ref[1]
     uq = pl.r_ohm * i_ref[1] - w * pl.l_h * i_ref[0]
     return OperatingPoint(p_w=p_w, v_dq=(vv, 0.0), vg_dq=(vgd, vgq), ig_ref=(igd, igq),

@@ -250,6 +250,11 @@ class FixedParams:
         self.i("V_MIN", cfg.protection.v_min_v, round(cfg.protection.v_min_v * 2 ** F["v"]), "PCC under-voltage [V]")
         self.i("V_SHORT", cfg.protection.v_short_v, round(cfg.protection.v_short_v * 2 ** F["v"]),
                "PCC collapse: instant trip below [V]")
+        # the per-sample trips on |v|^2 by its high word (one 32-bit comparison; 1/64 V^2 at F_V = 19)
+        self.i("SQ_V_MAX", cfg.protection.v_max_v, (self.k("V_MAX") + 1) ** 2 >> 32,
+               "PCC over-voltage: |v|^2 high word above this [V^2 Q(2 F_V - 32)]")
+        self.i("SQ_V_SHORT", cfg.protection.v_short_v, -(-(self.k("V_SHORT") ** 2) >> 33),
+               "PCC collapse: |v|^2 / 2^33 below this [V^2 Q(2 F_V - 33)]")
         self.i("N_UV", cfg.protection.v_min_s, max(1, round(cfg.protection.v_min_s / ts)),
                "samples under-voltage before FAULT")
         # current loop

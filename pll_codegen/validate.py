@@ -35,6 +35,12 @@ def check_sensors(cfg: Config) -> None:
                           f"the voltage channel measures at most {seen:.4g} V (voltage_sensor and adc): "
                           "the over-voltage trip could never act")
     software_trip(cfg, "ig_trip_a")
+    sw, w = software_trip(cfg), int(p.offset_window_lsb)
+    if sw.code_lo - w <= 0 or sw.code_hi + w >= ch.code_max:
+        raise ConfigError("protection.offset_window_lsb", p.offset_window_lsb,
+                          f"a zero calibrated this far from the nominal one moves the overcurrent window "
+                          f"[{sw.code_lo}, {sw.code_hi}] to an ADC rail (codes 0..{ch.code_max}): one side "
+                          "of the trip could never act")
     dc = vdc_chain(cfg)
     if p.vdc_max_v >= min(dc.clip_hi, dc.rail_hi):
         raise ConfigError("protection.vdc_max_v", p.vdc_max_v,

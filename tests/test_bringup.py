@@ -109,6 +109,7 @@ def _to_run(bench, limit=6000):
             seen.append(out.state)
         assert not moe or out.state == S["RUN"], "MOE outside RUN"
         return moe
+    bench.period(0)                       # the enable released first: a held one starts nothing
     bench.run_until(FLAG_ENABLE, done, limit)
     return seen
 
@@ -145,6 +146,8 @@ def test_link_enable(cfg, pil):
     """fw_link_enable = 1 (the operator link) enables with the pin released."""
     pil.reset()
     b = Bench(cfg, pil)
+    out, _ = b.period(0)                                   # power-up: nothing enabled (armed)
+    assert out.state == S["READY"]
     pil.uc.mem_write(pil._addr("fw_link_enable"), (1).to_bytes(4, "little"))
     out, _ = b.period(0)
     assert out.state == S["INIT"]
@@ -186,6 +189,31 @@ def test_trip_survives_a_reset_until_acknowledged(cfg, pil):
     assert o.state == S["READY"] and o.fault == 0
 
 
+def test_an_acknowledge_does_not_cancel_a_fresh_break(cfg, pil):
+    # a short BKIN pulse in RUN (the hardware clears MOE, the break ISR latches it) and an
+    # acknowledge in the same period: the step must still see the break and trip (the
+    # acknowledge used to re-arm the latch first, and the next ISR set MOE again in RUN)
+    from host_sim.pil.regs import TIM1_BDTR, TIM1_SR, TIM_BDTR_MOE, TIM_SR_BIF
+    pil.reset()
+    b = Bench(cfg, pil)
+    assert _to_run(b)[-1] == S["RUN"]
+    for _ in range(50):
+        b.period(FLAG_ENABLE)
+    v = pil.regs.v
+    v[TIM1_SR] = v.get(TIM1_SR, 0) | TIM_SR_BIF
+    v[TIM1_BDTR] = v.get(TIM1_BDTR, 0) & ~TIM_BDTR_MOE
+    pil._begin()
+    pil._call(pil._stub_brk)
+    pil._end(0)
+    o, moe = b.period(FLAG_ENABLE | FLAG_RESET)
+    assert o.state == S["FAULT"] and o.fault & F["break"] and moe == 0
+    for _ in range(20):
+        o, moe = b.period(FLAG_ENABLE)
+        assert o.state == S["FAULT"] and moe == 0
+    o, moe = b.period(FLAG_RESET)                        # BKIN inactive: one acknowledge clears it
+    assert o.state == S["READY"] and o.fault == 0 and moe == 0
+
+
 def test_iwdg_reset_is_latched_as_watchdog(cfg, pil):
     pil.reset()
     b = Bench(cfg, pil)
@@ -203,6 +231,20 @@ def test_iwdg_reset_is_latched_as_watchdog(cfg, pil):
     assert o.fault == F["watchdog"]
     o, _ = Bench(cfg, pil).period(FLAG_RESET)
     assert o.state == S["READY"] and o.fault == 0
+
+
+def test_watchdog_is_kept_through_a_second_reset_before_the_first_isr(cfg, pil):
+    # RMVF clears IWDGRSTF at boot: the record must hold the watchdog before any ISR runs
+    pil.reset()
+    b = Bench(cfg, pil)
+    for _ in range(5):
+        b.period(FLAG_ENABLE)
+    pil.mcu_reset(cause="iwdg")
+    assert pil.backup_record()["fault"] == F["watchdog"]
+    pil.mcu_reset(cause="pin")                             # the reset button, before any ISR
+    assert not pil.reset_cause()["iwdgrstf"]
+    o, moe = Bench(cfg, pil).period(FLAG_ENABLE)
+    assert o.state == S["FAULT"] and o.fault == F["watchdog"] and moe == 0
 
 
 def test_processor_fault_clears_moe_records_and_resets(cfg, pil):
@@ -260,6 +302,7 @@ def test_no_current_glitch_at_enable(cfg, pil, capsys):
     for old in (False, True):
         pil.reset()
         b = Bench(cfg, pil, old_timing=old)
+        b.period(0)
         b.run_until(FLAG_ENABLE, lambda o, m: m == 1 and o.state == S["RUN"], 6000)
         steps[old] = peak = max(abs(x) for x in b.i)          # the end of the first period with MOE
         for _ in range(60):

@@ -104,7 +104,8 @@ def _run_json(spec: str):
         seen.append(vdc_v)
         return step(i_abc, ig_abc, v_abc, flags, vdc_v)
     ctrl.step = rec
-    return run_closed_loop(cfg, scn, ctrl), np.array(seen)
+    res = run_closed_loop(cfg, scn, ctrl)
+    return res, np.array(seen[1:])                     # [0]: the power-up period before t = 0
 
 
 def _ev(t, **kw):
@@ -162,23 +163,25 @@ def test_a_trip_survives_an_mcu_reset_until_ack(cfg):
     # the reboot latches the recorded fault: FAULT (not READY) until the acknowledge
     assert np.all(st[k_trip:k_ack] == State.FAULT) and not d["enable"][k_trip:k_ack].any()
     assert int(d["fault"][k_boot]) == word
-    assert st[k_ack] != State.FAULT
-    # the acknowledge cleared the record: the second reboot comes up READY and starts again
-    assert st[k_boot2] in (State.READY, State.INIT) and not (st[k_boot2:] == State.FAULT).any()
-    assert _changes(st[k_boot2 - 1:])[:2] == [int(st[k_boot2 - 1]), State.INIT]
+    # the acknowledge (an `ack`: the enable held) goes to READY and starts nothing
+    assert np.all(st[k_ack:k_boot2] == State.READY) and not d["enable"][k_ack:].any()
+    # the acknowledge cleared the record: the second reboot comes up READY, and with the
+    # enable held all along it stays there (no start without an enable seen released)
+    assert np.all(st[k_boot2:] == State.READY) and int(d["fault"][-1]) == 0
 
 
 def test_mcu_reset_in_run_stops_the_outputs_at_once(cfg):
     res, _ = _run(_ev(0.25, mcu_reset=True))
     d = res.data
     k = _k(res, 0.25)
-    # nothing recorded: a cold start (READY, and INIT at once: the enable is still high)
-    assert d["state"][k - 1] == State.RUN and d["state"][k] in (State.READY, State.INIT)
+    # nothing recorded: a cold start, READY; the enable held through the reboot starts nothing
+    assert d["state"][k - 1] == State.RUN and d["state"][k] == State.READY
+    assert not np.isin(d["state"][k:], [State.INIT, State.SYNC, State.RUN, State.STOP]).any()
     assert int(d["fault"][k]) == 0
     assert not d["enable"][k:k + 100].any()
     assert d["i_phase_peak_a"][k + 1] == 0.0          # the PWM stopped with the reboot
     # (the hard stop of 1.3 A leaves the grid current of Lg = 0.28 H to ring the filter's C:
-    # the PCC overvoltage then trips the new INIT, a consequence, not the reboot's doing)
+    # the PCC overvoltage then trips in READY, a consequence, not the reboot's doing)
 
 
 def test_a_dc_source_step_shows_in_the_vdc_column(cfg):

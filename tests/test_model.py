@@ -32,6 +32,7 @@ def test_information_matrix_stays_bounded_below_by_I_over_M(cfg):
     c = FloatController(cfg)
     pl = Plant(cfg.plant, cfg.ts_s, 50.0, cfg.grid.vg_v)
     worst = np.inf
+    c.step(*pl.measure(), 0)                       # the enable released first (armed)
     for _ in range(3000):
         out = c.step(*pl.measure(), FLAG_ENABLE)
         worst = min(worst, np.linalg.eigvalsh(np.array(c.R)).min())
@@ -48,6 +49,7 @@ def test_regression_is_exact_in_steady_state(cfg, dc_block, tol_w, tol_v):
     cfg = with_overrides(cfg, ls={"dc_block_rad_s": dc_block})
     c = FloatController(cfg)
     pl = Plant(cfg.plant, cfg.ts_s, 50.0, cfg.grid.vg_v)
+    c.step(*pl.measure(), 0)                       # the enable released first (armed)
     for _ in range(30000):
         c.step(*pl.measure(), FLAG_ENABLE)
         pl.advance(None)

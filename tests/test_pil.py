@@ -208,7 +208,7 @@ def test_closed_loop_pil_equals_sil(cfg, short_scenario, sil_closed_loop):
     for name, col in sil_res.data.items():
         assert np.array_equal(col, pil_res.data[name]), name
     c = pil.cost_summary()
-    assert c["invocations"] == len(sil_res.data["t_s"])
+    assert c["invocations"] == len(sil_res.data["t_s"]) + 1      # and the power-up period before t = 0
     print(f"\nPIL closed loop {short_scenario.duration} s: wall {pil_res.wall_s:.2f} s "
           f"(rtf {short_scenario.duration / pil_res.wall_s:.3f}), SIL wall {sil_res.wall_s:.2f} s; ctrl_step "
           f"{c['isr_instructions_mean']:.0f} mean / {c['isr_instructions_max']} max instructions")

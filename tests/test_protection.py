@@ -8,7 +8,7 @@ import pytest
 
 from host_sim.synthetic import STAGES, Bench, stage_bench
 from pll_codegen import abi
-from pll_codegen.config import PRESETS, Config, grid_code_values, with_overrides
+from pll_codegen.config import PRESETS, Config, grid_code_values, with_overrides, with_preset
 from pll_codegen.model import FLAG_ENABLE, N_SLOW
 
 #: the default configuration with the stage-1 clearing times cut to 0.3 s (the mechanism is
@@ -44,7 +44,7 @@ def _short_stages(preset: str) -> list[str]:
 @pytest.mark.parametrize("preset,stage", [(p, st) for p in PRESETS for st in _short_stages(p)])
 def test_each_preset_stage_trips_within_its_clearing_time(preset, stage):
     # the stages of 10 s and 300 s (IEEE 1547) are measured by `pll-codegen bench --protection`
-    cfg = with_overrides(CFG, protection={"preset": preset})
+    cfg = with_preset(CFG, preset)
     clear = grid_code_values(cfg)[stage + "_s"]
     t, names = stage_bench(cfg, stage, True).trip_time(clear + 0.1)
     assert names == [NAME[stage[:2]]] and t <= clear, (t, names)
@@ -55,7 +55,7 @@ def test_each_preset_stage_trips_within_its_clearing_time(preset, stage):
 
 
 def test_preset_values_follow_the_grid_frequency():
-    cfg = with_overrides(CFG, protection={"preset": "ieee1547-cat2"})
+    cfg = with_preset(CFG, "ieee1547-cat2")
     assert grid_code_values(cfg)["of2_hz"] == pytest.approx(2.0 * 50.0 / 60.0)
     assert grid_code_values(cfg)["ov2_pu"] == 1.20
 
@@ -158,3 +158,42 @@ def test_no_enable_no_outputs_and_a_disable_ramps_down():
     t = b.run(2 * ramp, lambda o: o.state != abi.STATE_CODES["STOP"])
     assert b.out.state == abi.STATE_CODES["READY"] and b.out.enable == 0
     assert t == pytest.approx(ramp, abs=2 * CFG.ts_s)
+
+
+def test_an_enable_held_through_a_reset_or_an_acknowledge_starts_nothing():
+    # the controller starts on an enable it has seen released in READY: after ctrl_init (a
+    # power-up, any reset) and after an acknowledge, an enable held all along starts nothing
+    from host_sim.sil import CStep
+    b = Bench(CFG)
+    c = CStep(CFG)
+    codes = b._codes()
+    S = abi.STATE_CODES
+
+    def run(n, flags, i_codes=None):
+        o = None
+        for _ in range(n):
+            o = c.step(i_codes or codes[0], codes[1], codes[2], flags, codes[3])
+        return o
+    assert run(200, FLAG_ENABLE).state == S["READY"]            # held from the power-up
+    run(1, 0)                                                   # released ...
+    assert run(1, FLAG_ENABLE).state == S["INIT"]               # ... and given: a start
+    assert run(1, FLAG_ENABLE, (4095, 4095, 4095)).state == S["FAULT"]
+    ack = abi.FLAG_BITS["RESET"]
+    assert run(1, FLAG_ENABLE | ack).state == S["READY"]        # acknowledged, the enable held
+    assert run(200, FLAG_ENABLE).state == S["READY"]
+    assert run(1, 0).state == S["READY"] and run(1, FLAG_ENABLE).state == S["INIT"]
+    assert run(1, FLAG_ENABLE, (4095, 4095, 4095)).state == S["FAULT"]
+    assert run(1, ack).state == S["READY"]                      # acknowledged with the enable released
+    assert run(1, FLAG_ENABLE).state == S["INIT"]
+
+
+def test_each_start_counts_its_own_synchronisation_attempts():
+    # sync_tries counts from each start (READY -> INIT): a converter stopped and started
+    # again does not run out of attempts (telemetry word 7)
+    b = Bench(CFG)
+    for _ in range(4):
+        b.to_run()
+        assert b.out.telemetry[next(i for i, n, _ in abi.TELEMETRY if n == "sync_tries")] == 1
+        b.flags = 0
+        b.run(0.2, lambda o: o.state == abi.STATE_CODES["READY"])
+        b.flags = FLAG_ENABLE

@@ -246,13 +246,8 @@ def test_the_fields_left_out_do_not_change_a_run():
     from pll_codegen.model import FloatController
     from pll_codegen.scenario import load_scenario
     assert set(OTHER) == set(IRRELEVANT_FIELDS)
+    from pll_codegen.config import GRID_CODE_FIELDS
     base = load_config()
-    over: dict = {}
-    for k, v in OTHER.items():
-        sec, name = k.split(".")
-        assert getattr(getattr(base, sec), name) != v
-        over.setdefault(sec, {})[name] = v
-    other = with_overrides(base, **over)
     scn = dataclasses.replace(load_scenario("paper_p_step"), duration=0.06)
 
     def signals(cfg):
@@ -260,4 +255,16 @@ def test_the_fields_left_out_do_not_change_a_run():
         run_closed_loop(cfg, scn, FloatController(cfg, scn.p_ref), probe=lambda c: seen.append(
             {k: list(v) for k, v in c.sig.items()}))
         return seen
-    assert signals(other) == signals(base)
+    want = signals(base)
+    # a named preset replaces the stage fields (setting both is refused): two runs, one with
+    # the stages changed, one with the preset
+    stage_keys = {f"protection.{f}" for f in GRID_CODE_FIELDS}
+    for left_out in ({"protection.preset"}, stage_keys):
+        over: dict = {}
+        for k, v in OTHER.items():
+            if k in left_out:
+                continue
+            sec, name = k.split(".")
+            assert getattr(getattr(base, sec), name) != v
+            over.setdefault(sec, {})[name] = v
+        assert signals(with_overrides(base, **over)) == want, left_out

@@ -277,9 +277,10 @@ def test_sanitized_build_runs_a_paper_scenario(sanitized_exe, cfg):
     finally:
         runner.make_controller = orig
     got = _run_harness(sanitized_exe, rec.lines)
+    # rec.lines[0]: the power-up period before t = 0 (not recorded in res)
     want = [" ".join(str(int(x)) for x in (res.data["ccr1"][k], res.data["ccr2"][k], res.data["ccr3"][k]))
-            for k in range(len(rec.lines))]
-    assert [" ".join(g.split()[:3]) for g in got] == want
+            for k in range(len(rec.lines) - 1)]
+    assert [" ".join(g.split()[:3]) for g in got[1:]] == want
     assert int(res.data["state"][-1]) == State.RUN
 
 

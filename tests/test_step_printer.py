@@ -98,7 +98,8 @@ def test_checked_golden_model_equals_fast_along_a_trajectory(params):
         ph = 2 * np.pi * 50 * k / 30000.0
         base = [2048 + 900 * np.sin(ph - j * 2 * np.pi / 3) for j in range(3)]
         codes = [tuple(int(np.clip(round(b + rng.normal(0, 4)), 0, 4095)) for b in base) for _ in range(3)]
-        assert fast.step(*codes, FLAG_ENABLE) == checked.step(*codes, FLAG_ENABLE), k
+        flags = FLAG_ENABLE if k else 0             # released first: an enable seen released starts
+        assert fast.step(*codes, flags) == checked.step(*codes, flags), k
     assert fast.state_tuple() == checked.state_tuple()
     assert fast.state == 2                          # it reached RUN: every branch of the step ran
 

@@ -47,10 +47,20 @@ uint32_t backup_boot(void)
     }
     r->reset_cause = csr;
     r->boots = r->boots + 1u;
-    fw_bkp_fault = (r->fault_check == ~r->fault) ? r->fault : ~0u;
     if ((csr & RCC_CSR_IWDGRSTF) != 0u) {
         latch |= CTRL_FAULT_WATCHDOG;                  /* the control ISR stopped refreshing */
     }
+    if (latch != 0u && (r->fault != latch || r->fault_check != ~latch)) {
+        /* into the record now, not at the first ISR: RMVF has cleared IWDGRSTF, and a
+         * second reset before that ISR (the reset pin, a brown-out during the HSE start)
+         * would forget the watchdog, or trust a torn record again */
+        if (r->fault_check != ~r->fault || r->fault == 0u) {
+            r->isr_count = 0u;                         /* no time of its own: the boot */
+        }
+        r->fault = latch;
+        r->fault_check = ~latch;
+    }
+    fw_bkp_fault = (r->fault_check == ~r->fault) ? r->fault : ~0u;
     fw_reset_cause = csr;
     fw_boot_latch = latch;
     return latch;

@@ -87,7 +87,11 @@ static uint32_t input_flags(void)
     if (fw_reset_request != 0u) {
         fw_reset_request = 0u;
         flags |= CTRL_IN_RESET;
-        break_rearm();
+        /* re-arm the break only once the step has seen it (FAULT): an acknowledge in the
+         * period of a fresh break must not clear the latch before the step trips on it */
+        if (fw_ctrl_out.state == CTRL_STATE_FAULT) {
+            break_rearm();
+        }
     }
     if (break_latched != 0u || (TIM_SR(TIM1_BASE) & TIM_SR_BIF) != 0u) {
         flags |= CTRL_IN_BREAK;
