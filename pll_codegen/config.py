@@ -162,6 +162,8 @@ class ReferenceConfig:
     """Power-flow references, computed once at nominal parameters."""
     p_ref_w: float = _f(600.0, "W", "active power delivered at the PCC", ge=0.0, le=1e6)  # bounds: 1 MW; the current sensor and the trip set the real limit
     v_ref_v_ll_rms: float = _f(380.0, "V", "PCC voltage, line-to-line RMS (380 V = 310.27 V phase peak)", gt=0.0, le=2.4e4)  # bounds: a phase peak within grid.vg_v's
+    q_max_var: float = _f(100.0, "var", "largest |Q| the operator link's set_power takes (in this weak grid "
+                          "100 var moves the PCC voltage by about 5 %)", ge=0.0, le=1e6)  # bounds: as p_ref_w
 
 
 @dataclass(frozen=True)

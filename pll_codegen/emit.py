@@ -95,19 +95,51 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
     return out
 
 
-#: the operator link's codec (pll_codegen.link_schema): (template, output file)
-LINK_TEMPLATES = (("pllc_link.h.jinja", "pllc_link.h"), ("pllc_link.c.jinja", "pllc_link.c"))
+#: the operator link's codec (pll_codegen.link_schema) and the references of a power set
+#: point on the target: (template, output file)
+LINK_TEMPLATES = (("pllc_link.h.jinja", "pllc_link.h"), ("pllc_link.c.jinja", "pllc_link.c"),
+                  ("pllc_refs.h.jinja", "pllc_refs.h"), ("pllc_refs.c.jinja", "pllc_refs.c"))
 
 
-def render_link_sources(cfg: Config) -> dict[str, str]:
-    """The operator link's C codec (from :mod:`pll_codegen.link_schema`), by file name."""
+def _f32(x: float) -> str:
+    """A C float literal that round-trips ``x`` to single precision (``600.0f``, ``1.5e-06f``)."""
+    t = f"{x:.9g}"
+    return (t if any(c in t for c in ".e") else t + ".0") + "f"
+
+
+def _refs_context(cfg: Config, params: FixedParams) -> dict:
+    """The constants of ``pllc_refs.c``: the power flow's (powerflow.pq_operating_point) and
+    the set point's limits."""
+    import math
+    from .config import grid_code_values
+    from .link_schema import RESULT_CODES
+    pl, w, vg = cfg.plant, cfg.omega_nom, cfg.grid.vg_v
+    gc = grid_code_values(cfg)
+    i_max = 0.8 * cfg.protection.i_trip_a
+    f_i = params.F["i"]
+    v_lo, v_hi = gc["uv1_pu"] * vg, gc["ov1_pu"] * vg
+    p_min, p_max, q_max = cfg.envelope.p_min_w, cfg.reference.p_ref_w, cfg.reference.q_max_var
+    return dict(f_i=f_i, rg=_f32(pl.rg_ohm), xg=_f32(w * pl.lg_h), vg2=_f32(vg * vg), wc=_f32(w * pl.c_f),
+                p_min=p_min, p_max=p_max, q_max=q_max, p_min_lit=_f32(p_min), p_max_lit=_f32(p_max),
+                q_max_lit=_f32(q_max), v_lo=v_lo, v_hi=v_hi, v_lo_lit=_f32(v_lo), v_hi_lit=_f32(v_hi),
+                i_max=i_max, i_max2=_f32(i_max * i_max), i_scale=_f32(2.0 ** f_i), bam=_f32(2.0 ** 31 / math.pi),
+                out_of_range=f"{RESULT_CODES['out_of_range']}", adaptive=cfg.pll.kind.startswith("adaptive"))
+
+
+def render_link_sources(cfg: Config, params: FixedParams | None = None) -> dict[str, str]:
+    """The operator link's C codec (from :mod:`pll_codegen.link_schema`) and the target's
+    power-flow references (``pllc_refs``), by file name."""
     from . import link_schema as L
+    if params is None:
+        from .quantise import params_for
+        params = params_for(cfg)
     env = template_environment()
     msgs = [dict(name=m.name, code=m.code, direction=m.direction, doc=m.doc, fields=m.fields,
                  size=L.body_size(m)) for m in L.MESSAGES]
     ctx = dict(version=L.PROTOCOL_VERSION, frame_max=L.frame_max(),
                raw_max=L.HEADER_BYTES + max(L.body_size(m) for m in L.MESSAGES) + L.CRC_BYTES,
-               header=L.HEADER_BYTES, crc=L.CRC_BYTES, messages=msgs, results=L.RESULTS, ctypes=L.CTYPES)
+               header=L.HEADER_BYTES, crc=L.CRC_BYTES, messages=msgs, results=L.RESULTS, ctypes=L.CTYPES,
+               **_refs_context(cfg, params))
     return {name: env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx) for tpl, name in LINK_TEMPLATES}
 
 

@@ -199,6 +199,7 @@ IRRELEVANT_FIELDS = {
     "board.dead_time_ns": "the plant's converter switches ideally: only TIM1's DTG register",
     "board.bkin_active_high": "the break input's polarity: wiring",
     "board.iwdg_timeout_ms": "the watchdog",
+    "reference.q_max_var": "the operator link's limit on Q (set_power); the analysis runs the configured reference",
     "board.pwm_pins": "wiring",
     "board.bkin_pin": "wiring",
     "adc.sample_cycles": "the ADC's sample time (the model samples at the turning point)",

@@ -219,6 +219,7 @@ def test_relevant_fields_and_the_key():
 
 #: a valid other value for every field the analysis is said not to depend on
 OTHER = {
+    "reference.q_max_var": 50.0,
     "board.dead_time_ns": 1000.0, "board.bkin_active_high": True, "board.iwdg_timeout_ms": 20.0,
     "board.pwm_pins": "PA8,PA9,PA10,PB13,PB14,PB15", "board.bkin_pin": "PB12", "adc.sample_cycles": 28,
     "adc.ch_ia": 9, "adc.ch_ib": 8, "adc.ch_ic": 2, "adc.ch_iga": 15, "adc.ch_igb": 14, "adc.ch_igc": 1,
