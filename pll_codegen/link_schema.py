@@ -71,6 +71,15 @@ RESULTS = (
 RESULT_CODES = {name: code for name, code, _ in RESULTS}
 
 _F = LField
+#: the estimates and references that status_reply and sample both carry
+_ESTIMATES = (
+        _F("f_hat", "i32", "Hz", "Q16", "frequency estimate"),
+        _F("vg_hat", "i32", "V", "Q16", "grid-voltage amplitude estimate"),
+        _F("e_phi", "i32", "deg", "bam", "phase-error estimate"),
+        _F("id_ref", "i32", "A", "Q16", "d current reference"),
+        _F("iq_ref", "i32", "A", "Q16", "q current reference"),
+        _F("vdc", "i32", "V", "Q16", "DC-link voltage"),
+)
 MESSAGES = (
     Message("info", 0x01, "cmd", (), "the firmware's identity (reply: info_reply)"),
     Message("status", 0x02, "cmd", (), "the controller's state (reply: status_reply)"),
@@ -100,12 +109,7 @@ MESSAGES = (
         _F("state", "u8", "", "", "abi.STATES code"),
         _F("fault", "u32", "", "", "fault word (abi.FAULTS bits)"),
         _F("reset_cause", "u32", "", "", "RCC_CSR at the last boot"),
-        _F("f_hat", "i32", "Hz", "Q16", "frequency estimate"),
-        _F("vg_hat", "i32", "V", "Q16", "grid-voltage amplitude estimate"),
-        _F("e_phi", "i32", "deg", "bam", "phase-error estimate"),
-        _F("id_ref", "i32", "A", "Q16", "d current reference"),
-        _F("iq_ref", "i32", "A", "Q16", "q current reference"),
-        _F("vdc", "i32", "V", "Q16", "DC-link voltage"),
+        *_ESTIMATES,
         _F("p_ref_w", "i32", "W", "", "the active power reference in force"),
         _F("q_ref_var", "i32", "var", "", "the reactive power reference in force"),
         _F("sync_tries", "u16", "", "", "synchronisation attempts"),
@@ -116,12 +120,7 @@ MESSAGES = (
         _F("index", "u32", "", "", "control period of the sample (a gap: samples lost)"),
         _F("state", "u8", "", "", "abi.STATES code"),
         _F("fault", "u32", "", "", "fault word"),
-        _F("f_hat", "i32", "Hz", "Q16", "frequency estimate"),
-        _F("vg_hat", "i32", "V", "Q16", "grid-voltage amplitude estimate"),
-        _F("e_phi", "i32", "deg", "bam", "phase-error estimate"),
-        _F("id_ref", "i32", "A", "Q16", "d current reference"),
-        _F("iq_ref", "i32", "A", "Q16", "q current reference"),
-        _F("vdc", "i32", "V", "Q16", "DC-link voltage"),
+        *_ESTIMATES,
     ), "one telemetry sample of the stream"),
 )
 BY_NAME = {m.name: m for m in MESSAGES}
