@@ -73,8 +73,10 @@ STRUCT_KINDS = {
     "sensor_gain_pct": "table {channel, value}: gain error of the channel [%]",
     "sensor_stuck": "channel name: the code freezes at its present value",
     "sensor_saturate": "channel name: the reading sits at the upper rail",
-    "reset": "true: operator reset request (clears a latched trip), the same as ack",
-    "ack": "true: fault acknowledge (FAULT -> READY once the fault is gone; clears a latched trip)",
+    "reset": "true: the fault acknowledge with the enable released in its period (a held enable then "
+             "starts the converter again: acknowledge and restart)",
+    "ack": "true: the fault acknowledge alone (FAULT -> READY once the fault is gone; clears a latched trip; "
+           "with the enable held, READY until a disable and an enable)",
     "enable": "true: the operator enable rises (a level, held until a disable)",
     "disable": "true: the operator enable falls (RUN ramps the current down: STOP, then READY)",
     "mcu_reset": "true: the MCU reboots (cold start, READY; a fault it had recorded latches: FAULT)",
