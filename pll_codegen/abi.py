@@ -83,6 +83,8 @@ TELEMETRY = (
     (6, "saturated", "1 when the voltage command was limited"),
     (7, "sync_tries", "synchronisation attempts since the last start"),
     (8, "vdc", "V, Q16 (the measured DC-link voltage)"),
+    (9, "id", "A, Q16 (the converter current, d, in the controller's frame)"),
+    (10, "iq", "A, Q16 (the converter current, q)"),
 )
 
 
@@ -122,7 +124,7 @@ OUTPUT = (
     Field("enable", "uint8_t", 1, "", "", "1: outputs on (MOE)"),
     Field("state", "uint8_t", 1, "", "", "CTRL_STATE_*"),
     Field("fault", "uint32_t", 1, "", "", "CTRL_FAULT_*"),
-    Field("telemetry", "int32_t", 9, "", "", "CTRL_TEL_*"),
+    Field("telemetry", "int32_t", len(TELEMETRY), "", "", "CTRL_TEL_*"),
 )
 
 _O = "observer"

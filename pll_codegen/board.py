@@ -73,7 +73,7 @@ __all__ = [
 
 #: Checked by the firmware with ``#error``: bump when a macro changes meaning.
 #: 2: the Vdc rank (ADC_RANK_VDC, JL = 3), the enable input (BOARD_ENABLE_*).
-BOARD_CONFIG_VERSION = 2
+BOARD_CONFIG_VERSION = 3
 
 
 # --- TIM1 time base -----------------------------------------------------------------
@@ -517,6 +517,103 @@ def enable_pin(name: str, active_high: bool, taken: dict[str, str]) -> EnablePin
     return EnablePin(pin=pin, port=port, index=index, active_high=bool(active_high))
 
 
+# --- the operator link's USART --------------------------------------------------------
+
+#: USART -> (base address, IRQ number, APB bus, RCC enable bit, alternate function,
+#: TX pins, RX pins) on the STM32F407VG (LQFP100; RM0090 memory map and vector table,
+#: datasheet DS8626 table 9). USART6's PG14/PG9 are not on the LQFP100.
+USARTS = {
+    "USART1": (0x40011000, 37, 2, 4, 7, ("PA9", "PB6"), ("PA10", "PB7")),
+    "USART2": (0x40004400, 38, 1, 17, 7, ("PA2", "PD5"), ("PA3", "PD6")),
+    "USART3": (0x40004800, 39, 1, 18, 7, ("PB10", "PC10", "PD8"), ("PB11", "PC11", "PD9")),
+    "USART6": (0x40011400, 71, 2, 5, 8, ("PC6",), ("PC7",)),
+}
+#: the largest baud-rate error the link accepts (both ends' errors add; 8N1 tolerates about 4 %)
+LINK_BAUD_TOL = 0.02
+
+
+@dataclass(frozen=True)
+class LinkUart:
+    """The operator link's USART: pins, interrupt, divider (16x oversampling).
+
+    Attributes
+    ----------
+    name : str
+        ``"USART1"`` etc.
+    base, irq : int
+        Register base address and interrupt number.
+    apb : int
+        The bus (1 or 2) whose clock ``pclk_hz`` drives it; ``rcc_bit``: its enable bit in
+        RCC_APB1ENR or RCC_APB2ENR.
+    af : int
+        The alternate function of its pins.
+    tx, rx : tuple[str, int, int]
+        Pin name, port index, pin number.
+    brr : int
+        USART_BRR: ``round(pclk / baud)`` (mantissa and 4-bit fraction together).
+    baud, baud_actual, error : float
+        The configured rate, the one the divider gives, their relative difference.
+    """
+
+    name: str
+    base: int
+    irq: int
+    apb: int
+    rcc_bit: int
+    af: int
+    tx: tuple
+    rx: tuple
+    pclk_hz: float
+    brr: int
+    baud: float
+    baud_actual: float
+    error: float
+
+
+def _link_pin(field: str, value: str, allowed: tuple[str, ...], usart: str, signal: str,
+              taken: dict[str, str]) -> tuple:
+    pin = value.strip().upper()
+    if pin in DEBUG_PINS:
+        raise ConfigError(field, value, f"{pin} is {DEBUG_PINS[pin]} (the debug port): the debugger would lose the chip")
+    if pin not in allowed:
+        raise ConfigError(field, value, f"{pin} cannot carry {usart}_{signal}; on the STM32F407VG (LQFP100) it is on "
+                          f"{' or '.join(allowed)}")
+    if pin in taken:
+        raise ConfigError(field, value, f"{pin} is already used by {taken[pin]}")
+    port, n = _pin(pin)
+    return pin, port, n
+
+
+def link_uart(usart: str, tx_pin: str, rx_pin: str, baud: int, clock: "ClockTree",
+              taken: dict[str, str]) -> LinkUart:
+    """Parse and check the link's USART, pins and rate (``board.link_*``).
+
+    Raises
+    ------
+    ConfigError
+        A USART the chip does not have, a pin that cannot carry its signal or is already
+        used (``taken``: pin -> field) or is a debug pin, or a rate the divider cannot make
+        within 2 %.
+    """
+    if usart not in USARTS:
+        raise ConfigError("board.link_usart", usart, "must be one of " + ", ".join(USARTS))
+    base, irq, apb, bit, af, txs, rxs = USARTS[usart]
+    tx = _link_pin("board.link_tx_pin", tx_pin, txs, usart, "TX", taken)
+    rx = _link_pin("board.link_rx_pin", rx_pin, rxs, usart, "RX", {**taken, tx[0]: "board.link_tx_pin"})
+    pclk = clock.pclk1_hz if apb == 1 else clock.pclk2_hz
+    brr = int(round(pclk / baud))
+    if brr < 16:
+        raise ConfigError("board.link_baud", baud, f"{usart} on APB{apb} ({pclk / 1e6:g} MHz) reaches at most "
+                          f"{pclk / 16:.0f} baud at 16x oversampling")
+    actual = pclk / brr
+    err = actual / baud - 1.0
+    if abs(err) > LINK_BAUD_TOL:
+        raise ConfigError("board.link_baud", baud, f"{usart}'s divider gives {actual:.0f} baud from "
+                          f"{pclk / 1e6:g} MHz, {100 * err:+.2f} % off (at most {100 * LINK_BAUD_TOL:g} %)")
+    return LinkUart(name=usart, base=base, irq=irq, apb=apb, rcc_bit=bit, af=af, tx=tx, rx=rx, pclk_hz=pclk,
+                    brr=brr, baud=float(baud), baud_actual=actual, error=err)
+
+
 # --- ADC ----------------------------------------------------------------------------
 
 #: Sample time (cycles) -> SMPx code (RM0090 ADC_SMPR1/2).
@@ -668,6 +765,7 @@ class BoardConstants:
     adc: AdcLayout
     iwdg: Iwdg
     enable: EnablePin = EnablePin("PD0", 3, 0, True)
+    link: LinkUart | None = None
 
     @property
     def isr_cycle_budget(self) -> int:
@@ -708,7 +806,9 @@ def board_constants(cfg: Config, *, f_tol_rel: float = 1e-3, min_arr: int = 100,
         for pin, field in zip(u.pins, fields):
             taken.setdefault(pin, f"adc.{field}")
     enable = enable_pin(b.enable_pin, b.enable_active_high, taken)
+    taken[enable.pin] = "board.enable_pin"
+    link = link_uart(b.link_usart, b.link_tx_pin, b.link_rx_pin, b.link_baud, clock, taken)
     iwdg = iwdg_config(b.iwdg_timeout_ms, period_s=1.0 / tim.f_hz)
     return BoardConstants(source=cfg.source, config_sha256=config_digest(cfg), clock=clock, tim=tim,
                           dead=dead, bkp=int(b.bkin_active_high), pins=pins, adc=adc, iwdg=iwdg,
-                          enable=enable)
+                          enable=enable, link=link)

@@ -100,6 +100,21 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
         ("IWDG_RLR_VALUE", f"{w.rlr}u", f"timeout {w.timeout_ms:.3f} ms at 32 kHz "
                                         f"({w.timeout_min_ms:.3f}..{w.timeout_max_ms:.3f} ms for LSI 47..17 kHz)"),
     ]
+    ln = bc.link
+    link = [
+        ("LINK_USART_BASE", f"0x{ln.base:08X}u", f"{ln.name} (APB{ln.apb}, {ln.pclk_hz / 1e6:g} MHz)"),
+        ("LINK_USART_IRQn", f"{ln.irq}u", f"{ln.name}'s interrupt"),
+        ("LINK_IRQ_HANDLER", f"{ln.name}_IRQHandler", "its vector (startup.c)"),
+        ("LINK_RCC_ENR", f"RCC_APB{ln.apb}ENR", f"{ln.name}'s clock enable register"),
+        ("LINK_RCC_BIT", f"0x{1 << ln.rcc_bit:X}u", f"{ln.name}EN (bit {ln.rcc_bit})"),
+        ("LINK_USART_BRR", f"{ln.brr}u", f"{ln.baud_actual:.0f} baud for {ln.baud:.0f} ({100 * ln.error:+.2f} %), "
+                                          "16x oversampling"),
+        ("LINK_AF", f"{ln.af}u", f"AF{ln.af}: {ln.name} on its pins"),
+        ("LINK_TX_PORT", f"{ln.tx[1]}u", f"{ln.name}_TX on {ln.tx[0]} (port index, A = 0)"),
+        ("LINK_TX_PIN", f"{ln.tx[2]}u", f"{ln.name}_TX on {ln.tx[0]}"),
+        ("LINK_RX_PORT", f"{ln.rx[1]}u", f"{ln.name}_RX on {ln.rx[0]} (port index, A = 0)"),
+        ("LINK_RX_PIN", f"{ln.rx[2]}u", f"{ln.name}_RX on {ln.rx[0]}"),
+    ]
     return [
         ("version", [("BOARD_CONFIG_VERSION", f"{BOARD_CONFIG_VERSION}u",
                       "checked by the firmware (#error on mismatch)")]),
@@ -108,6 +123,7 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
         ("ADC1..3: triple injected simultaneous", adc),
         ("pins (TIM1 " + ",".join(PWM_SIGNALS) + " = " + " ".join(bc.pins.pwm) + ")", pins),
         ("independent watchdog", iwdg),
+        (f"the operator link: {ln.name}, 8N1", link),
     ]
 
 

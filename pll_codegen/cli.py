@@ -576,6 +576,68 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"pll-codegen: error: {message} (see {self.prog} --help)\n")
 
 
+def cmd_console(args) -> int:
+    from .console import Console, run_command
+    from .link import Link, LinkError
+    if args.baud <= 0:
+        raise ConfigError("--baud", args.baud, "must be > 0")
+    if not args.timeout > 0:
+        raise ConfigError("--timeout", args.timeout, "must be > 0 [s]")
+    try:
+        link = Link.open(args.port, args.baud, args.timeout)
+    except ImportError:
+        raise ConfigError("--port", args.port, "pyserial is not installed (pip install pyserial)") from None
+    except OSError as e:
+        raise ConfigError("--port", args.port, f"cannot open it: {e.strerror or e}") from None
+    try:
+        if not args.words:
+            c = Console(link)
+            c.cmdloop()
+            return 1 if c.failures else 0
+        try:
+            run_command(link, args.words)
+        except LinkError as e:
+            print(f"pll-codegen: {e}", file=sys.stderr)
+            return 1
+        except ValueError as e:
+            raise ConfigError(args.words[0], " ".join(args.words[1:]), str(e)) from None
+        return 0
+    finally:
+        link.port.close()
+
+
+def cmd_emulate(args) -> int:
+    import dataclasses
+    import time
+    from host_sim.emulate import Emulation
+    from .scenario import load_scenario
+    cfg = _cfg(args, build=True)
+    _need_pil("--link", args.link)
+    scn = load_scenario(args.scenario)
+    if args.seconds is not None:
+        if not 0 < args.seconds <= 3600:
+            raise ConfigError("--seconds", args.seconds, "must be in (0, 3600] [s] of emulated time")
+        scn = dataclasses.replace(scn, duration=args.seconds, events=tuple(e for e in scn.events
+                                                                           if e.t <= args.seconds))
+    _design(args, cfg)
+    emu = Emulation(cfg, scn, pty=True, pin_enable=args.pin_enable, realtime=not args.fast)
+    print(f"link: {emu.pty_name}", flush=True)
+    print(f"emulating {scn.name} for {scn.duration:g} s of target time ({cfg.board.link_usart} at "
+          f"{cfg.board.link_baud} baud; the enable pin {'follows the scenario' if args.pin_enable else 'open'}); "
+          "Ctrl-C stops", flush=True)
+    emu.start()
+    try:
+        while emu.running():
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        emu.stop()
+        print(f"stopped at {emu.t:.3f} s", flush=True)
+        return 130
+    emu.join()
+    print(f"the scenario ended at {emu.t:.3f} s", flush=True)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = _HelpFormatter
     p = _Parser(prog="pll-codegen", description=DESCRIPTION, formatter_class=fmt)
@@ -712,6 +774,31 @@ def build_parser() -> argparse.ArgumentParser:
     en.add_argument("--workers", type=int, default=None, metavar="N",
                     help="worker processes (default: one per core)")
     en.add_argument("--out", default="out/envelope", metavar="DIR", help="folder for envelope.json/.csv/.md/.png")
+
+    co = cmd("console", "the operator link: info, status, enable, disable, set-power W [--q VAR] [--ramp W/S], "
+             "ack, stream --seconds S --out FILE.csv; alone: an interactive session", cmd_console)
+    co.add_argument("--port", required=True, metavar="PORT",
+                    help="the serial device: a USB-serial adapter (/dev/ttyUSB0) or `emulate --link pty`'s /dev/pts/N")
+    co.add_argument("--baud", type=int, default=921600, metavar="B", help="rate (default 921600, board.link_baud)")
+    co.add_argument("--timeout", type=float, default=2.0, metavar="S",
+                    help="seconds to wait for each answer (default 2)")
+    co.add_argument("words", nargs=argparse.REMAINDER, metavar="COMMAND",
+                    help="the command and its arguments (none: the interactive session)")
+
+    em = cmd("emulate", "run the firmware image in PIL at ISR level (reset vector, main loop, interrupts) "
+             "against the plant, its operator link on a pseudo-terminal", cmd_emulate)
+    add_config(em)
+    add_ranges(em)
+    em.add_argument("--scenario", default="paper_p_step", metavar="S",
+                    help="the grid and its events (built-in name or TOML; its p_ref events are the operator's: "
+                         "not applied; default paper_p_step)")
+    em.add_argument("--link", default="pty", choices=("pty",), help="where the USART goes (pty: a pseudo-terminal)")
+    em.add_argument("--seconds", type=float, default=None, metavar="S",
+                    help="emulated time to run (default: the scenario's duration)")
+    em.add_argument("--pin-enable", action="store_true",
+                    help="drive the enable pin as the scenario says (default: open, the link enables)")
+    em.add_argument("--fast", action="store_true",
+                    help="run as fast as the host can, even ahead of the wall clock (default: never ahead)")
 
     d = cmd("demo", "what `make demo` runs: firmware, the paper's scenarios with both PLLs, summary and report",
             cmd_demo)

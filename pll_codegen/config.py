@@ -360,6 +360,12 @@ class BoardConfig:
     bkin_pin: str = _f("PE15", "", "TIM1 BKIN pin (AF1)")
     enable_pin: str = _f("PD0", "", "operator enable input (with the operator link's enable, either enables)")
     enable_active_high: bool = _f(True, "", "enable input polarity (True: high enables; the pull is the other way)")
+    link_usart: str = _f("USART1", "", "the operator link's USART",
+                            choices=("USART1", "USART2", "USART3", "USART6"))
+    link_tx_pin: str = _f("PB6", "", "the link's TX pin (the USART's AF7/AF8 pin; to the adapter's RX)")
+    link_rx_pin: str = _f("PB7", "", "the link's RX pin (to the adapter's TX; internal pull-up: an open wire idles)")
+    link_baud: int = _f(921600, "baud", "the link's rate (8 data bits, no parity, 1 stop bit)",
+                        ge=9600, le=2_625_000)  # bounds: 9600 the slowest common rate; 84 MHz / 32 the fastest on APB2 at 16x oversampling
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,8 @@ TEMPLATES = (
     ("pllc_controller.h.jinja", "pllc_controller.h"),
     ("pllc_controller.c.jinja", "pllc_controller.c"),
 )
-GENERATED_FILES = tuple(out for _, out in TEMPLATES) + ("board_config.h",)
+GENERATED_FILES = tuple(out for _, out in TEMPLATES) + ("board_config.h", "pllc_link.h", "pllc_link.c",
+                                                        "pllc_refs.h", "pllc_refs.c")
 
 #: ctrl_state_t as (name, C type, count, comment), from the table :data:`pll_codegen.abi.STATE`
 STATE_FIELDS = tuple((f.name, f.ctype, f.n, f.comment()) for f in abi.STATE)
@@ -92,6 +93,9 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
     for tpl, name in TEMPLATES:
         out[name] = env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx)
     out["board_config.h"] = render_board_config_h(cfg)
+    import hashlib
+    build = hashlib.sha256("".join(out[k] for k in sorted(out)).encode()).hexdigest()
+    out.update(render_link_sources(cfg, params, build))
     return out
 
 
@@ -119,17 +123,26 @@ def _refs_context(cfg: Config, params: FixedParams) -> dict:
     f_i = params.F["i"]
     v_lo, v_hi = gc["uv1_pu"] * vg, gc["ov1_pu"] * vg
     p_min, p_max, q_max = cfg.envelope.p_min_w, cfg.reference.p_ref_w, cfg.reference.q_max_var
+    p_init = min(max(cfg.reference.p_ref_w, p_min), p_max)
     return dict(f_i=f_i, rg=_f32(pl.rg_ohm), xg=_f32(w * pl.lg_h), vg2=_f32(vg * vg), wc=_f32(w * pl.c_f),
                 p_min=p_min, p_max=p_max, q_max=q_max, p_min_lit=_f32(p_min), p_max_lit=_f32(p_max),
-                q_max_lit=_f32(q_max), v_lo=v_lo, v_hi=v_hi, v_lo_lit=_f32(v_lo), v_hi_lit=_f32(v_hi),
+                q_max_lit=_f32(q_max), p_init_lit=_f32(p_init), v_lo=v_lo, v_hi=v_hi, v_lo_lit=_f32(v_lo), v_hi_lit=_f32(v_hi),
                 i_max=i_max, i_max2=_f32(i_max * i_max), i_scale=_f32(2.0 ** f_i), bam=_f32(2.0 ** 31 / math.pi),
                 out_of_range=f"{RESULT_CODES['out_of_range']}", adaptive=cfg.pll.kind.startswith("adaptive"))
 
 
-def render_link_sources(cfg: Config, params: FixedParams | None = None) -> dict[str, str]:
+def _fw_version() -> int:
+    from . import __version__
+    major, minor, patch = (int(x) for x in __version__.split(".")[:3])
+    return major << 16 | minor << 8 | patch
+
+
+def render_link_sources(cfg: Config, params: FixedParams | None = None, build: str = "0" * 8) -> dict[str, str]:
     """The operator link's C codec (from :mod:`pll_codegen.link_schema`) and the target's
-    power-flow references (``pllc_refs``), by file name."""
+    power-flow references (``pllc_refs``), by file name. ``build``: the hexadecimal digest
+    of the controller's generated sources that ``info`` reports (its first 32 bits)."""
     from . import link_schema as L
+    from .provenance import config_digest
     if params is None:
         from .quantise import params_for
         params = params_for(cfg)
@@ -139,6 +152,8 @@ def render_link_sources(cfg: Config, params: FixedParams | None = None) -> dict[
     ctx = dict(version=L.PROTOCOL_VERSION, frame_max=L.frame_max(),
                raw_max=L.HEADER_BYTES + max(L.body_size(m) for m in L.MESSAGES) + L.CRC_BYTES,
                header=L.HEADER_BYTES, crc=L.CRC_BYTES, messages=msgs, results=L.RESULTS, ctypes=L.CTYPES,
+               fw_version=f"0x{_fw_version():06X}u", config_digest=f"0x{config_digest(cfg)[:8].upper()}u",
+               build=f"0x{build[:8].upper()}u", f_pwm=f"{int(round(1.0 / cfg.ts_s))}u",
                **_refs_context(cfg, params))
     return {name: env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx) for tpl, name in LINK_TEMPLATES}
 

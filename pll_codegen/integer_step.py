@@ -643,3 +643,5 @@ def ctrl_step(s: State, inp: Input, out: Output):
     out.telemetry[TEL_SATURATED] = sat
     out.telemetry[TEL_SYNC_TRIES] = s.sync_tries
     out.telemetry[TEL_VDC] = vdc
+    out.telemetry[TEL_ID] = conv_q(y[4], P.F_I, 16)
+    out.telemetry[TEL_IQ] = conv_q(y[5], P.F_I, 16)

@@ -12,6 +12,7 @@ pll_codegen.link.FrameError: the CRC does not match (a corrupted frame)
 """
 from __future__ import annotations
 
+import math
 import struct
 import time
 import zlib
@@ -206,5 +207,56 @@ class Link:
     def ack(self) -> None:
         self.command("ack")
 
-    def set_power(self, p_w: float, q_var: float = 0.0, ramp_w_s: float = 6000.0) -> None:
+    def set_power(self, p_w: float, q_var: float = 0.0, ramp_w_s: float = 0.0) -> None:
+        """New P [W] and Q [var] set points (whole watts and var), reached at ``ramp_w_s``
+        [W/s, var/s] (0: a step, taken at the next control period)."""
+        for name, v, lo, hi in (("p_w", p_w, -2 ** 31, 2 ** 31 - 1), ("q_var", q_var, -2 ** 31, 2 ** 31 - 1),
+                                ("ramp_w_s", ramp_w_s, 0, 2 ** 32 - 1)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= round(v) <= hi):
+                raise ValueError(f"set_power: {name} = {v!r} is not a number in {lo}..{hi}")
         self.command("set_power", p_w=int(round(p_w)), q_var=int(round(q_var)), ramp_w_s=int(round(ramp_w_s)))
+
+    def stream(self, seconds: float, decimation: int = 30, f_pwm_hz: float | None = None,
+               timeout: float | None = None) -> list[dict]:
+        """Telemetry samples over ``seconds`` of the target's time (by their period index),
+        one every ``decimation`` control periods; the stream is stopped afterwards. Each
+        sample in its units (:func:`physical`) with ``t_s`` (index / f_pwm) and ``lost``
+        (samples missing before it: the link could not carry them). ``timeout``: wall
+        seconds to wait at most (default 20 x ``seconds`` + 5: an emulated target runs
+        slower than real time)."""
+        if not 1 <= decimation <= 0xFFFF:
+            raise ValueError(f"stream: decimation = {decimation!r} is not 1..65535")
+        if not seconds > 0:
+            raise ValueError(f"stream: seconds = {seconds!r} must be > 0")
+        if f_pwm_hz is None:
+            f_pwm_hz = self.info()["f_pwm_hz"]
+        n_span = int(round(seconds * f_pwm_hz))
+        self.samples.clear()
+        self.command("stream", decimation=decimation)
+        out: list[dict] = []
+        first = prev = None
+        deadline = time.monotonic() + (20.0 * seconds + 5.0 if timeout is None else timeout)
+        try:
+            pending = list(self.samples)
+            self.samples.clear()
+            frames = self._frames(deadline)
+            while True:
+                d = pending.pop(0) if pending else next(frames, None)
+                if d is None:
+                    raise LinkError(f"stream: {len(out)} samples in {seconds} s of the target's time did not "
+                                    f"arrive in time")
+                if d.name != "sample":
+                    continue
+                idx = d.values["index"]
+                if first is None:
+                    first = idx
+                if idx - first >= n_span:
+                    break
+                row = physical(d)
+                row["t_s"] = idx / f_pwm_hz
+                row["lost"] = 0 if prev is None else max(0, (idx - prev) // decimation - 1)
+                prev = idx
+                out.append(row)
+        finally:
+            self.command("stream", decimation=0)
+        return out

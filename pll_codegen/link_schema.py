@@ -64,7 +64,9 @@ RESULTS = (
     ("ok", 0, "accepted"),
     ("bad_length", 1, "the body's length is not the message's"),
     ("unknown", 2, "no command has this code"),
-    ("out_of_range", 3, "a value outside its limits (set_power: |P| or |Q| beyond the rated power, a ramp of 0)"),
+    ("out_of_range", 3, "a value outside its limits (set_power: P or |Q| beyond its limits, a set point "
+                        "without a steady state, a PCC voltage outside the grid code's first stages or a "
+                        "current above 80 % of the trip)"),
     ("wrong_state", 4, "not in this state (enable while in FAULT: acknowledge first)"),
     ("busy", 5, "the previous command has not been taken by the controller yet"),
 )
@@ -76,6 +78,8 @@ _ESTIMATES = (
         _F("f_hat", "i32", "Hz", "Q16", "frequency estimate"),
         _F("vg_hat", "i32", "V", "Q16", "grid-voltage amplitude estimate"),
         _F("e_phi", "i32", "deg", "bam", "phase-error estimate"),
+        _F("id", "i32", "A", "Q16", "converter current, d (the controller's frame)"),
+        _F("iq", "i32", "A", "Q16", "converter current, q"),
         _F("id_ref", "i32", "A", "Q16", "d current reference"),
         _F("iq_ref", "i32", "A", "Q16", "q current reference"),
         _F("vdc", "i32", "V", "Q16", "DC-link voltage"),
@@ -88,7 +92,8 @@ MESSAGES = (
     Message("set_power", 0x05, "cmd", (
         _F("p_w", "i32", "W", "", "active power reference at the PCC"),
         _F("q_var", "i32", "var", "", "reactive power reference at the PCC"),
-        _F("ramp_w_s", "u32", "W/s", "", "rate at which the references move to the new values"),
+        _F("ramp_w_s", "u32", "W/s", "", "rate at which the set point moves to the new values (var/s for Q); "
+                                         "0: a step"),
     ), "new power references, taken at a control period's boundary"),
     Message("ack", 0x06, "cmd", (), "fault acknowledge: FAULT -> READY when no fault is present"),
     Message("stream", 0x07, "cmd", (

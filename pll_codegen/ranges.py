@@ -206,6 +206,8 @@ IRRELEVANT_FIELDS = {
     **{f"adc.ch_{c}": "wiring (the ADC channel)" for c in ("ia", "ib", "ic", "iga", "igb", "igc", "va", "vb", "vc",
                                                            "vdc")},
     "board.enable_pin": "wiring", "board.enable_active_high": "the enable input's polarity: wiring",
+    **{f"board.{f}": "the operator link (wiring, its rate)" for f in ("link_usart", "link_tx_pin", "link_rx_pin",
+                                                                     "link_baud")},
     **{f"vdc_sensor.{f}": "the float model reads the DC link without the sensor chain" for f in
        ("r_top_ohm", "r_bottom_ohm", "amc_input_ohm", "amc_gain", "amc_linear_v", "amc_clip_v", "diffamp_gain",
         "offset_v")},

@@ -186,7 +186,7 @@ class _Loopback:
         code = BY_NAME[d.name].code
         res = RESULT_CODES[self.refuse] if self.refuse else 0
         self.out += link.encode("sample", 0, index=1, state=2, fault=0, f_hat=50 << 16, vg_hat=0, e_phi=0,
-                                id_ref=0, iq_ref=0, vdc=700 << 16)
+                                id=0, iq=0, id_ref=0, iq_ref=0, vdc=700 << 16)
         self.out += link.encode("result", (d.seq - 1) & 0xFF, command=code, result=0)   # a stale answer
         self.out += link.encode("result", d.seq, command=code, result=res)
         if d.name == "status" and not self.refuse:

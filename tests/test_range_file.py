@@ -227,6 +227,7 @@ OTHER = {
     "budget.isr_instructions_max": 1200, "budget.isr_instructions_aim": 700, "budget.cpu_load_max_pct": 50.0,
     "budget.flash_bytes_max": 500000, "budget.ram_bytes_max": 100000,
     "adc.ch_vdc": 13, "board.enable_pin": "PD1", "board.enable_active_high": False,
+    "board.link_usart": "USART3", "board.link_tx_pin": "PD8", "board.link_rx_pin": "PD9", "board.link_baud": 115200,
     "vdc_sensor.r_top_ohm": 3e6, "vdc_sensor.r_bottom_ohm": 1.2e3, "vdc_sensor.amc_input_ohm": 20e3,
     "vdc_sensor.amc_gain": 8.0, "vdc_sensor.amc_linear_v": 0.24, "vdc_sensor.amc_clip_v": 0.3,
     "vdc_sensor.diffamp_gain": 1.2, "vdc_sensor.offset_v": 0.25,

@@ -35,11 +35,13 @@ GROUPS = {
     "ADC": (("ADC1", "C_ADC"), ""),    # ADC_CSR/CCR/CDR are the common registers
     "IWDG": (("IWDG",), ""),
     "PWR": (("PWR",), ""),
+    "USART": (("USART1",), ""),
 }
 BASES = {"IWDG_BASE": "IWDG", "TIM1_BASE": "TIM1", "ADC1_BASE": "ADC1", "ADC2_BASE": "ADC2",
          "ADC3_BASE": "ADC3", "ADC_COMMON_BASE": "C_ADC", "GPIOA_BASE": "GPIOA",
          "RCC_BASE": "RCC", "FLASH_R_BASE": "FLASH", "DBGMCU_BASE": "DBG", "NVIC_BASE": "NVIC",
-         "PWR_BASE": "PWR"}
+         "PWR_BASE": "PWR", "USART1_BASE": "USART1", "USART2_BASE": "USART2", "USART3_BASE": "USART3",
+         "USART6_BASE": "USART6"}
 IRQS = {"ADC_IRQn": "ADC_IRQ", "TIM1_BRK_TIM9_IRQn": "TIM1_BRK_TIM9_IRQ"}
 # Spellings where the SVD differs from RM0090 (header follows RM0090).
 REG_ALIASES = {("TIM1", "CCMR1"): "CCMR1_Output", ("TIM1", "CCMR2"): "CCMR2_Output"}
@@ -356,3 +358,14 @@ def test_pil_register_map_check_catches_a_mismatch(svd, monkeypatch):
     monkeypatch.setitem(regs.ADDRESSES, "TIM1_SR", regs.TIM1_SR + 4)
     with pytest.raises(AssertionError, match="TIM1_SR"):
         test_pil_register_map_matches_svd(svd)
+
+
+def test_link_usart_table_matches_svd(svd):
+    """board.USARTS (the operator link's USART: base, interrupt, RCC enable bit) against the SVD."""
+    from pll_codegen.board import USARTS
+    irqs = {name: v for p in svd.values() for name, v in p["irqs"].items()}
+    rcc = svd["RCC"]["regs"]
+    for name, (base, irq, apb, bit, _af, _tx, _rx) in USARTS.items():
+        assert svd[name]["base"] == base, name
+        assert irqs[f"{name}_IRQ"] == irq, name
+        assert rcc[f"APB{apb}ENR"][1][f"{name}EN"] == (bit, 1), name

@@ -77,5 +77,35 @@ void tim1_start(void);
 void adc_setup(void);         /* adc.c: ADC1..3 triple injected simultaneous on TIM1 TRGO */
 void iwdg_setup(void);        /* iwdg.c */
 void control_init(void);      /* control.c: controller state (with the backup record), interrupt priorities */
+/* control.c: new references (ctrl_set_reference) with the control interrupt masked for
+ * the three stores, so that it takes all three at one period's boundary (the main loop) */
+void control_set_reference(int32_t id_ref, int32_t iq_ref, uint32_t phi_ref);
+
+/* --- the operator link (link_uart.c, link.c) ------------------------------------------- */
+typedef struct {
+    uint32_t rx_overruns;     /* bytes lost in the USART (its interrupt was late) */
+    uint32_t rx_errors;       /* framing, noise or parity errors */
+    uint32_t rx_dropped;      /* bytes lost because the receive ring was full */
+    uint32_t tx_bytes;        /* bytes sent */
+} fw_link_uart_t;
+extern volatile fw_link_uart_t fw_link_uart;
+
+typedef struct {
+    uint32_t frames;          /* valid commands */
+    uint32_t bad_frames;      /* frames dropped: COBS, length, version, code or CRC */
+    uint32_t refused;         /* commands refused (with a reason) */
+    uint32_t tx_dropped;      /* replies lost because the transmit ring was full */
+    uint32_t samples_lost;    /* stream samples not sent (link full) */
+    uint32_t ramp_errors;     /* ramps stopped on a set point without a steady state */
+} fw_link_t;
+extern volatile fw_link_t fw_link;
+
+void link_uart_setup(void);                            /* the USART, its interrupt (after gpio_setup) */
+uint32_t link_uart_read(uint8_t *out, uint32_t max);   /* received bytes, at most max */
+int link_uart_write(const uint8_t *p, uint32_t n);     /* 1: queued whole; 0: no room, nothing queued */
+uint32_t link_uart_tx_free(void);                      /* bytes the transmit ring can take */
+void link_init(void);                                  /* the receiver and the USART */
+void link_service(void);                               /* the main loop: commands, ramp, stream */
+void fw_idle(void);                                    /* main.c: the main loop's idle point */
 
 #endif /* FIRMWARE_H */

@@ -25,6 +25,10 @@
 #define ADC3_BASE        0x40012200u
 #define ADC_COMMON_BASE  0x40012300u
 #define GPIOA_BASE       0x40020000u
+#define USART2_BASE      0x40004400u
+#define USART3_BASE      0x40004800u
+#define USART1_BASE      0x40011000u
+#define USART6_BASE      0x40011400u
 #define RCC_BASE         0x40023800u
 #define FLASH_R_BASE     0x40023C00u
 #define BKPSRAM_BASE     0x40024000u  /* 4 KiB backup SRAM (AHB1; RM0090 memory map) */
@@ -82,6 +86,8 @@
 #define RCC_AHB1ENR_GPIOEEN  (1u << 4)
 #define RCC_AHB1ENR_BKPSRAMEN  (1u << 18)
 
+#define RCC_APB1ENR_USART2EN  (1u << 17)
+#define RCC_APB1ENR_USART3EN  (1u << 18)
 #define RCC_APB1ENR_PWREN  (1u << 28)
 
 /* reset flags: set by the hardware, cleared only by RMVF (or a power-on reset) */
@@ -94,6 +100,8 @@
 #define RCC_CSR_WWDGRSTF  (1u << 30)
 
 #define RCC_APB2ENR_TIM1EN  (1u << 0)
+#define RCC_APB2ENR_USART1EN  (1u << 4)
+#define RCC_APB2ENR_USART6EN  (1u << 5)
 #define RCC_APB2ENR_ADC1EN  (1u << 8)
 #define RCC_APB2ENR_ADC2EN  (1u << 9)
 #define RCC_APB2ENR_ADC3EN  (1u << 10)
@@ -146,6 +154,8 @@
 #define GPIO_PUPD_UP       0x1u
 #define GPIO_PUPD_DOWN     0x2u
 #define GPIO_AF1           0x1u  /* TIM1/TIM2 */
+#define GPIO_AF7           0x7u  /* USART1..3 */
+#define GPIO_AF8           0x8u  /* USART6, UART4/5 */
 
 /* --- TIM1 (advanced-control timer) --------------------------------------------------- */
 #define TIM_CR1(base)    MMIO32((base) + 0x00u)
@@ -207,6 +217,28 @@
 #define TIM_BDTR_BKE          (1u << 12)
 #define TIM_BDTR_BKP_SHIFT    13u
 #define TIM_BDTR_MOE          (1u << 15)
+
+/* --- USART1/2/3/6 (the operator link; which one: board_config.h) ---------------------- */
+#define USART_SR(base)   MMIO32((base) + 0x00u)
+#define USART_DR(base)   MMIO32((base) + 0x04u)
+#define USART_BRR(base)  MMIO32((base) + 0x08u)
+#define USART_CR1(base)  MMIO32((base) + 0x0Cu)
+#define USART_CR2(base)  MMIO32((base) + 0x10u)
+#define USART_CR3(base)  MMIO32((base) + 0x14u)
+
+#define USART_SR_PE    (1u << 0)
+#define USART_SR_FE    (1u << 1)
+#define USART_SR_NF    (1u << 2)
+#define USART_SR_ORE   (1u << 3)
+#define USART_SR_RXNE  (1u << 5)
+#define USART_SR_TC    (1u << 6)
+#define USART_SR_TXE   (1u << 7)
+
+#define USART_CR1_RE      (1u << 2)
+#define USART_CR1_TE      (1u << 3)
+#define USART_CR1_RXNEIE  (1u << 5)
+#define USART_CR1_TXEIE   (1u << 7)
+#define USART_CR1_UE      (1u << 13)
 
 /* --- ADC1..3 and the common registers ------------------------------------------------ */
 #define ADC_SR(base)     MMIO32((base) + 0x00u)

@@ -24,7 +24,7 @@
 #include "pllc_params.h"
 #include "stm32f407_regs.h"
 
-#if BOARD_CONFIG_VERSION != 2
+#if BOARD_CONFIG_VERSION != 3
 #error "board_config.h was generated for another firmware version: regenerate it"
 #endif
 /* ctrl_step scales its compare values to PLLC_ARR; TIM1 counts to PWM_ARR. They must be
@@ -62,6 +62,18 @@ void control_init(void)
     NVIC_IPR(ADC_IRQn) = PRIO_CONTROL;                       /* control ISR priority */
     NVIC_ISER(TIM1_BRK_TIM9_IRQn / 32u) = 1u << (TIM1_BRK_TIM9_IRQn % 32u); /* enable break IRQ */
     NVIC_ISER(ADC_IRQn / 32u) = 1u << (ADC_IRQn % 32u);      /* enable ADC IRQ */
+}
+
+void control_set_reference(int32_t id_ref, int32_t iq_ref, uint32_t phi_ref)
+{
+    /* BASEPRI at the control interrupt's priority masks it (and the link's) for three
+     * stores; the break interrupt (priority 0) stays live. The control ISR is delayed by
+     * at most these few instructions and takes the three references together. */
+    uint32_t old;
+    __asm__ volatile ("mrs %0, basepri" : "=r"(old));
+    __asm__ volatile ("msr basepri, %0" :: "r"(PRIO_CONTROL) : "memory");
+    ctrl_set_reference(&ctrl_state, id_ref, iq_ref, phi_ref);
+    __asm__ volatile ("msr basepri, %0" :: "r"(old) : "memory");
 }
 
 /* After an operator reset: clear BIF and re-arm the break interrupt, unless BKIN is still

@@ -76,7 +76,7 @@ class PilStep:
 
     def __init__(self, cfg: Config | None, level: str = "step", count: bool = True, native: bool | None = None,
                  measure_stack: bool = True, flash_stats: bool = False, elf: str | Path | None = None,
-                 model: CycleModel | None = None, rev_id: int | None = None):
+                 model: CycleModel | None = None, rev_id: int | None = None, link: bool = False):
         import cffi
         import unicorn
         from unicorn import arm_const as A
@@ -84,7 +84,10 @@ class PilStep:
         from host_sim.sil import CDEF
         if level not in ("step", "isr"):
             raise ValueError(f"level must be 'step' or 'isr', not {level!r}")
+        if link and level != "isr":
+            raise ValueError("link=True needs level='isr' (the main loop and the USART interrupt)")
         self.level = level
+        self.link = bool(link)
         self.rev_id = rev_id
         if elf is None:
             from pll_codegen.firmware_build import build_firmware
@@ -98,6 +101,7 @@ class PilStep:
         else:
             self.f_pwm_hz = 30e3
         self._board_of(cfg)
+        self.uart = None
         self.ffi = cffi.FFI()
         self.ffi.cdef(CDEF)
         check_layout(self.ffi, self.img)
@@ -128,6 +132,7 @@ class PilStep:
         e = board_constants(c).enable
         self.enable_port, self.enable_pin, self.enable_active_high = e.port, e.index, e.active_high
         self.vdc_nom = params_for(c).k("VDC_NOM_CODE")
+        self.link_uart = board_constants(c).link
         from pll_codegen.board import adc_layout, clock_tree
         self.adc_seq_cycles = int(round(adc_layout(c, clock_tree(c.board.hse_hz, c.board.sysclk_hz)).seq_ns
                                         * 1e-9 * F_CPU_HZ))
@@ -142,6 +147,11 @@ class PilStep:
             uc.mem_map(base, size)
         self.regs = RegisterModel(self._cycles_now, self.rev_id)
         self.regs.on_reset_request = uc.emu_stop            # SYSRESETREQ: the core stops there
+        if self.link:
+            from .uart import UartModel
+            ln = self.link_uart
+            self.uart = UartModel(ln.base, 10.0 * F_CPU_HZ / ln.baud_actual)
+            self.regs.uart = self.uart
         for base, size in ((PERIPH_BASE, PERIPH_SIZE), (PPB_BASE, PPB_SIZE)):
             uc.mmio_map(base, size, self.regs.read_cb, base, self.regs.write_cb, base)
         uc.mem_write(STOP, b"\x00\xbf\x00\xbf")                  # nop; nop
@@ -550,11 +560,15 @@ class PilStep:
             self._stub_step = self._trampoline(0, self.f_step, (self.p_state, self.p_in, self.p_out))
             self.uc.reg_write(self._A.UC_ARM_REG_SP, self.sp0)
             return
-        # ISR level: from the vector table, up to main's idle loop
+        # ISR level: from the vector table, up to main's idle point
         sp, reset = self.img.vector(0), self.img.vector(1)
         idle = self._idle_loop()
         self._begin()
         self._run(reset, sp, (), until=idle, lr=0xFFFF_FFFF)
+        if self.link:                                   # the main loop, stopped at its idle point
+            self._idle_pc = idle
+            self._save_main()
+            self._slot_phase = 0.0
         res = self._end()
         self.boot = {"instructions": res[0], "cycles_est": res[1] + res[2] * self.model.branch_refill,
                      "flash_acr": self.regs.v.get(FLASH_ACR, 0), "sp": self.uc.reg_read(self._A.UC_ARM_REG_SP),
@@ -570,10 +584,21 @@ class PilStep:
         self.tim_active = tuple(self.regs.v.get(a, 0) for a in TIM1_CCR)
         self._stub_adc = self._trampoline(1, self.h_adc)
         self._stub_brk = self._trampoline(2, self.h_brk)
+        if self.link:
+            self.h_link = self.img.vector(16 + self.link_uart.irq) & ~1
+            want = f"{self.link_uart.name}_IRQHandler"
+            if self._function_at(self.h_link) != want:
+                raise PilError(f"IRQ {self.link_uart.irq} vector points at {self._function_at(self.h_link)}, not {want}")
+            self._stub_link = self._trampoline(3, self.h_link)
         self.uc.reg_write(self._A.UC_ARM_REG_SP, self.sp_isr)
 
     def _idle_loop(self) -> int:
-        """Address of main's ``for (;;) {}``: a branch to itself."""
+        """Address of main's idle point: ``fw_idle`` (called once per pass of the main loop),
+        or in an image without it, main's ``for (;;) {}`` (a branch to itself)."""
+        if self.img.has_symbol("fw_idle"):
+            return self.img.symbol("fw_idle").addr & ~1
+        if self.link:
+            raise PilError("link=True needs an image whose main loop calls fw_idle")
         if not self.img.has_symbol("main"):
             raise PilError("no main in the image")
         m = self.img.symbol("main")
@@ -585,8 +610,9 @@ class PilStep:
 
     def set_reference(self, id_q: int, iq_q: int, phi_bam: int) -> None:
         if self.img.has_symbol("ctrl_set_reference"):
+            # as a debugger would: not an invocation, not in the costs nor in the profile
             sp = self.sp0 if self.level == "step" else self.sp_isr
-            self._run(self._addr("ctrl_set_reference"), sp, (self.p_state, id_q, iq_q, phi_bam))
+            self._guarded(self._run, self._addr("ctrl_set_reference"), sp, (self.p_state, id_q, iq_q, phi_bam))
             self.uc.reg_write(self._A.UC_ARM_REG_SP, sp)
             return
         # not linked (the firmware never calls it): the same three stores
@@ -628,6 +654,9 @@ class PilStep:
         # the enable input: driven to its active level, or released to its pull
         regs.drive(self.enable_port, self.enable_pin, self.enable_active_high if flags & CTRL_IN_ENABLE else None)
         regs.bkin = bool(flags & CTRL_IN_BREAK)
+        if self.link:
+            self._main_unmask(0x10)                     # the control interrupt waits for BASEPRI to drop
+            self._isr_sp()
         if regs.bkin:
             v[TIM1_SR] = v.get(TIM1_SR, 0) | TIM_SR_BIF    # break: BIF, MOE cleared asynchronously
             v[TIM1_BDTR] = v.get(TIM1_BDTR, 0) & ~TIM_BDTR_MOE
@@ -650,7 +679,107 @@ class PilStep:
         enable = 1 if v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
         self.period = {"active_ccr": active, "moe_before": moe_before, "moe_after": enable, "preload": ccr,
                        "isr_end_cycles": self.adc_seq_cycles + isr_cycles}
-        return self._read_out(enable=enable, ccr=ccr)
+        out = self._read_out(enable=enable, ccr=ccr)
+        if self.link:
+            self._background(isr_cycles)
+        return out
+
+    # --- the main loop and the link's USART (link=True) --------------------------------------
+    #: cycles per instruction the main loop is given in the emulation (flash wait states,
+    #: branches): its share of a period in instructions is the cycles left over this
+    MAIN_CPI = 1.5
+    #: the link's interrupt priority (link_uart.c: PRIO_LINK)
+    PRIO_LINK = 0xC0
+
+    def _isr_sp(self) -> None:
+        """An interrupt's stack: below the main loop's, past the extended (FPU) frame."""
+        sp = self._main_sp - 104
+        self.sp_isr = sp & ~7
+        self.uc.reg_write(self._A.UC_ARM_REG_SP, self.sp_isr)
+
+    @property
+    def _main_sp(self) -> int:
+        return self._main_ctx_sp
+
+    def _save_main(self) -> None:
+        A, uc = self._A, self.uc
+        self._main_ctx = uc.context_save()
+        self._main_ctx_sp = uc.reg_read(A.UC_ARM_REG_SP)
+        self._main_mask = (uc.reg_read(A.UC_ARM_REG_PRIMASK), uc.reg_read(A.UC_ARM_REG_BASEPRI))
+        self._main_idle = uc.reg_read(A.UC_ARM_REG_PC) == self._idle_pc
+
+    def _masked(self, prio: int) -> bool:
+        primask, basepri = self._main_mask
+        return bool(primask & 1) or (basepri != 0 and basepri <= prio)
+
+    def _main_unmask(self, prio: int) -> None:
+        """Run the main loop on until an interrupt of priority ``prio`` is no longer masked."""
+        for _ in range(10_000):
+            if not self._masked(prio):
+                return
+            self._run_main(4)
+        raise PilError(f"the main loop kept interrupts of priority {prio:#x} masked for 40000 instructions")
+
+    def _run_main(self, max_insns: int) -> None:
+        """Resume the main loop for at most ``max_insns`` instructions, or until it is back
+        at its idle point (from there: one more pass)."""
+        A, U, uc = self._A, self._U, self.uc
+        uc.context_restore(self._main_ctx)
+        pc = uc.reg_read(A.UC_ARM_REG_LR) if self._main_idle else uc.reg_read(A.UC_ARM_REG_PC)
+        self._begin()
+        try:
+            uc.emu_start(pc | 1, self._idle_pc, count=max(1, int(max_insns)))
+            # never stop inside an IT block (its state lives in xPSR): on to its end
+            for _ in range(4):
+                xpsr = uc.reg_read(A.UC_ARM_REG_XPSR)
+                if not (xpsr >> 25 & 3 or xpsr >> 10 & 0x3F) or uc.reg_read(A.UC_ARM_REG_PC) == self._idle_pc:
+                    break
+                uc.emu_start(uc.reg_read(A.UC_ARM_REG_PC) | 1, self._idle_pc, count=1)
+        except U.UcError as e:
+            pc = uc.reg_read(A.UC_ARM_REG_PC)
+            raise PilError(f"emulation fault in the main loop at pc={pc:#010x} ({self._function_at(pc)}): {e}") from None
+        if self.native is not None and self._acct.bad:
+            raise PilError(f"executed code outside the disassembled image at {self._acct.bad_addr:#010x}")
+        self._end()
+        self._save_main()
+
+    def _link_irq(self) -> None:
+        """The USART's interrupt, taken while it is pending (at most a few times)."""
+        for _ in range(4):
+            if not self.uart.irq_pending() or self._masked(self.PRIO_LINK):
+                return
+            self._isr_sp()
+            self._begin()
+            self._call(self._stub_link)
+            self._end(self.model.exception_cycles)
+            self._woken = True
+
+    def _background(self, isr_cycles: int) -> None:
+        """The rest of the period after the control ISR: the main loop (woken by the ISR)
+        and the line's byte times, each followed by the USART's interrupt when it is
+        pending. Times in cycles from the period's start (the update); the main loop runs
+        :attr:`MAIN_CPI` cycles per instruction in the gaps."""
+        period = F_CPU_HZ / self.f_pwm_hz
+        bc = self.uart.byte_cycles
+        slots = []
+        t = self._slot_phase
+        while t < period:
+            slots.append(t)
+            t += bc
+        self._slot_phase = t - period
+        t_now = float(self.adc_seq_cycles + isr_cycles)
+        self._woken = True                             # the ISR's output and count are new
+        for ts in slots:
+            if ts > t_now and (self._woken or not self._main_idle):
+                self._woken = False
+                self._run_main((ts - t_now) / self.MAIN_CPI)
+            t_now = max(t_now, ts)
+            if self.uart.busy():
+                self.uart.tick()
+            self._link_irq()
+        if t_now < period and (self._woken or not self._main_idle):
+            self._woken = False
+            self._run_main((period - t_now) / self.MAIN_CPI)
 
     # --- the backup record, the reset cause, a processor fault (ISR level) -------------------
     #: fw_backup_record_t (firmware.h), word by word

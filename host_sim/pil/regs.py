@@ -21,7 +21,9 @@ with reset values and these behaviours (RM0090):
   that clock and ``PWR_CR.DBP``, and keeps its contents through :meth:`RegisterModel.reset`
   (a reset of the MCU), not through :meth:`RegisterModel.power_on`;
 * ``SCB_AIRCR``: a write of the key with SYSRESETREQ sets ``reset_requested`` and calls
-  ``on_reset_request`` (the machine stops the emulation there).
+  ``on_reset_request`` (the machine stops the emulation there);
+* the operator link's USART, when :attr:`RegisterModel.uart` is set: the registers of
+  :class:`host_sim.pil.uart.UartModel`.
 """
 from __future__ import annotations
 
@@ -121,6 +123,8 @@ class RegisterModel:
         #: DBGMCU_IDCODE: revision Z unless ``rev_id`` (REV_ID, e.g. 0x1000 for revision A) is given
         self.idcode = IDCODE_VALUE if rev_id is None else (rev_id << 16) | (IDCODE_VALUE & 0xFFFF)
         self.on_reset_request: Callable[[], None] | None = None
+        #: the operator link's USART (host_sim.pil.uart.UartModel), when the machine has one
+        self.uart = None
         self.power_on()
 
     def power_on(self) -> None:
@@ -139,6 +143,8 @@ class RegisterModel:
         self.bkin = False
         self.iwdg_reloads = 0
         self.cyccnt_offset = 0
+        if getattr(self, "uart", None) is not None:
+            self.uart.reset()
         self.reset_requested = False
         #: (port, pin) -> level driven from outside (absent: the pull decides)
         self.driven: dict[tuple[int, int], bool] = {}
@@ -168,6 +174,8 @@ class RegisterModel:
         return self.bkpsram.get(BKPSRAM_BASE + offset, 0)
 
     def get(self, word: int) -> int:
+        if self.uart is not None and self.uart.covers(word):
+            return self.uart.get(word)
         if BKPSRAM_BASE <= word < BKPSRAM_BASE + BKPSRAM_SIZE:
             return self.bkpsram.get(word, 0) if self._bkp_clock() else 0
         v = self.v.get(word, 0)
@@ -223,6 +231,9 @@ class RegisterModel:
         w = a & ~3
         sh = 8 * (a & 3)
         mask = ((1 << (8 * size)) - 1) << sh
+        if self.uart is not None and self.uart.covers(w):
+            self.uart.put(w, (value << sh) & mask)
+            return
         if BKPSRAM_BASE <= w < BKPSRAM_BASE + BKPSRAM_SIZE:   # backup SRAM: clock and DBP needed
             if self._bkp_clock() and self.v.get(PWR_CR, 0) & PWR_CR_DBP:
                 old = self.bkpsram.get(w, 0)

@@ -1,0 +1,217 @@
+"""The operator link end to end: the firmware image in PIL at ISR level (reset vector,
+main loop, control and USART interrupts, host_sim.emulate) against the plant, driven by
+pll_codegen.link.Link over the emulated USART.
+
+- the paper's power step driven over the link (set-power 300, enable, set-power 600),
+  the streamed telemetry against the run's own record, and the settle times against the
+  SIL run with the same step at the same emulated time (within 1 ms);
+- status and ack through a trip (a DC over-voltage);
+- corrupted and random frames on the target: counted, dropped, never acted on.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pll_codegen import abi
+from pll_codegen.config import load_config
+from pll_codegen.link import Link, Refused, encode
+from pll_codegen.scenario import Event, load_scenario
+
+from host_sim.metrics import settle_time
+
+pytestmark = pytest.mark.slow
+
+READY, RUN, FAULT = (abi.STATE_CODES[n] for n in ("READY", "RUN", "FAULT"))
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    from host_sim.pil import pil_missing
+    if pil_missing():
+        pytest.skip(pil_missing())
+    return load_config()
+
+
+def _emulation(cfg, scn, **kw):
+    from host_sim.emulate import Emulation
+    emu = Emulation(cfg, scn, **kw).start()
+    return emu, Link(emu.port, timeout=20.0)
+
+
+def _wait_state(emu, link, state: str, within_s: float) -> dict:
+    """Poll status until the target reports ``state`` (within ``within_s`` of emulated time)."""
+    t_end = emu.t + within_s
+    while emu.t < t_end and emu.running():
+        s = link.status()
+        if s["state"] == state:
+            return s
+        emu.wait_until(emu.t + 0.005)
+    raise AssertionError(f"no {state} within {within_s} s (at {emu.t:.3f} s: {link.status()})")
+
+
+def _settle(res, k0: int, i_rated: float) -> tuple[float | None, float | None]:
+    """(current, phase) settle times after sample k0 against the run's own final values:
+    |i_dq - final| < 5 % of the rated current, |phi - final| < 1 deg."""
+    d, ts = res.data, res.cfg.ts_s
+    tail = slice(-int(round(0.005 / ts)), None)
+    i_ok = np.hypot(d["id_a"] - d["id_a"][tail].mean(), d["iq_a"] - d["iq_a"][tail].mean()) < 0.05 * i_rated
+    p_ok = np.abs(d["phi_deg"] - d["phi_deg"][tail].mean()) < 1.0
+    return settle_time(i_ok[k0:], ts), settle_time(p_ok[k0:], ts)
+
+
+class _PQAdapter:
+    """The SIL with the references of set_power's power flow (P and Q = 0 at the PCC, the
+    PCC voltage free: powerflow.pq_operating_point), where a scenario's p_ref holds the PCC
+    voltage at reference.v_ref_v_ll_rms instead (a Q of +15 var at 300 W, -26 var at 600 W)."""
+
+    def __new__(cls, cfg, p_w, impl):
+        from host_sim.adapters import IntegerAdapter
+        from pll_codegen.powerflow import pq_operating_point
+
+        class A(IntegerAdapter):
+            def set_power(self, p):
+                op = pq_operating_point(self.cfg, p, 0.0)
+                self.phi_ref = op.phi_ref_rad
+                self.impl.set_reference(*self.params.targets(op))
+        return A(cfg, p_w, impl)
+
+
+def test_the_paper_power_step_over_the_link_matches_the_sil_run(cfg):
+    from host_sim.closed_loop import run_closed_loop
+    from host_sim.sil import CStep
+    scn = dataclasses.replace(load_scenario("paper_p_step"), duration=0.55, events=())
+    emu, link = _emulation(cfg, scn)
+    try:
+        info = link.info()
+        assert info["f_pwm_hz"] == 30000 and info["protocol"] == 1
+        link.set_power(300)
+        link.enable()
+        s = _wait_state(emu, link, "RUN", 0.3)
+        assert s["p_ref_w"] == 300
+        emu.wait_until(0.33)
+        link.set_power(600)
+        rows = link.stream(0.1, decimation=30)
+        s = link.status()
+        assert s["state"] == "RUN" and s["p_ref_w"] == 600 and s["fault"] == []
+        res = emu.join()
+    finally:
+        emu.stop()
+    d, ts = res.data, cfg.ts_s
+    state = d["state"].astype(int)
+    k_start = int(np.argmax(state != READY))                 # the link's enable taken
+    id_ref = d["id_ref_a"]
+    k_step = int(np.argmax((np.arange(len(id_ref)) > int(0.33 / ts)) & (id_ref > 1.5 * id_ref[int(0.33 / ts)])))
+    assert k_step > 0 and state[k_step] == RUN
+    # the stream: every sample the run's own record of that period (the index counts the
+    # periods from the boot: the run's sample k is period k + 2, after the boot's one
+    # step before t = 0), the samples one decimation apart, none lost
+    assert len(rows) >= 90 and sum(r["lost"] for r in rows) == 0
+    for r in rows:
+        k = r["index"] - 2
+        assert r["f_hat"] == pytest.approx(d["f_hat_hz"][k], abs=1e-4)
+        assert r["id_ref"] == pytest.approx(d["id_ref_a"][k], abs=1e-4)
+        assert r["state"] == "RUN"
+    assert np.all(np.diff([r["index"] for r in rows]) == 30)
+    # the SIL with the same enable and step at the same emulated time
+    sil_scn = dataclasses.replace(scn, p_ref=300.0, enable_t=k_start * ts,
+                                  events=(Event(t=k_step * ts, kind="p_ref", value=600.0),))
+    sil = run_closed_loop(cfg, sil_scn, _PQAdapter(cfg, 300.0, CStep(cfg)), "sil")
+    s_state = sil.data["state"].astype(int)
+    assert int(np.argmax(s_state != READY)) == k_start
+    i_rated = res.i_rated_a
+    pil_i, pil_p = _settle(res, k_step, i_rated)
+    sil_i, sil_p = _settle(sil, k_step, i_rated)
+    print(f"\nlink power step: enable taken at {k_start * ts:.5f} s, step at {k_step * ts:.5f} s; settle "
+          f"(current, phase) PIL {pil_i * 1e3:.3f}, {pil_p * 1e3:.3f} ms, SIL {sil_i * 1e3:.3f}, {sil_p * 1e3:.3f} ms; "
+          f"{len(rows)} samples streamed; final id PIL {d['id_a'][-1]:.4f} A, SIL {sil.data['id_a'][-1]:.4f} A")
+    assert None not in (pil_i, pil_p, sil_i, sil_p)
+    # the same references but for the last bits of single precision: the same steady state
+    assert np.mean(d["id_a"][-150:]) == pytest.approx(np.mean(sil.data["id_a"][-150:]), abs=2e-3)
+    assert np.mean(d["iq_a"][-150:]) == pytest.approx(np.mean(sil.data["iq_a"][-150:]), abs=2e-3)
+    assert abs(pil_i - sil_i) <= 1e-3 and abs(pil_p - sil_p) <= 1e-3, (pil_i, sil_i, pil_p, sil_p)
+
+
+def test_status_and_ack_through_a_trip(cfg):
+    # the DC source rises to 900 V at 0.2 s: the link trips on dc_overvoltage (850 V),
+    # in any state; back to 700 V at 0.3 s, the acknowledge takes FAULT away
+    scn = dataclasses.replace(load_scenario("paper_p_step"), duration=0.6, events=(
+        Event(t=0.2, kind="vdc_v", value=900.0), Event(t=0.3, kind="vdc_v", value=700.0)))
+    emu, link = _emulation(cfg, scn)
+    try:
+        link.enable()
+        s = _wait_state(emu, link, "FAULT", 0.35)
+        assert "dc_overvoltage" in s["fault"]
+        with pytest.raises(Refused) as e:
+            link.enable()
+        assert e.value.reason == "wrong_state"
+        emu.wait_until(0.4)                                   # the DC link is back below the trip
+        link.ack()
+        s = _wait_state(emu, link, "READY", 0.05)
+        assert s["fault"] == []
+        link.enable()                                         # a trip dropped the link's enable: again
+        _wait_state(emu, link, "SYNC", 0.05)
+    finally:
+        emu.stop()
+
+
+@pytest.fixture(scope="module")
+def idle_emulation(cfg):
+    """A target left in READY for the frame tests (a long scenario, stopped at the end)."""
+    scn = dataclasses.replace(load_scenario("paper_p_step"), duration=30.0, events=())
+    emu, link = _emulation(cfg, scn)
+    yield emu, link
+    emu.stop()
+
+
+def _enable_word(emu) -> int:
+    pil = emu.pil
+    return int.from_bytes(pil.uc.mem_read(pil._addr("fw_link_enable"), 4), "little")
+
+
+def test_every_corrupted_enable_frame_is_dropped_and_not_acted_on(idle_emulation):
+    emu, link = idle_emulation
+    good = encode("enable", 99)
+    bad0 = link.status()["bad_frames"]
+    n = 0
+    for pos in range(len(good) - 1):                          # every byte but the delimiter
+        for bit in (0, 3, 7):
+            frame = bytearray(good)
+            frame[pos] ^= 1 << bit
+            link.port.write(bytes(frame) + b"\x00")
+            n += 1
+    s = link.status()
+    assert s["state"] == "READY" and _enable_word(emu) == 0
+    # each corrupted frame is dropped and counted (a flip that makes a 0x00 splits the frame
+    # in two: both pieces are bad)
+    assert s["bad_frames"] - bad0 >= n
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(junk=st.binary(min_size=1, max_size=300))
+def test_random_bytes_never_crash_the_target_nor_act(idle_emulation, junk):
+    emu, link = idle_emulation
+    link.port.write(junk + b"\x00")
+    s = link.status()                                         # it still answers
+    assert s["state"] == "READY" and _enable_word(emu) == 0
+    assert emu.error is None
+
+
+def test_a_frame_with_a_good_crc_but_a_wrong_length_is_refused_by_name(idle_emulation):
+    import struct
+    import zlib
+
+    from cobs import cobs
+    emu, link = idle_emulation
+    payload = bytes((1, 42, 0x05)) + b"\x01\x02"              # set_power with 2 body bytes, not 12
+    link.port.write(cobs.encode(payload + struct.pack("<I", zlib.crc32(payload))) + b"\x00")
+    with pytest.raises(Refused) as e:
+        link._answer("set_power", 42, None)
+    assert e.value.reason == "bad_length"
+    with pytest.raises(Refused) as e:
+        link.set_power(5000)                                  # beyond reference.p_ref_w
+    assert e.value.reason == "out_of_range"
