@@ -587,8 +587,8 @@ def cmd_console(args) -> int:
         link = Link.open(args.port, args.baud, args.timeout)
     except ImportError:
         raise ConfigError("--port", args.port, "pyserial is not installed (pip install pyserial)") from None
-    except OSError as e:
-        raise ConfigError("--port", args.port, f"cannot open it: {e.strerror or e}") from None
+    except (OSError, ValueError) as e:            # serial.SerialException is an OSError
+        raise ConfigError("--port", args.port, f"cannot open it: {getattr(e, 'strerror', None) or e}") from None
     try:
         if not args.words:
             c = Console(link)

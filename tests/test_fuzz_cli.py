@@ -42,7 +42,7 @@ from pll_codegen.scenario import EVENT_KINDS, STRUCT_KINDS, builtin_names
 
 N = int(os.environ.get("PLLC_FUZZ_EXAMPLES", "0"))
 FIG = {"inputs": 0, "exit": collections.Counter(), "tracebacks": 0, "by_generator": collections.Counter(),
-       "refused_by": collections.Counter()}
+       "refused_by": collections.Counter(), "stale_checks": 0}
 
 SETTINGS = dict(derandomize=True, database=None, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
@@ -106,6 +106,8 @@ def run(argv: list[str], generator: str, where: Path) -> int:
     e = err.getvalue()
     # `ranges --check` says "stale" with exit 1 (and what changed, on stdout)
     assert rc in (0, 2) or (rc == 1 and argv[:1] == ["ranges"] and "--check" in argv), (argv, rc, e)
+    if rc == 1:
+        FIG["stale_checks"] += 1
     if rc == 2:
         assert e.count("\n") == 1 and e.startswith("pll-codegen: error: "), (argv, e)
         msg = e[len("pll-codegen: error: "):]
@@ -319,7 +321,7 @@ def test_fuzz_byte_mutations_of_real_files(sandbox, ops, which):
 
 
 COMMANDS = [["config", "show"], ["config"], ["scenarios"], ["stability"], ["sim"], ["generate"], ["ranges"],
-            ["firmware"], ["battery"], ["bench"], ["report"], ["demo"], ["nope"], []]
+            ["firmware"], ["battery"], ["bench"], ["report"], ["demo"], ["console"], ["nope"], []]
 PATHS = ["out", "a_file", "a_file/sub", "new/deep/dir", "x$(shell touch PWNED)", "a b", "x`touch PWNED`",
          "a;touch PWNED", "", ".", "/proc/pllc/x", "dir\nname", "x\x00y", "\u00e9t\u00e9", "-", "--out"]
 ODD = ["", "-1", "0", "nan", "inf", "-inf", "1e308", "1e-300", "2", "0.5", "x", "\x00", "--", "1,2"]
@@ -338,6 +340,9 @@ FLAGS = {
     "--analyse": st.none(), "--write": st.none(), "--check": st.none(),
     "--no-plots": st.none(), "--no-cache": st.none(), "--no-battery": st.none(), "--no-report": st.none(),
     "--version": st.none(), "--bogus": st.none(),
+    # the console on ports that do not open (a port that opens waits for answers)
+    "--port": st.sampled_from(["/dev/null", "missing", "", "a_file", ".", "x\x00y", "/dev/pts/99999"]),
+    "--baud": st.sampled_from(ODD + ["921600"]), "--timeout": st.sampled_from(ODD),
 }
 
 
@@ -389,5 +394,7 @@ def test_fuzz_figures():
     if os.environ.get("PLLC_FUZZ_REPORT"):
         Path(os.environ["PLLC_FUZZ_REPORT"]).write_text(json.dumps(figs, indent=1) + "\n")
     if FIG["inputs"]:                                  # the generators ran in this session
-        assert FIG["tracebacks"] == 0 and set(FIG["exit"]) <= {0, 2}
+        # exit 1 only from `ranges --check` saying "stale" (run() asserts it of each)
+        assert FIG["tracebacks"] == 0 and set(FIG["exit"]) <= {0, 1, 2}
+        assert FIG["exit"].get(1, 0) == FIG["stale_checks"]
         assert FIG["exit"][0] > 0 and FIG["exit"][2] > 0

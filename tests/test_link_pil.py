@@ -11,6 +11,8 @@ pll_codegen.link.Link over the emulated USART.
 from __future__ import annotations
 
 import dataclasses
+import io
+import re
 
 import numpy as np
 import pytest
@@ -215,3 +217,62 @@ def test_a_frame_with_a_good_crc_but_a_wrong_length_is_refused_by_name(idle_emul
     with pytest.raises(Refused) as e:
         link.set_power(5000)                                  # beyond reference.p_ref_w
     assert e.value.reason == "out_of_range"
+
+
+def test_the_console_on_the_emulations_pseudo_terminal(cfg, tmp_path, capsys):
+    from host_sim.emulate import Emulation
+    from pll_codegen import cli
+    scn = dataclasses.replace(load_scenario("paper_p_step"), duration=30.0, events=())
+    emu = Emulation(cfg, scn, pty=True).start()
+    try:
+        port = ["console", "--port", emu.pty_name, "--timeout", "20"]
+        assert cli.main([*port, "info"]) == 0
+        assert "f_pwm_hz" in capsys.readouterr().out
+        assert cli.main([*port, "set-power", "300", "--q", "10"]) == 0
+        assert cli.main([*port, "enable"]) == 0
+        assert cli.main([*port, "set-power", "5000"]) == 1                 # refused: beyond the rating
+        err = capsys.readouterr().err
+        assert "refused, out_of_range" in err
+        assert cli.main([*port, "set-power", "abc"]) == 2                  # bad arguments: usage
+        csv_path = tmp_path / "s.csv"
+        assert cli.main([*port, "stream", "--seconds", "0.05", "--out", str(csv_path), "--decimation", "60"]) == 0
+        lines = csv_path.read_text().splitlines()
+        assert lines[0].startswith("t_s,index,lost,state,fault,f_hat_hz") and 20 <= len(lines) - 1 <= 26
+        assert (tmp_path / "s.png").stat().st_size > 10_000
+        assert cli.main([*port, "status"]) == 0
+        out = capsys.readouterr().out
+        assert re.search(r"p_ref_w\s+300 W", out) and re.search(r"q_ref_var\s+10 var", out), out
+    finally:
+        emu.stop()
+
+
+def test_emulate_prints_its_pseudo_terminal_and_serves_the_console(cfg):
+    import subprocess
+    import sys
+    p = subprocess.Popen([sys.executable, "-m", "pll_codegen", "emulate", "--seconds", "20", "--fast"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline()
+        assert line.startswith("link: /dev/pts/"), line + p.stderr.read()
+        r = subprocess.run([sys.executable, "-m", "pll_codegen", "console", "--port", line.split()[1],
+                            "--timeout", "20", "status"], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "state" in r.stdout and "READY" in r.stdout
+    finally:
+        p.terminate()
+        p.wait(30)
+
+
+def test_the_interactive_session(idle_emulation):
+    from pll_codegen.console import Console
+    emu, link = idle_emulation
+    out = io.StringIO()
+    c = Console(link, stdout=out)
+    for line in ("status", "set-power 200 --ramp 1000", "bogus", "enable now", "help"):
+        c.onecmd(line)
+    assert c.onecmd("quit") is True
+    text = out.getvalue()
+    assert re.search(r"state\s+READY", text) and "set-power: accepted, P = 200 W" in text
+    assert "error: command = 'bogus'" in text and "error: enable = 'now': enable takes no arguments" in text
+    assert "stream --seconds S --out FILE.csv" in text and c.failures == 2
+    link.set_power(600)                                       # the module's target back at its build set point

@@ -566,6 +566,9 @@ class PilStep:
         self._begin()
         self._run(reset, sp, (), until=idle, lr=0xFFFF_FFFF)
         if self.link:                                   # the main loop, stopped at its idle point
+            #: with count=True: the USART interrupt's and the main loop's executed instructions
+            self.link_stats = {"usart_irqs": 0, "usart_irq_instructions_max": 0, "main_instructions": 0,
+                               "main_slice_instructions_max": 0}
             self._idle_pc = idle
             self._save_main()
             self._slot_phase = 0.0
@@ -740,8 +743,11 @@ class PilStep:
             raise PilError(f"emulation fault in the main loop at pc={pc:#010x} ({self._function_at(pc)}): {e}") from None
         if self.native is not None and self._acct.bad:
             raise PilError(f"executed code outside the disassembled image at {self._acct.bad_addr:#010x}")
-        self._end()
+        n = self._end()[0]
         self._save_main()
+        st = self.link_stats
+        st["main_instructions"] += n
+        st["main_slice_instructions_max"] = max(st["main_slice_instructions_max"], n)
 
     def _link_irq(self) -> None:
         """The USART's interrupt, taken while it is pending (at most a few times)."""
@@ -751,7 +757,10 @@ class PilStep:
             self._isr_sp()
             self._begin()
             self._call(self._stub_link)
-            self._end(self.model.exception_cycles)
+            n = self._end(self.model.exception_cycles)[0]
+            st = self.link_stats
+            st["usart_irqs"] += 1
+            st["usart_irq_instructions_max"] = max(st["usart_irq_instructions_max"], n)
             self._woken = True
 
     def _background(self, isr_cycles: int) -> None:

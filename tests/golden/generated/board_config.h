@@ -80,7 +80,7 @@
 #define LINK_USART_IRQn          37u               /* USART1's interrupt */
 #define LINK_IRQ_HANDLER         USART1_IRQHandler /* its vector (startup.c) */
 #define LINK_RCC_ENR             RCC_APB2ENR       /* USART1's clock enable register */
-#define LINK_RCC_BIT             (1u << 4)         /* USART1EN */
+#define LINK_RCC_BIT             0x10u             /* USART1EN (bit 4) */
 #define LINK_USART_BRR           91u               /* 923077 baud for 921600 (+0.16 %), 16x oversampling */
 #define LINK_AF                  7u                /* AF7: USART1 on its pins */
 #define LINK_TX_PORT             1u                /* USART1_TX on PB6 (port index, A = 0) */

@@ -18,6 +18,13 @@
 #define BAM_SCALE 683565276.0f   /* 2^31 / pi */
 #define OUT_OF_RANGE 3
 
+/* x rounded half away from zero; |x| < 2^31 (the callers' bounds). No library call: newlib's
+ * lrintf and llrintf go through double precision, which the FPU of the M4 does not have. */
+static int32_t round_i32(float x)
+{
+    return x >= 0.0f ? (int32_t)(x + 0.5f) : -(int32_t)(0.5f - x);
+}
+
 int pllc_power_refs(float p_w, float q_var, pllc_refs_t *out)
 {
     /* also refuses NaN: every comparison with it is false */
@@ -48,10 +55,11 @@ int pllc_power_refs(float p_w, float q_var, pllc_refs_t *out)
     const float vgd = v - RG * igd - XG * igq;
     const float vgq = -RG * igq + XG * igd;
     const float phi = atan2f(vgq, vgd);     /* in [-pi, pi] */
-    /* as a binary angle: |phi| 2^31 / pi <= 2^31 (int64: the one value 2^31 fits) */
-    out->phi_ref = (uint32_t)(int64_t)llrintf(phi * BAM_SCALE);
-    out->id_ref = (int32_t)lrintf(id * I_SCALE);
-    out->iq_ref = (int32_t)lrintf(iq * I_SCALE);
+    /* as a binary angle: phi 2^30 / pi in [-2^30, 2^30] rounded, doubled (a float has
+     * 24 bits: the last bit of the 32 carries nothing) */
+    out->phi_ref = (uint32_t)round_i32(phi * (0.5f * BAM_SCALE)) << 1;
+    out->id_ref = round_i32(id * I_SCALE);
+    out->iq_ref = round_i32(iq * I_SCALE);
     out->v_pcc_v = v;
     out->i_a = sqrtf(i2);
     return 0;
