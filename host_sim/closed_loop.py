@@ -193,10 +193,15 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     if probe is not None:
         ctrl.sig = {}
     plant_cfg = dataclasses.replace(cfg.plant, lg_h=cfg.plant.lg_h * scn.lg_scale,
-                                    rg_ohm=cfg.plant.rg_ohm * scn.rg_scale)
-    plant = Plant(plant_cfg, ts, scn.grid_frequency, scn.grid_amplitude, cfg.converter.vdc_v)
+                                    rg_ohm=cfg.plant.rg_ohm * scn.rg_scale, l_h=cfg.plant.l_h * scn.l_scale,
+                                    c_f=cfg.plant.c_f * scn.c_scale)
+    plant = Plant(plant_cfg, ts, scn.grid_frequency, scn.grid_amplitude, cfg.converter.vdc_v * scn.vdc_scale)
     meas = MeasurementFaults(cfg, seed=int.from_bytes(scn.name.encode()[:8].ljust(8, b"\0"), "little"),
                              facts=facts)
+    for ch, pct in scn.sensor_gain_pct:                 # static sensor errors, from t = 0
+        meas.gain[CHANNELS.index(ch)] = 1.0 + pct / 100.0
+    for ch, lsb in scn.sensor_offset_lsb:
+        meas.offset[CHANNELS.index(ch)] = lsb * meas.lsb[CHANNELS.index(ch)]
     ev_at, ev_samples = _schedule(scn, ts)
     # the grid-voltage angle of the power flow is the reference of phi for any
     # PLL (the conventional one locks the PCC voltage to d instead)
@@ -219,7 +224,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
     step = ctrl.step
     measure = plant.measure
     advance = plant.advance
-    faults_on = False
+    faults_on = meas.active
     k_enable = int(round(scn.enable_t / ts))
     enabled = k_enable <= 0     # the operator enable level
     record = 0                  # the firmware's backup-domain fault record

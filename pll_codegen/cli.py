@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -638,6 +639,41 @@ def cmd_emulate(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep_spec import builtin_specs, load_spec, with_runs
+    if args.list:
+        for name in builtin_specs():
+            sp = load_spec(name)
+            print(f"{name:<12} {sp.runs} runs ({sp.sampling}), {len(sp.parameters)} parameters, "
+                  f"{sp.scenario_ref}: {sp.description}")
+        return 0
+    if args.spec is None:
+        raise ConfigError("SPEC", None, "missing: a sweep file or a built-in name (see `pll-codegen sweep --list`)")
+    spec = load_spec(args.spec)
+    if args.runs is not None:
+        spec = with_runs(spec, args.runs)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers", args.workers, "must be >= 1")
+    if args.scheduler is not None and not re.fullmatch(r"(tcp|tls|inproc|ws|wss)://[^\s]+", args.scheduler):
+        raise ConfigError("--scheduler", args.scheduler, "must be a scheduler address such as tcp://host:8786")
+    out = Path(args.out) if args.out else Path("out") / "sweep" / spec.name
+    _writable_dir(out, "--out")
+    if args.controller != "float":
+        cfg, _ = spec.apply({p.path: p.base if p.base is not None else p.value(0.5) for p in spec.parameters})
+        _design(args, cfg)                       # the base point's range file, before any work
+    from .sweep_report import write_summary
+    from .sweep_run import run_sweep
+    res = run_sweep(spec, out, controller=args.controller, scheduler=args.scheduler, workers=args.workers,
+                    resume=args.resume)
+    path = write_summary(spec, res.rows, out, args.controller, res.wall_s, args.workers)
+    n = len(res.rows)
+    k = sum(1 for r in res.rows if r["pass"] in (True, "True"))
+    print(f"{n} runs ({res.new} now, {res.skipped} from before): {k} pass ({100 * k / max(n, 1):.1f} %), "
+          f"{sum(1 for r in res.rows if r['error'])} errors, {res.wall_s:.1f} s")
+    print(f"wrote {out}/results.parquet, results.csv, {path.name}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = _HelpFormatter
     p = _Parser(prog="pll-codegen", description=DESCRIPTION, formatter_class=fmt)
@@ -799,6 +835,23 @@ def build_parser() -> argparse.ArgumentParser:
                     help="drive the enable pin as the scenario says (default: open, the link enables)")
     em.add_argument("--fast", action="store_true",
                     help="run as fast as the host can, even ahead of the wall clock (default: never ahead)")
+
+    sw = cmd("sweep", "Monte Carlo, Latin-hypercube or grid sweeps of a spec on Dask: results.parquet/.csv, "
+             "summary.md with the pass rate, the worst runs, the sensitivities and plots", cmd_sweep)
+    sw.add_argument("spec", nargs="?", default=None, metavar="SPEC",
+                    help="a sweep TOML file or a built-in name (--list)")
+    sw.add_argument("--list", action="store_true", help="list the built-in sweeps and exit")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="a running Dask scheduler (tcp://host:8786); default: a LocalCluster of --workers")
+    sw.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="LocalCluster worker processes (default: one per core)")
+    sw.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"),
+                    help="which controller runs the points (default sil: the generated C)")
+    sw.add_argument("--runs", type=int, default=None, metavar="N", help="instead of the spec's runs (not for grids)")
+    sw.add_argument("--out", metavar="DIR", default=None, help="output folder (default out/sweep/<name>)")
+    sw.add_argument("--resume", action="store_true",
+                    help="keep the runs already in DIR/results.csv (same spec and seed) and run the rest")
+    add_ranges(sw)
 
     d = cmd("demo", "what `make demo` runs: firmware, the paper's scenarios with both PLLs, summary and report",
             cmd_demo)

@@ -112,6 +112,13 @@ class Scenario:
     rg_scale: float = 1.0
     #: time the operator enable rises [s] (0: from the start)
     enable_t: float = 0.0
+    #: the plant's L, C and DC source against the configuration's (multipliers)
+    l_scale: float = 1.0
+    c_scale: float = 1.0
+    vdc_scale: float = 1.0
+    #: static sensor errors from t = 0: ((channel, gain error %), ...), ((channel, offset LSB), ...)
+    sensor_gain_pct: tuple = ()
+    sensor_offset_lsb: tuple = ()
 
 
 def _num(field: str, value: Any, lo: float, hi: float, unit: str, *, lo_open=False) -> float:
@@ -136,7 +143,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     """
     if not isinstance(data, dict):
         raise ConfigError("scenario", data, "must be a table")
-    known = {"name", "description", "duration", "p_ref", "grid", "event", "plant", "enable_t"}
+    known = {"name", "description", "duration", "p_ref", "grid", "event", "plant", "enable_t", "sensors"}
     for key in data:
         if key not in known:
             near = difflib.get_close_matches(str(key), sorted(known), n=1)
@@ -166,16 +173,34 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
             raise ConfigError(f"grid.{key}", None, "missing")
     f = _num("grid.frequency", grid["frequency"], 1.0, 1000.0, "Hz")
     amp = _num("grid.amplitude", grid["amplitude"], 1.0, 1e5, "V")   # >= 1 V, as grid_amplitude
-    lg_scale = rg_scale = 1.0
+    scales = {"lg_scale": "Lg", "rg_scale": "rg", "l_scale": "L", "c_scale": "C", "vdc_scale": "the DC source (converter.vdc_v)"}
+    sc = {k: 1.0 for k in scales}
     if "plant" in data:
         pl = data["plant"]
         if not isinstance(pl, dict):
-            raise ConfigError("plant", pl, "must be a table with lg_scale, rg_scale")
+            raise ConfigError("plant", pl, "must be a table with " + ", ".join(scales))
         for key in pl:
-            if key not in ("lg_scale", "rg_scale"):
-                raise ConfigError(f"plant.{key}", pl[key], "unknown field (expected lg_scale, rg_scale)")
-        lg_scale = _num("plant.lg_scale", pl.get("lg_scale", 1.0), 0.1, 10.0, "x Lg of the config")
-        rg_scale = _num("plant.rg_scale", pl.get("rg_scale", 1.0), 0.1, 10.0, "x rg of the config")
+            if key not in scales:
+                raise ConfigError(f"plant.{key}", pl[key], "unknown field (expected " + ", ".join(scales) + ")")
+        for key, what in scales.items():
+            lo, hi = (0.5, 1.5) if key == "vdc_scale" else (0.1, 10.0)   # bounds: vdc beyond +-50 % trips
+            sc[key] = _num(f"plant.{key}", pl.get(key, 1.0), lo, hi, f"x {what} of the config")
+    lg_scale, rg_scale = sc["lg_scale"], sc["rg_scale"]
+    gains, offsets = [], []
+    if "sensors" in data:
+        sn = data["sensors"]
+        if not isinstance(sn, dict):
+            raise ConfigError("sensors", sn, "must be a table with gain_pct and offset_lsb tables")
+        for key in sn:
+            if key not in ("gain_pct", "offset_lsb"):
+                raise ConfigError(f"sensors.{key}", sn[key], "unknown field (expected gain_pct, offset_lsb)")
+        for key, out, lim, unit in (("gain_pct", gains, 50.0, "%"), ("offset_lsb", offsets, 2048.0, "LSB")):
+            tab = sn.get(key, {})
+            if not isinstance(tab, dict):
+                raise ConfigError(f"sensors.{key}", tab, "must be a table: channel = value")
+            for ch, v in tab.items():
+                _channel(f"sensors.{key}.{ch}", ch)
+                out.append((ch, _num(f"sensors.{key}.{ch}", v, -lim, lim, unit)))
     raw_events = data.get("event", [])
     if not isinstance(raw_events, list):
         raise ConfigError("event", raw_events, "must be an array of tables ([[event]])")
@@ -216,7 +241,9 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         events.append(Event(t=t, kind=kind, value=value, duration=dur))
     return Scenario(name=name, duration=duration, p_ref=p_ref, grid_frequency=f,
                     grid_amplitude=amp, events=tuple(events), description=desc, source=source,
-                    lg_scale=lg_scale, rg_scale=rg_scale, enable_t=enable_t)
+                    lg_scale=lg_scale, rg_scale=rg_scale, enable_t=enable_t, l_scale=sc["l_scale"],
+                    c_scale=sc["c_scale"], vdc_scale=sc["vdc_scale"], sensor_gain_pct=tuple(gains),
+                    sensor_offset_lsb=tuple(offsets))
 
 
 def _channel(field: str, value: Any) -> str:
@@ -266,23 +293,24 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name, or a scenario file by path."""
+def scenario_data(name_or_path: str | Path, flag: str = "--scenario") -> tuple[dict, str]:
+    """The TOML table of a built-in scenario (by name) or of a scenario file, and its source."""
     s = str(name_or_path)
     if s in builtin_names():
         text = _builtin_dir().joinpath(s + ".toml").read_text(encoding="utf-8")
-        source = f"<builtin {s}>"
-    else:
-        p = Path(s)
-        if not p.is_file():
-            near = difflib.get_close_matches(s, builtin_names(), n=1)
-            raise ConfigError("--scenario", s, "neither a built-in scenario ("
-                              + ", ".join(builtin_names()) + ") nor a readable file"
-                              + (f"; did you mean {near[0]}?" if near else ""))
-        # not UTF-8, a byte-order mark, too deep, bad syntax: config.read_toml says which
-        return parse_scenario(read_toml(p, "--scenario"), str(p))
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:                 # pragma: no cover - the shipped files parse
-        raise ConfigError("--scenario", s, f"TOML syntax error: {exc}") from None
-    return parse_scenario(data, source)
+        try:
+            return tomllib.loads(text), f"<builtin {s}>"
+        except tomllib.TOMLDecodeError as exc:             # pragma: no cover - the shipped files parse
+            raise ConfigError(flag, s, f"TOML syntax error: {exc}") from None
+    p = Path(s)
+    if not p.is_file():
+        near = difflib.get_close_matches(s, builtin_names(), n=1)
+        raise ConfigError(flag, s, "neither a built-in scenario (" + ", ".join(builtin_names())
+                          + ") nor a readable file" + (f"; did you mean {near[0]}?" if near else ""))
+    # not UTF-8, a byte-order mark, too deep, bad syntax: config.read_toml says which
+    return read_toml(p, flag), str(p)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, or a scenario file by path."""
+    return parse_scenario(*scenario_data(name_or_path))
