@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pll_codegen.config import Config
 from pll_codegen.abi import cdef
-from pll_codegen.emit import STATE_FIELDS, render_sources, runtime_dir
+from pll_codegen.emit import STATE_FIELDS, render_batch_source, render_sources, runtime_dir
 from pll_codegen.fixed_model import FixedOutput
 from pll_codegen.quantise import params_for
 
@@ -27,8 +27,8 @@ CFLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-std=c99", "-fno-wrapv"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
 
 
-#: the cffi declaration, from the binary-interface table
-CDEF = cdef()
+#: the cffi declaration, from the binary-interface table, and the host's batch entry point
+CDEF = cdef() + "\nvoid ctrl_step_batch(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out, uint32_t k);\n"
 
 
 def build_controller(cfg: Config, sanitize: bool = False):
@@ -42,7 +42,9 @@ def build_controller(cfg: Config, sanitize: bool = False):
         p = src_dir / name
         if not p.is_file() or p.read_text() != text:
             p.write_text(text)
-    source = (src_dir / "pllc_controller.c").read_text()
+    # the batch entry point (host only) in the same translation unit: ctrl_step_batch calls
+    # the one ctrl_step
+    source = (src_dir / "pllc_controller.c").read_text() + "\n" + render_batch_source(cfg)
     args = CFLAGS + (SANITIZE if sanitize else [])
     return build_cffi(CDEF, source, name="pllc_san" if sanitize else "pllc",
                       include_dirs=[src_dir, runtime_dir()], extra_compile_args=args,

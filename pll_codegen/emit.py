@@ -28,7 +28,7 @@ from .provenance import write_text_atomic  # noqa: F401  (re-exported)
 from .templating import comment_safe_name, template_environment  # noqa: F401  (re-exported)
 
 __all__ = ["template_environment", "runtime_dir", "firmware_dir", "STATE_FIELDS", "render_sources",
-           "render_link_sources",
+           "render_link_sources", "render_batch_source",
            "generate", "GENERATED_FILES", "comment_safe_name", "write_text_atomic"]
 
 #: (template, output file)
@@ -156,6 +156,13 @@ def render_link_sources(cfg: Config, params: FixedParams | None = None, build: s
                build=f"0x{build[:8].upper()}u", f_pwm=f"{int(round(1.0 / cfg.ts_s))}u",
                **_refs_context(cfg, params))
     return {name: env.get_template(tpl).render(banner=_banner(tpl, cfg), **ctx) for tpl, name in LINK_TEMPLATES}
+
+
+def render_batch_source(cfg: Config) -> str:
+    """``pllc_batch.c``: the host-only batch entry point ``ctrl_step_batch`` (the sweeps'
+    batched SIL), compiled with ``pllc_controller.c`` into the host's library."""
+    return template_environment().get_template("pllc_batch.c.jinja").render(
+        banner=_banner("pllc_batch.c.jinja", cfg))
 
 
 def generate(cfg: Config, out_dir: Path, params: FixedParams | None = None) -> list[Path]:

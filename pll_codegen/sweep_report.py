@@ -187,7 +187,7 @@ def _plots(spec: SweepSpec, data: dict, sens: dict, score: str | None, out: Path
         ax.scatter(x[~passed], y[~passed], s=14, label="fail", color="C3", marker="x")
         ax.set_xlabel(ranked[0])
         ax.set_ylabel(target)
-        ax.set_title(f"{spec.name}: {target} against {ranked[0]} (rho {sens[target][ranked[0]]:+.2f})")
+        ax.set_title(f"{spec.name}: {target} (rho {sens[target][ranked[0]]:+.2f})", fontsize=10)
         ax.grid(True, alpha=0.3)
         ax.legend()
         fig.tight_layout()
@@ -212,7 +212,7 @@ def _plots(spec: SweepSpec, data: dict, sens: dict, score: str | None, out: Path
         fig.colorbar(im, ax=ax, label=f"mean {target}")
         ax.set_xlabel(ranked[0])
         ax.set_ylabel(ranked[1])
-        ax.set_title(f"{spec.name}: mean {target} over its two most influential parameters")
+        ax.set_title(f"{spec.name}: mean {target}", fontsize=10)
         fig.tight_layout()
         fig.savefig(out / "heatmap.png", dpi=110)
         plt.close(fig)
@@ -248,7 +248,7 @@ def write_summary(spec: SweepSpec, rows: list[dict], out: Path, controller: str,
               f"Failed runs first, then the largest `{score}`. Each is written out beside this summary "
               "and runs again with the command under it.", ""]
     params = [p.path for p in spec.parameters]
-    shown = [m for m in spec.metrics if m not in ("faults",)][:6]
+    shown = spec.metrics[:7]
     lines += ["| run | pass | failed | " + " | ".join(shown) + " |", "|" + "---|" * (3 + len(shown))]
     cmds = []
     for j in idx:

@@ -32,6 +32,9 @@ from .sweep_spec import SweepSpec, columns, metric_value, typed
 __all__ = ["CONTROLLERS", "run_chunk", "run_sweep", "read_rows", "spec_digest", "SweepResult"]
 
 CONTROLLERS = ("float", "fixed", "sil")
+#: the batched SIL's instances per task (bench/bench_batch.py: the throughput per core
+#: against K; docs in the README)
+BATCH_K = 256
 
 
 def spec_digest(spec: SweepSpec) -> str:
@@ -51,17 +54,48 @@ def _cell(v):
     return v
 
 
-def run_chunk(spec: SweepSpec, chunk: list[tuple[int, dict]], controller: str = "sil") -> list[dict]:
-    """Run the points of ``chunk`` ((index, point) pairs): one row each (see the module)."""
+def _batched(spec: SweepSpec, chunk: list[tuple[int, dict]]) -> dict[int, object]:
+    """The SIL runs of a chunk's points in batches of one configuration each
+    (:func:`host_sim.batch.run_batch`): run index -> RunResult or the exception."""
+    from host_sim.batch import run_batch
+    groups: dict[str, list] = {}
+    done: dict[int, object] = {}
+    for idx, point in chunk:
+        try:
+            cfg, scn = spec.apply(point)
+        except Exception as e:  # noqa: BLE001 - the point's row says it
+            done[idx] = e
+            continue
+        groups.setdefault(repr(cfg), []).append((idx, cfg, scn))
+    for members in groups.values():
+        try:
+            for (idx, _, _), res in zip(members, run_batch(members[0][1], [m[2] for m in members])):
+                done[idx] = res
+        except Exception as e:  # noqa: BLE001
+            for idx, _, _ in members:
+                done[idx] = e
+    return done
+
+
+def run_chunk(spec: SweepSpec, chunk: list[tuple[int, dict]], controller: str = "sil", batch: bool = True) -> list[dict]:
+    """Run the points of ``chunk`` ((index, point) pairs): one row each (see the module).
+    With the SIL, ``batch``: the points of one configuration run in lockstep (the batched SIL)."""
     from host_sim.metrics import compute_metrics
     from host_sim.runner import run_scenario
     rows = []
+    pre = _batched(spec, chunk) if controller == "sil" and batch else {}
     for idx, point in chunk:
         t0 = time.perf_counter()
         row = {"run": idx, **point}
         try:
-            cfg, scn = spec.apply(point)
-            m = compute_metrics(run_scenario(cfg, scn, controller))
+            if idx in pre:
+                if isinstance(pre[idx], Exception):
+                    raise pre[idx]
+                res = pre[idx]
+            else:
+                cfg, scn = spec.apply(point)
+                res = run_scenario(cfg, scn, controller)
+            m = compute_metrics(res)
             for name in spec.metrics:
                 row[name] = _cell(metric_value(m, name))
             verdicts = spec.passed(m)
@@ -76,7 +110,8 @@ def run_chunk(spec: SweepSpec, chunk: list[tuple[int, dict]], controller: str = 
                 row[f"pass.{c.name}"] = False
             row["pass"] = False
             row["error"] = f"{type(e).__name__}: {e}"
-        row["wall_s"] = round(time.perf_counter() - t0, 4)
+        row["wall_s"] = round(time.perf_counter() - t0 + (pre[idx].wall_s if idx in pre and
+                                                          not isinstance(pre[idx], Exception) else 0.0), 4)
         rows.append(row)
     return rows
 
@@ -165,7 +200,8 @@ def run_sweep(spec: SweepSpec, out: Path, *, controller: str = "sil", scheduler:
         say(f"dask: {len(client.scheduler_info()['workers'])} workers, dashboard {dashboard}")
         try:
             n_workers = max(1, len(client.scheduler_info()["workers"]))
-            k = chunk or max(1, min(32, math.ceil(len(todo) / (4 * n_workers))))
+            cap = BATCH_K if controller == "sil" else 32
+            k = chunk or max(1, min(cap, math.ceil(len(todo) / n_workers)))
             chunks = [todo[j:j + k] for j in range(0, len(todo), k)]
             spec_f = client.scatter(spec, broadcast=True)
             futs = {client.submit(task, spec_f, c, controller, retries=retries, pure=False): c for c in chunks}
