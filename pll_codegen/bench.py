@@ -80,6 +80,7 @@ BUDGET_FIGURES = {
                              "limit"),
     "isr_instructions_aim": (("isr_instructions_max_all", "isr_instructions_max"), "worst-case ISR", "instructions",
                              "aim"),
+    "isr_instructions_bound_max": (("isr_instructions_bound",), "static ISR bound", "instructions", "limit"),
     "cpu_load_max_pct": (("cpu_load_est_pct_all", "cpu_load_est_pct"), "worst-case CPU load", "%", "limit"),
     "flash_bytes_max": (("flash_bytes",), "flash", "B", "limit"),
     "ram_bytes_max": (("ram_bytes",), "RAM", "B", "limit"),
@@ -227,6 +228,24 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
     except ImportError:  # pragma: no cover - elfcheck ships with the package
         pass
 
+    say("bench: the ISR's static bound (the longest path through its control-flow graph)...")
+    try:
+        from host_sim.pil import load_image as _load
+        from host_sim.pil.bound import isr_bound, path_summary
+        from host_sim.pil.common import PilError
+        try:
+            b = isr_bound(_load(build.elf))
+            res["isr_instructions_bound"] = b.instructions
+            res["isr_cycles_bound"] = b.cycles
+            res["isr_bound_functions"] = {k: list(v) for k, v in b.functions.items()}
+            res["isr_bound_path"] = [[f"{a:#010x}", k, where, call] for a, k, where, call in b.path]
+            res["isr_bound_path_top"] = dict(path_summary(b))
+        except PilError as e:
+            res["isr_instructions_bound"] = res["isr_cycles_bound"] = None
+            res["isr_bound_error"] = str(e)
+    except ImportError:  # pragma: no cover - without unicorn: no host_sim.pil
+        res["isr_instructions_bound"] = res["isr_cycles_bound"] = None
+
     if "pil" in controllers:
         from host_sim.pil import pil_cost_summary
         from host_sim.pil import load_image
@@ -305,6 +324,9 @@ def format_bench(res: dict) -> str:
         ("with the voltage limit acting", f"{f(g('isr_instructions_max_limit'))} instructions, "
          f"{f(g('isr_cycles_est_max_limit'))} cycles ({f(g('limit_samples'))} limited samples of "
          f"{LIMIT_SCENARIO['name']})"),
+        ("isr_instructions_bound / isr_cycles_bound", f"{f(g('isr_instructions_bound'))} / "
+         f"{f(g('isr_cycles_bound'))} (the longest path of the control-flow graph; zero wait states)"
+         + (f" - not computed: {g('isr_bound_error')}" if g("isr_bound_error") else "")),
         ("cpu_load_est_pct", f(g("cpu_load_est_pct"), "{:.1f}") + budget),
         ("with ART model (prefetch / none)",
          f"{f(g('isr_cycles_art_prefetch_max'))} / {f(g('isr_cycles_art_noprefetch_max'))} cycles, "

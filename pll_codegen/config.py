@@ -381,6 +381,9 @@ class BudgetConfig:
     """
     isr_instructions_max: int = _f(1300, "instructions", "worst-case executed instructions per control ISR "
                                    "(PIL, both bench runs)", ge=1, le=168_000)  # bounds: the cycles of one period at the slowest control rate (168 MHz / 1 kHz), at least one per instruction
+    isr_instructions_bound_max: int = _f(1550, "instructions", "the static bound of the control ISR (the "
+                                         "longest path of its control-flow graph, every path counted)",
+                                         ge=1, le=168_000)  # bounds: as isr_instructions_max
     isr_instructions_aim: int = _f(800, "instructions", "the aim for the worst-case ISR (reported, not a limit)",
                                    ge=1, le=168_000)  # bounds: as isr_instructions_max, and <= it (cross check)
     cpu_load_max_pct: float = _f(100.0, "%", "worst-case estimated ISR cycles per control period "

@@ -217,7 +217,8 @@ IRRELEVANT_FIELDS = {
         "v_meas_s", "f_meas_s", "i_sum_a", "i_sum_s")},
     "protection.offset_window_lsb": "the analysis's sensors have no offset: the calibration window never acts",
     **{f"budget.{f}": "what bench and the report judge against" for f in
-       ("isr_instructions_max", "isr_instructions_aim", "cpu_load_max_pct", "flash_bytes_max", "ram_bytes_max")},
+       ("isr_instructions_max", "isr_instructions_bound_max", "isr_instructions_aim", "cpu_load_max_pct",
+        "flash_bytes_max", "ram_bytes_max")},
 }
 
 

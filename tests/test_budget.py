@@ -17,7 +17,7 @@ from pll_codegen.config import ConfigError, config_to_toml, load_config, with_ov
 #: a bench result as the default configuration gives it (README, "What the ISR costs")
 MEASURED = {"scenario": "paper_vg_step", "scenario_duration_s": 2.5, "isr_instructions_max": 1194,
             "isr_instructions_mean": 1177.0, "isr_instructions_max_all": 1265, "cpu_load_est_pct": 27.0,
-            "cpu_load_est_pct_all": 28.9, "flash_bytes": 11584, "ram_bytes": 4128}
+            "cpu_load_est_pct_all": 28.9, "flash_bytes": 11584, "ram_bytes": 4128, "isr_instructions_bound": 1534}
 
 
 def judged(cfg) -> dict:
