@@ -143,7 +143,7 @@ def _pil_in_runner(made: list):
 
     def make(kind, cfg, p_ref_w, design=None):
         if kind in ("pil", "pil-isr"):
-            a = make_pil_adapter(cfg, p_ref_w, "isr" if kind == "pil-isr" else "step")
+            a = make_pil_adapter(cfg, p_ref_w, "isr" if kind == "pil-isr" else "step", flash_stats=True)
             made.append(a)
             return a
         return orig(kind, cfg, p_ref_w, design=design)
@@ -269,9 +269,14 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
                   "cpu_load_est_mean_pct", "cycle_budget", "isr_taken_branches_max", "isr_divisions_max",
                   "isr_cycles_art_prefetch_max", "isr_cycles_art_prefetch_mean", "isr_cycles_art_noprefetch_max",
                   "cpu_load_art_prefetch_pct", "cpu_load_art_noprefetch_pct", "icache_misses_max",
+                  "cpu_load_est_zero_ws_pct", "cpu_load_model", "isr_cycles_realistic_max",
+                  "isr_cycles_realistic_mean", "dcache_misses_max", "flash_data_reads_max",
                   "flash_code_lines_max", "invocations", "boot_instructions", "flash_acr"):
             if k in cost:
                 res[k] = cost[k]
+        # revision A: the same code with the prefetch off (clock.c), i.e. the ART model without it
+        if cost.get("cpu_load_art_noprefetch_pct") is not None:
+            res["cpu_load_est_rev_a_pct"] = cost["cpu_load_art_noprefetch_pct"]
         if "stack_bytes_measured_max" in cost:
             res["stack_bytes_isr_measured"] = cost["stack_bytes_measured_max"]
         res["firmware_isr_cycles_max"] = step.firmware_telemetry()["isr_cycles_max"]
@@ -288,11 +293,13 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         lim = pil_cost_summary(made[-1].impl)
         res["isr_instructions_max_limit"] = lim["isr_instructions_max"]
         res["isr_cycles_est_max_limit"] = lim["isr_cycles_est_max"]
+        res["isr_cycles_realistic_max_limit"] = lim.get("isr_cycles_realistic_max")
         res["limit_samples"] = int(sum(1 for v in r.data["saturated"] if v > 0))
         res["isr_instructions_max_all"] = max(res["isr_instructions_max"], lim["isr_instructions_max"])
         if res.get("cycle_budget") and res.get("cpu_load_est_pct") is not None:
-            res["cpu_load_est_pct_all"] = max(res["cpu_load_est_pct"],
-                                              100.0 * lim["isr_cycles_est_max"] / res["cycle_budget"])
+            res["cpu_load_est_pct_all"] = max(res["cpu_load_est_pct"], lim["cpu_load_est_pct"])
+            res["cpu_load_est_zero_ws_pct_all"] = max(res.get("cpu_load_est_zero_ws_pct", 0.0),
+                                                      100.0 * lim["isr_cycles_est_max"] / res["cycle_budget"])
 
     _judge(res, cfg)
 
@@ -327,7 +334,10 @@ def format_bench(res: dict) -> str:
         ("isr_instructions_bound / isr_cycles_bound", f"{f(g('isr_instructions_bound'))} / "
          f"{f(g('isr_cycles_bound'))} (the longest path of the control-flow graph; zero wait states)"
          + (f" - not computed: {g('isr_bound_error')}" if g("isr_bound_error") else "")),
-        ("cpu_load_est_pct", f(g("cpu_load_est_pct"), "{:.1f}") + budget),
+        ("cpu_load_est_pct (realistic)", f(g("cpu_load_est_pct"), "{:.1f}") + budget
+         + (f"; {g('cpu_load_model')}" if g("cpu_load_model") else "")),
+        ("cpu_load_est_zero_ws_pct", f(g("cpu_load_est_zero_ws_pct"), "{:.1f}") + " % (zero wait states); "
+         f"revision A (no prefetch): {f(g('cpu_load_est_rev_a_pct'), '{:.1f}')} %"),
         ("with ART model (prefetch / none)",
          f"{f(g('isr_cycles_art_prefetch_max'))} / {f(g('isr_cycles_art_noprefetch_max'))} cycles, "
          f"{f(g('cpu_load_art_prefetch_pct'), '{:.1f}')} / {f(g('cpu_load_art_noprefetch_pct'), '{:.1f}')} %"),

@@ -387,7 +387,8 @@ class BudgetConfig:
     isr_instructions_aim: int = _f(800, "instructions", "the aim for the worst-case ISR (reported, not a limit)",
                                    ge=1, le=168_000)  # bounds: as isr_instructions_max, and <= it (cross check)
     cpu_load_max_pct: float = _f(100.0, "%", "worst-case estimated ISR cycles per control period "
-                                 "(zero flash wait states)", gt=0.0, le=100.0)  # bounds: an ISR longer than its period overruns
+                                 "(the flash as it is: 5 wait states, the ART's caches and prefetch)", gt=0.0,
+                                 le=100.0)  # bounds: an ISR longer than its period overruns
     flash_bytes_max: int = _f(1048576, "B", "flash image (vector table, code, rodata, .data image)",
                               ge=1, le=1048576)  # bounds: the STM32F407VG's 1 MiB flash
     ram_bytes_max: int = _f(131072, "B", "SRAM: .data + .bss + the linker's stack reserve",

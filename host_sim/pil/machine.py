@@ -26,7 +26,7 @@ from .hook import native as native_hook
 from .layout import _IN, _OUT, CTRL_IN_BREAK, CTRL_IN_ENABLE, CTRL_IN_RESET, check_layout
 from .regs import (ADC_IRQ, ADC_JDR, ADC_JDR4, ADC_SR, ADC_SR_JEOC, ADC_SR_JSTRT, BREAK_IRQ,
                    CCM_BASE, CCM_SIZE, RCC_CSR,
-                   FLASH_ACR, FLASH_BASE, FLASH_SIZE, PERIPH_BASE, PERIPH_SIZE, PPB_BASE, PPB_SIZE, SCB_CPACR,
+                   FLASH_ACR, FLASH_ACR_PRFTEN, FLASH_BASE, FLASH_SIZE, PERIPH_BASE, PERIPH_SIZE, PPB_BASE, PPB_SIZE, SCB_CPACR,
                    SRAM_BASE, SRAM_SIZE, STOP, TIM1_BDTR, TIM1_CCR, TIM1_DIER, TIM1_SR, TIM_BDTR_MOE, TIM_DIER_BIE,
                    TIM_SR_BIF, TRAMP_BASE, TRAMP_SIZE, RegisterModel)
 
@@ -901,8 +901,10 @@ class PilStep:
             "isr_taken_branches_max": max(self.s_taken),
             "isr_divisions_max": max(self.s_div),
             "cycle_budget": budget,
-            "cpu_load_est_pct": 100.0 * max(cyc) / budget,
+            "cpu_load_est_pct": 100.0 * max(cyc) / budget,         # the realistic model below replaces it
+            "cpu_load_est_zero_ws_pct": 100.0 * max(cyc) / budget,
             "cpu_load_est_mean_pct": 100.0 * (sum(cyc) / n) / budget,
+            "cpu_load_model": "zero wait states",
             "worst_invocation": k_max,
             "f_cpu_hz": F_CPU_HZ,
             "f_pwm_hz": self.f_pwm_hz,
@@ -932,6 +934,16 @@ class PilStep:
             })
             if self.flash_stats:
                 out["dcache_misses_max"] = max(self.s_dmiss)
+            # the flash as it is: 5 wait states, the ART's caches, the prefetch as the
+            # firmware set FLASH_ACR.PRFTEN at the boot (step level: no boot, taken as on)
+            prf = True if not self.boot else bool(self.boot["flash_acr"] & FLASH_ACR_PRFTEN)
+            real = pf if prf else npf
+            out["isr_cycles_realistic_max"] = max(real)
+            out["isr_cycles_realistic_mean"] = sum(real) / n
+            out["cpu_load_est_pct"] = 100.0 * max(real) / budget
+            out["cpu_load_model"] = (f"{ws} flash wait states, ART I-cache 64 lines and D-cache 8 lines, prefetch "
+                                     f"{'on' if prf else 'off'}, " + ("code and data reads" if self.flash_stats else
+                                                                     "code fetches only (flash_stats off)"))
         if self.s_stack:
             out["stack_bytes_measured_max"] = max(self.s_stack)   # without the exception frame
         if self.boot:
@@ -1005,10 +1017,11 @@ class PilStep:
 
 
 
-def make_pil_adapter(cfg: Config, p_ref_w: float, level: str = "step"):
-    """The PIL behind the closed-loop runner's adapter interface."""
+def make_pil_adapter(cfg: Config, p_ref_w: float, level: str = "step", flash_stats: bool = False):
+    """The PIL behind the closed-loop runner's adapter interface (``flash_stats``: the
+    D-cache model's data reads, for the realistic load figure)."""
     from host_sim.adapters import IntegerAdapter
-    return IntegerAdapter(cfg, p_ref_w, PilStep(cfg, level))
+    return IntegerAdapter(cfg, p_ref_w, PilStep(cfg, level, flash_stats=flash_stats))
 
 
 def pil_cost_summary(step) -> dict:

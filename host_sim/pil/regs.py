@@ -48,6 +48,7 @@ STOP = TRAMP_BASE + 0x100                             # magic return address (no
 _H = RegisterHeader.load()
 RCC_CR, RCC_PLLCFGR, RCC_CFGR = (_H.address(n) for n in ("RCC_CR", "RCC_PLLCFGR", "RCC_CFGR"))
 FLASH_ACR = _H.address("FLASH_ACR")
+FLASH_ACR_PRFTEN = _H.value("FLASH_ACR_PRFTEN")
 IWDG_KR, IWDG_SR = _H.address("IWDG_KR"), _H.address("IWDG_SR")
 TIM1 = _H.value("TIM1_BASE")
 TIM1_DIER, TIM1_SR, TIM1_BDTR = (_H.address(n, base=TIM1) for n in ("TIM_DIER", "TIM_SR", "TIM_BDTR"))
