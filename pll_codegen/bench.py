@@ -52,9 +52,11 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from . import abi
 from .config import BudgetConfig, Config
 
-__all__ = ["run_bench", "format_bench", "BENCH_KEYS", "LIMIT_SCENARIO", "BUDGET_FIGURES", "budget_checks",
+__all__ = ["run_bench", "format_bench", "BENCH_KEYS", "LIMIT_SCENARIO", "CLASSES_SCENARIO", "isr_classes",
+           "BUDGET_FIGURES", "budget_checks",
            "budget_text"]
 
 #: the keys every result has (values may be None when a part could not run)
@@ -72,6 +74,37 @@ LIMIT_SCENARIO = {
     "grid": {"frequency": 50.0, "amplitude": 310.2687},
     "event": [{"t": 0.2, "grid_phase_jump": 20.0}],
 }
+
+
+#: a short run through the paths the limit run does not take: the calibration's end
+#: (INIT -> SYNC), a trip (a DC over-voltage in RUN: the fault path), the acknowledge
+#: (FAULT -> READY, the break latch re-armed) and a second start
+CLASSES_SCENARIO = {
+    "name": "pil_classes",
+    "description": "PIL: 600 W cold start, the DC source to 900 V at 0.25 s (dc_overvoltage), back to 700 V at "
+                   "0.3 s, acknowledge and restart at 0.4 s",
+    "duration": 0.5,
+    "p_ref": 600.0,
+    "grid": {"frequency": 50.0, "amplitude": 310.2687},
+    "event": [{"t": 0.25, "vdc_v": 900.0}, {"t": 0.3, "vdc_v": 700.0}, {"t": 0.4, "reset": True}],
+}
+
+
+def isr_classes(step, data) -> dict:
+    """The largest ISR of each path class in a PIL run (``step``: its PilStep; ``data``: the
+    run's columns): ``calibration_end`` (leaving INIT), ``fault`` (entering FAULT),
+    ``reset`` (leaving FAULT), ``limit`` (the voltage limit acting), ``run`` (any RUN)."""
+    import numpy as np
+    ins = np.asarray(step.s_insns)
+    state = np.asarray(data["state"]).astype(int)
+    ins = ins[-len(state):]                             # the boot's step before t = 0 aside
+    prev = np.r_[abi.STATE_CODES["READY"], state[:-1]]
+    c = abi.STATE_CODES
+    masks = {"calibration_end": (prev == c["INIT"]) & (state != c["INIT"]),
+             "fault": (state == c["FAULT"]) & (prev != c["FAULT"]),
+             "reset": (prev == c["FAULT"]) & (state != c["FAULT"]),
+             "limit": np.asarray(data["saturated"]) > 0, "run": state == c["RUN"]}
+    return {k: (int(ins[m].max()) if m.any() else None) for k, m in masks.items()}
 
 
 #: each ``[budget]`` field: (the result keys of its figure, best first; what it is; its unit; limit or aim)
@@ -295,9 +328,22 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         res["isr_cycles_est_max_limit"] = lim["isr_cycles_est_max"]
         res["isr_cycles_realistic_max_limit"] = lim.get("isr_cycles_realistic_max")
         res["limit_samples"] = int(sum(1 for v in r.data["saturated"] if v > 0))
-        res["isr_instructions_max_all"] = max(res["isr_instructions_max"], lim["isr_instructions_max"])
+        by_class = isr_classes(made[-1].impl, r.data)
+        say(f"bench: PIL, {CLASSES_SCENARIO['name']} (calibration end, a trip, the acknowledge)...")
+        made = []
+        with _pil_in_runner(made):
+            r = run_scenario(cfg, parse_scenario(CLASSES_SCENARIO), "pil-isr")
+        cls = pil_cost_summary(made[-1].impl)
+        for k, v in isr_classes(made[-1].impl, r.data).items():
+            if v is not None:
+                by_class[k] = max(v, by_class.get(k) or 0)
+        res["isr_instructions_by_class"] = by_class
+        res["isr_instructions_max_classes"] = cls["isr_instructions_max"]
+        res["isr_instructions_max_all"] = max(res["isr_instructions_max"], lim["isr_instructions_max"],
+                                              cls["isr_instructions_max"])
         if res.get("cycle_budget") and res.get("cpu_load_est_pct") is not None:
-            res["cpu_load_est_pct_all"] = max(res["cpu_load_est_pct"], lim["cpu_load_est_pct"])
+            res["cpu_load_est_pct_all"] = max(res["cpu_load_est_pct"], lim["cpu_load_est_pct"],
+                                              cls["cpu_load_est_pct"])
             res["cpu_load_est_zero_ws_pct_all"] = max(res.get("cpu_load_est_zero_ws_pct", 0.0),
                                                       100.0 * lim["isr_cycles_est_max"] / res["cycle_budget"])
 
@@ -331,6 +377,8 @@ def format_bench(res: dict) -> str:
         ("with the voltage limit acting", f"{f(g('isr_instructions_max_limit'))} instructions, "
          f"{f(g('isr_cycles_est_max_limit'))} cycles ({f(g('limit_samples'))} limited samples of "
          f"{LIMIT_SCENARIO['name']})"),
+        ("worst ISR by path class", ", ".join(f"{k} {v}" for k, v in (g("isr_instructions_by_class") or {}).items())
+         + f" (runs {LIMIT_SCENARIO['name']}, {CLASSES_SCENARIO['name']})"),
         ("isr_instructions_bound / isr_cycles_bound", f"{f(g('isr_instructions_bound'))} / "
          f"{f(g('isr_cycles_bound'))} (the longest path of the control-flow graph; zero wait states)"
          + (f" - not computed: {g('isr_bound_error')}" if g("isr_bound_error") else "")),

@@ -66,3 +66,21 @@ def test_a_loop_is_refused_not_guessed(img):
         isr_bound(img, root="delay_cycles")                    # a busy loop: no trip count known
     with pytest.raises(PilError, match="no function"):
         isr_bound(img, root="nonexistent")
+
+
+def test_the_bench_runs_take_every_path_class_and_stay_below_the_bound(img):
+    from host_sim.pil.bound import isr_bound
+    from host_sim.runner import run_scenario
+    from pll_codegen.bench import CLASSES_SCENARIO, LIMIT_SCENARIO, _pil_in_runner, isr_classes
+    from pll_codegen.scenario import parse_scenario
+    b = isr_bound(img)
+    seen = {}
+    for scn in (LIMIT_SCENARIO, CLASSES_SCENARIO):
+        made: list = []
+        with _pil_in_runner(made):
+            r = run_scenario(load_config(), parse_scenario(scn), "pil-isr")
+        for k, v in isr_classes(made[-1].impl, r.data).items():
+            if v is not None:
+                seen[k] = max(v, seen.get(k, 0))
+    assert set(seen) == {"calibration_end", "fault", "reset", "limit", "run"}, seen
+    assert all(0 < v <= b.instructions for v in seen.values()), (seen, b.instructions)
