@@ -131,29 +131,31 @@ class BatchSil:
         f_hz = np.array([s.grid_frequency for s in scenarios])
         amp = np.array([s.grid_amplitude for s in scenarios])
         # the grid connected long before: the open-circuit steady state (Plant.settle_open)
-        X = np.zeros((K, 10))
-        X[:, 7] = -amp                                      # grid angle 0: Vg [sin 0, -cos 0]
-        vg = X[:, 6] + 1j * X[:, 7]
+        # the state as rows over the instances (structure of arrays: every operation below runs
+        # on contiguous rows): X[:, j] is instance j's [i_a, i_b, v_a, v_b, ig_a, ig_b, vg_a, vg_b, u_a, u_b]
+        X = np.zeros((10, K))
+        X[7] = -amp                                         # grid angle 0: Vg [sin 0, -cos 0]
+        vg = X[6] + 1j * X[7]
         v = vg / (1.0 - w * w * pl["lg"] * pl["c"] + 1j * w * pl["c"] * pl["rg"])
         ig = -1j * w * pl["c"] * v
-        X[:, 2], X[:, 3], X[:, 4], X[:, 5] = v.real, v.imag, ig.real, ig.imag
-        phi_on = np.stack([self._phi(pl, j, w[j], True) for j in range(K)])
-        phi_off = np.stack([self._phi(pl, j, w[j], False) for j in range(K)])
+        X[2], X[3], X[4], X[5] = v.real, v.imag, ig.real, ig.imag
+        phi_on = np.stack([self._phi(pl, j, w[j], True) for j in range(K)], axis=2)     # (10, 10, K)
+        phi_off = np.stack([self._phi(pl, j, w[j], False) for j in range(K)], axis=2)
         # DC link
         rs, cdc = p.dc_source_ohm, p.dc_link_f
         e_dc = np.array([cfg.converter.vdc_v * s.vdc_scale for s in scenarios])
         vdc = e_dc.copy()
         decay = math.exp(-ts / (rs * cdc)) if rs * cdc > 0 else 0.0
         # sensors: static gain and offset errors
-        gain = np.ones((K, 10))
-        off = np.zeros((K, 10))
+        gain = np.ones((10, K))
+        off = np.zeros((10, K))
         ic, vc, dc = facts.current_chain, facts.voltage_chain, facts.vdc_chain
         lsb = np.array([ic.phys_per_lsb] * 6 + [vc.phys_per_lsb] * 3 + [dc.phys_per_lsb])
         for j, s in enumerate(scenarios):
             for ch, pct in s.sensor_gain_pct:
-                gain[j, CHANNELS.index(ch)] = 1.0 + pct / 100.0
+                gain[CHANNELS.index(ch), j] = 1.0 + pct / 100.0
             for ch, o in s.sensor_offset_lsb:
-                off[j, CHANNELS.index(ch)] = o * lsb[CHANNELS.index(ch)]
+                off[CHANNELS.index(ch), j] = o * lsb[CHANNELS.index(ch)]
         faults_on = bool(np.any(gain != 1.0) or np.any(off != 0.0))
         # the controllers
         st = ffi.new("ctrl_state_t[]", K)
@@ -208,22 +210,22 @@ class BatchSil:
 
         # the ten chains' constants as rows (SensorFrontEnd's arithmetic, vectorised)
         chains = [ic] * 6 + [vc] * 3 + [dc]
-        c_lo, c_hi = (np.array([getattr(ch, a) for ch in chains]) for a in ("clip_lo", "clip_hi"))
-        c_off, c_g = (np.array([getattr(ch, a) for ch in chains]) for a in ("offset_v", "gain_v_per_unit"))
-        c_lsb, c_top = (np.array([getattr(ch, a) for ch in chains]) for a in ("lsb_v", "code_max"))
-        vals = np.zeros((K, 10))
-        xb = np.zeros((K, 10))
+        col = lambda a: np.array([getattr(ch, a) for ch in chains])[:, None]  # noqa: E731
+        c_lo, c_hi, c_off, c_g = col("clip_lo"), col("clip_hi"), col("offset_v"), col("gain_v_per_unit")
+        c_lsb, c_top = col("lsb_v"), col("code_max")
+        vals = np.zeros((10, K))
+        xb = np.zeros((10, K))
         pairs = ((0, 0, 1), (3, 4, 5), (6, 2, 3))       # (first channel, alpha state, beta state)
 
         # inv_clarke of (i, ig, v) as one product: the states 0..5 to the nine phase values
-        T = np.zeros((6, 9))
+        T = np.zeros((9, 6))
         for c0, sa, sb in pairs:
-            T[sa, c0], T[sa, c0 + 1], T[sa, c0 + 2] = 1.0, -0.5, -0.5
-            T[sb, c0 + 1], T[sb, c0 + 2] = _SQ3_2, -_SQ3_2
+            T[c0, sa], T[c0 + 1, sa], T[c0 + 2, sa] = 1.0, -0.5, -0.5
+            T[c0 + 1, sb], T[c0 + 2, sb] = _SQ3_2, -_SQ3_2
 
         def measure():
-            np.matmul(X[:, :6], T, out=vals[:, :9])
-            vals[:, 9] = vdc
+            np.matmul(T, X[:6], out=vals[:9])
+            vals[9] = vdc
             if faults_on:
                 np.multiply(vals, gain, out=xb)
                 np.add(xb, off, out=xb)
@@ -231,7 +233,7 @@ class BatchSil:
                 xb[:] = vals
             x = np.clip(xb, c_lo, c_hi, out=xb)
             k_ = np.floor((c_off + c_g * x) / c_lsb + 0.5)
-            codes[:] = np.clip(k_, 0, c_top)
+            codes[:] = np.clip(k_, 0, c_top).T
 
         measure()
         flags_v[:] = 0
@@ -247,15 +249,15 @@ class BatchSil:
                     elif ev.kind == "grid_frequency":
                         f_hz[j] = ev.value
                         w[j] = 2.0 * math.pi * ev.value
-                        phi_on[j] = self._phi(pl, j, w[j], True)
-                        phi_off[j] = self._phi(pl, j, w[j], False)
+                        phi_on[:, :, j] = self._phi(pl, j, w[j], True)
+                        phi_off[:, :, j] = self._phi(pl, j, w[j], False)
                     elif ev.kind in ("grid_amplitude", "grid_phase_jump"):
-                        th = math.atan2(X[j, 6], -X[j, 7])
+                        th = math.atan2(X[6, j], -X[7, j])
                         if ev.kind == "grid_amplitude":
                             amp[j] = ev.value
                         else:
                             th += math.radians(ev.value)
-                        X[j, 6], X[j, 7] = amp[j] * math.sin(th), -amp[j] * math.cos(th)
+                        X[6, j], X[7, j] = amp[j] * math.sin(th), -amp[j] * math.cos(th)
                     elif ev.kind == "vdc_v":
                         e_dc[j] = ev.value
                     elif ev.kind == "enable":
@@ -269,46 +271,48 @@ class BatchSil:
             # the record: the true angle and current in the controller's frame
             th = (tel_v[:, _TEL["theta"]].astype(np.int64) & 0xFFFFFFFF) * _BAM
             s_, c_ = np.sin(th), np.cos(th)
-            vgd = s_ * X[:, 6] - c_ * X[:, 7]
-            vgq = -c_ * X[:, 6] - s_ * X[:, 7]
+            vgd = s_ * X[6] - c_ * X[7]
+            vgq = -c_ * X[6] - s_ * X[7]
             err = (np.arctan2(vgq, vgd) - phi_ref + np.pi) % (2 * np.pi) - np.pi
-            idt = s_ * X[:, 0] - c_ * X[:, 1]
-            iqt = -c_ * X[:, 0] - s_ * X[:, 1]
+            ed = target[:, 0] - (s_ * X[0] - c_ * X[1])
+            eq = target[:, 1] - (-c_ * X[0] - s_ * X[1])
             rec["phi_err_deg"][k] = np.degrees(err)
-            rec["i_err"][k] = np.hypot(target[:, 0] - idt, target[:, 1] - iqt) / i_rated
+            rec["i_err"][k] = np.sqrt(ed * ed + eq * eq) / i_rated
             rec["state"][k] = state_v
             rec["fault"][k] = fault_v
             tel_rec[k] = tel_v[:, tel_cols]
             rec["f_true_hz"][k] = f_hz
             rec["vg_true_v"][k] = amp
-            np.maximum(i_peak, np.abs(vals[:, 0]), out=i_peak)      # the phase currents as measured
-            np.maximum(i_peak, np.abs(vals[:, 1]), out=i_peak)
-            np.maximum(i_peak, np.abs(vals[:, 2]), out=i_peak)
+            np.maximum(i_peak, np.abs(vals[:3]).max(axis=0), out=i_peak)   # the phase currents as measured
             # the plant over the period, with the pole voltages the previous step asked for
             on = pend_on
             # near the hardware trip the single run integrates in sub-steps: flag it
-            near_trip |= on & (np.hypot(X[:, 0], X[:, 1]) > 0.5 * hw_limit)
-            off_now = ~on & ((X[:, 0] != 0.0) | (X[:, 1] != 0.0))
+            i2 = X[0] * X[0] + X[1] * X[1]
+            near_trip |= on & (i2 > (0.5 * hw_limit) ** 2)
+            off_now = ~on & (i2 != 0.0)
             if off_now.any():                                 # the current taken to zero, its energy back
-                wl = 0.75 * pl["l"] * (X[:, 0] ** 2 + X[:, 1] ** 2)
+                wl = 0.75 * pl["l"] * i2
                 vdc = np.where(off_now, np.sqrt(vdc * vdc + 2.0 * wl / cdc), vdc)
-                X[off_now, 0] = 0.0
-                X[off_now, 1] = 0.0
-            if pending is not None:
-                X[:, 8] = np.where(on, pending[0], 0.0)
-                X[:, 9] = np.where(on, pending[1], 0.0)
+                X[0, off_now] = 0.0
+                X[1, off_now] = 0.0
+            all_on = on.all()
+            if pending is not None and all_on:
+                X[8], X[9] = pending[0], pending[1]
+            elif pending is not None:
+                X[8] = np.where(on, pending[0], 0.0)
+                X[9] = np.where(on, pending[1], 0.0)
             else:
-                X[:, 8] = X[:, 9] = 0.0
-            i0a, i0b = X[:, 0].copy(), X[:, 1].copy()
-            if on.all():
+                X[8] = X[9] = 0.0
+            i0a, i0b = X[0].copy(), X[1].copy()
+            if all_on:
                 M = phi_on
             elif not on.any():
                 M = phi_off
             else:
-                M = np.where(on[:, None, None], phi_on, phi_off)
-            X = np.matmul(M, X[:, :, None])[:, :, 0]
+                M = np.where(on[None, None, :], phi_on, phi_off)
+            X = np.einsum("ijk,jk->ik", M, X)
             v_ = vdc
-            i_dc = np.where(on & (v_ > 1.0), 0.75 * (X[:, 8] * (i0a + X[:, 0]) + X[:, 9] * (i0b + X[:, 1]))
+            i_dc = np.where(on & (v_ > 1.0), 0.75 * (X[8] * (i0a + X[0]) + X[9] * (i0b + X[1]))
                             / np.where(v_ > 1.0, v_, 1.0), 0.0)
             if rs == 0.0:
                 vdc = e_dc.copy()
@@ -319,7 +323,7 @@ class BatchSil:
             pend_on = (en_v != 0)
             # (alpha, beta) of the pole voltages vdc (ccr / arr - 1/2): the common mode drops out
             uab = (ccr_v @ U) * vdc[:, None]
-            pending = (uab[:, 0], uab[:, 1])
+            pending = (uab[:, 0].copy(), uab[:, 1].copy())
         wall = time.perf_counter() - t0
         results = []
         for j, s in enumerate(scenarios):
