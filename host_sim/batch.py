@@ -36,7 +36,12 @@ from pll_codegen.scenario import CHANNELS, Scenario
 
 from .closed_loop import RunResult
 
-__all__ = ["BATCH_EVENTS", "batchable", "BatchSil", "run_batch"]
+__all__ = ["BATCH_EVENTS", "batchable", "BatchSil", "run_batch", "RECORD_BYTES", "MEMORY_BYTES"]
+
+#: what the batch records per instance and period for the metrics [bytes], and the most a
+#: batch may hold (longer scenarios run in smaller batches)
+RECORD_BYTES = 45
+MEMORY_BYTES = 600_000_000
 
 #: the event kinds a batch takes
 BATCH_EVENTS = frozenset({"p_ref", "grid_frequency", "grid_amplitude", "grid_phase_jump", "vdc_v", "enable",
@@ -201,7 +206,7 @@ class BatchSil:
         # recorded (what the metrics read)
         rec = {name: np.zeros((n, K), dtype=dt) for name, dt in (
             ("phi_err_deg", np.float32), ("i_err", np.float32), ("state", np.uint8), ("fault", np.uint32),
-            ("f_true_hz", np.float32), ("vg_true_v", np.float32))}
+            ("f_true_hz", np.float64), ("vg_true_v", np.float64))}
         tel_cols = [_TEL[c] for c in ("f_hat", "vg_hat", "saturated", "sync_tries")]
         tel_rec = np.zeros((n, K, len(tel_cols)), dtype=np.int32)
         i_peak = np.zeros(K)
@@ -223,10 +228,10 @@ class BatchSil:
             T[c0, sa], T[c0 + 1, sa], T[c0 + 2, sa] = 1.0, -0.5, -0.5
             T[c0 + 1, sb], T[c0 + 2, sb] = _SQ3_2, -_SQ3_2
 
-        def measure():
+        def measure(raw: bool = False):
             np.matmul(T, X[:6], out=vals[:9])
             vals[9] = vdc
-            if faults_on:
+            if faults_on and not raw:
                 np.multiply(vals, gain, out=xb)
                 np.add(xb, off, out=xb)
             else:
@@ -235,13 +240,14 @@ class BatchSil:
             k_ = np.floor((c_off + c_g * x) / c_lsb + 0.5)
             codes[:] = np.clip(k_, 0, c_top).T
 
-        measure()
+        measure(raw=True)                                   # the single run's boot step reads the plant as it is
         flags_v[:] = 0
         lib.ctrl_step_batch(st, inp, out, K)                 # the boot step, enable released
         pending = None                                      # pole voltages (alpha, beta) per instance
         U = np.array([[2.0, 0.0], [-1.0, math.sqrt(3.0)], [-1.0, -math.sqrt(3.0)]]) / (3.0 * arr)
         pend_on = np.zeros(K, dtype=bool)
         for k in range(n):
+            enabled |= k_enable == k                        # before the events, as the single run
             if k in at:
                 for j, ev in at[k]:
                     if ev.kind == "p_ref":
@@ -264,7 +270,6 @@ class BatchSil:
                         enabled[j] = True
                     elif ev.kind == "disable":
                         enabled[j] = False
-            enabled |= k_enable == k
             measure()
             flags_v[:] = np.where(enabled, _F_ENABLE, 0)
             lib.ctrl_step_batch(st, inp, out, K)
@@ -354,9 +359,14 @@ def run_batch(cfg: Config, scenarios: list[Scenario], design=None, batch: BatchS
     out: list = [None] * len(scenarios)
     if idx:
         b = batch or BatchSil(cfg, design)
-        res, near = b.run([scenarios[j] for j in idx])
-        for r, j, nt in zip(res, idx, near):
-            out[j] = None if nt else r
+        # the record holds RECORD_BYTES per instance and period: batches within MEMORY_BYTES
+        n = max(int(round(scenarios[j].duration / cfg.ts_s)) for j in idx)
+        k_mem = max(1, MEMORY_BYTES // (RECORD_BYTES * n))
+        for p in range(0, len(idx), k_mem):
+            part = idx[p:p + k_mem]
+            res, near = b.run([scenarios[j] for j in part])
+            for r, j, nt in zip(res, part, near):
+                out[j] = None if nt else r
     for j, s in enumerate(scenarios):
         if out[j] is None:
             out[j] = run_scenario(cfg, s, "sil", design=design)

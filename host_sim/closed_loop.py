@@ -202,6 +202,7 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
         meas.gain[CHANNELS.index(ch)] = 1.0 + pct / 100.0
     for ch, lsb in scn.sensor_offset_lsb:
         meas.offset[CHANNELS.index(ch)] = lsb * meas.lsb[CHANNELS.index(ch)]
+    static_offset, static_gain = list(meas.offset), list(meas.gain)   # sensor events act on top of them
     ev_at, ev_samples = _schedule(scn, ts)
     # the grid-voltage angle of the power flow is the reference of phi for any
     # PLL (the conventional one locks the PCC voltage to d instead)
@@ -277,9 +278,9 @@ def run_closed_loop(cfg: Config, scn: Scenario, ctrl, controller: str = "float",
                     if start and kind == "sensor_stuck":
                         meas.last[0:10] = [*i_abc, *ig_abc, *v_abc, vdc_meas]
                     if kind == "sensor_offset":
-                        meas.offset[ch] = val[1] if start else 0.0
+                        meas.offset[ch] = static_offset[ch] + (val[1] if start else 0.0)
                     elif kind == "sensor_gain_pct":
-                        meas.gain[ch] = 1.0 + val[1] / 100.0 if start else 1.0
+                        meas.gain[ch] = static_gain[ch] * (1.0 + val[1] / 100.0 if start else 1.0)
                     elif kind == "sensor_stuck":
                         if start:
                             meas.stuck[ch] = None

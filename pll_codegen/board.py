@@ -528,6 +528,12 @@ USARTS = {
     "USART3": (0x40004800, 39, 1, 18, 7, ("PB10", "PC10", "PD8"), ("PB11", "PC11", "PD9")),
     "USART6": (0x40011400, 71, 2, 5, 8, ("PC6",), ("PC7",)),
 }
+#: USART -> (DMA controller, stream, channel) of its receiver (RM0090 tables 42 and 43:
+#: USART1_RX DMA2 stream 2 channel 4, USART2_RX DMA1 stream 5 channel 4, USART3_RX DMA1
+#: stream 1 channel 4, USART6_RX DMA2 stream 1 channel 5)
+USART_RX_DMA = {"USART1": (2, 2, 4), "USART2": (1, 5, 4), "USART3": (1, 1, 4), "USART6": (2, 1, 5)}
+#: DMA controller -> (base address, RCC_AHB1ENR bit)
+DMAS = {1: (0x40026000, 21), 2: (0x40026400, 22)}
 #: the largest baud-rate error the link accepts (both ends' errors add; 8N1 tolerates about 4 %)
 LINK_BAUD_TOL = 0.02
 
@@ -553,6 +559,8 @@ class LinkUart:
         USART_BRR: ``round(pclk / baud)`` (mantissa and 4-bit fraction together).
     baud, baud_actual, error : float
         The configured rate, the one the divider gives, their relative difference.
+    dma, dma_stream, dma_channel : int
+        The receiver's DMA controller (1, 2), stream and channel.
     """
 
     name: str
@@ -568,6 +576,17 @@ class LinkUart:
     baud: float
     baud_actual: float
     error: float
+    dma: int = 2
+    dma_stream: int = 2
+    dma_channel: int = 4
+
+    @property
+    def dma_base(self) -> int:
+        return DMAS[self.dma][0]
+
+    @property
+    def dma_rcc_bit(self) -> int:
+        return DMAS[self.dma][1]
 
 
 def _link_pin(field: str, value: str, allowed: tuple[str, ...], usart: str, signal: str,
@@ -610,8 +629,10 @@ def link_uart(usart: str, tx_pin: str, rx_pin: str, baud: int, clock: "ClockTree
     if abs(err) > LINK_BAUD_TOL:
         raise ConfigError("board.link_baud", baud, f"{usart}'s divider gives {actual:.0f} baud from "
                           f"{pclk / 1e6:g} MHz, {100 * err:+.2f} % off (at most {100 * LINK_BAUD_TOL:g} %)")
+    dma, stream, channel = USART_RX_DMA[usart]
     return LinkUart(name=usart, base=base, irq=irq, apb=apb, rcc_bit=bit, af=af, tx=tx, rx=rx, pclk_hz=pclk,
-                    brr=brr, baud=float(baud), baud_actual=actual, error=err)
+                    brr=brr, baud=float(baud), baud_actual=actual, error=err, dma=dma, dma_stream=stream,
+                    dma_channel=channel)
 
 
 # --- ADC ----------------------------------------------------------------------------

@@ -114,6 +114,10 @@ def _sections(bc: BoardConstants) -> list[tuple[str, list[tuple[str, str, str]]]
         ("LINK_TX_PIN", f"{ln.tx[2]}u", f"{ln.name}_TX on {ln.tx[0]}"),
         ("LINK_RX_PORT", f"{ln.rx[1]}u", f"{ln.name}_RX on {ln.rx[0]} (port index, A = 0)"),
         ("LINK_RX_PIN", f"{ln.rx[2]}u", f"{ln.name}_RX on {ln.rx[0]}"),
+        ("LINK_DMA_BASE", f"0x{ln.dma_base:08X}u", f"DMA{ln.dma}: the receiver's bytes to memory"),
+        ("LINK_DMA_STREAM", f"{ln.dma_stream}u", f"DMA{ln.dma} stream {ln.dma_stream} ({ln.name}_RX)"),
+        ("LINK_DMA_CHANNEL", f"{ln.dma_channel}u", f"its channel ({ln.name}_RX)"),
+        ("LINK_DMA_RCC_BIT", f"0x{1 << ln.dma_rcc_bit:X}u", f"RCC_AHB1ENR DMA{ln.dma}EN (bit {ln.dma_rcc_bit})"),
     ]
     return [
         ("version", [("BOARD_CONFIG_VERSION", f"{BOARD_CONFIG_VERSION}u",

@@ -658,13 +658,20 @@ def cmd_sweep(args) -> int:
         raise ConfigError("--scheduler", args.scheduler, "must be a scheduler address such as tcp://host:8786")
     out = Path(args.out) if args.out else Path("out") / "sweep" / spec.name
     _writable_dir(out, "--out")
+    analyse = False
     if args.controller != "float":
         cfg, _ = spec.apply({p.path: p.base if p.base is not None else p.value(0.5) for p in spec.parameters})
         _design(args, cfg)                       # the base point's range file, before any work
+        if any(p.target == "config" for p in spec.parameters):
+            if not args.analyse:
+                raise ConfigError("--controller", args.controller, "the sweep varies configuration fields, whose "
+                                  "points need a range analysis each (about 40 s, cached): add --analyse, or "
+                                  "sweep them with --controller float")
+            analyse = True
     from .sweep_report import write_summary
     from .sweep_run import run_sweep
     res = run_sweep(spec, out, controller=args.controller, scheduler=args.scheduler, workers=args.workers,
-                    resume=args.resume)
+                    resume=args.resume, analyse=analyse)
     path = write_summary(spec, res.rows, out, args.controller, res.wall_s, args.workers)
     n = len(res.rows)
     k = sum(1 for r in res.rows if r["pass"] in (True, "True"))

@@ -124,9 +124,12 @@ def _refs_context(cfg: Config, params: FixedParams) -> dict:
     v_lo, v_hi = gc["uv1_pu"] * vg, gc["ov1_pu"] * vg
     p_min, p_max, q_max = cfg.envelope.p_min_w, cfg.reference.p_ref_w, cfg.reference.q_max_var
     p_init = min(max(cfg.reference.p_ref_w, p_min), p_max)
+    from .facts import facts_for
+    op = facts_for(cfg).operating_point(cfg.reference.p_ref_w)
+    q_init = -1.5 * op.v_dq[0] * op.ig_ref[1]            # Q = 3/2 (v_q ig_d - v_d ig_q), v_q = 0
     return dict(f_i=f_i, rg=_f32(pl.rg_ohm), xg=_f32(w * pl.lg_h), vg2=_f32(vg * vg), wc=_f32(w * pl.c_f),
                 p_min=p_min, p_max=p_max, q_max=q_max, p_min_lit=_f32(p_min), p_max_lit=_f32(p_max),
-                q_max_lit=_f32(q_max), p_init_lit=_f32(p_init), v_lo=v_lo, v_hi=v_hi, v_lo_lit=_f32(v_lo), v_hi_lit=_f32(v_hi),
+                q_max_lit=_f32(q_max), p_init_lit=_f32(p_init), q_init_lit=_f32(q_init), v_lo=v_lo, v_hi=v_hi, v_lo_lit=_f32(v_lo), v_hi_lit=_f32(v_hi),
                 i_max=i_max, i_max2=_f32(i_max * i_max), i_scale=_f32(2.0 ** f_i), bam=_f32(2.0 ** 31 / math.pi),
                 out_of_range=f"{RESULT_CODES['out_of_range']}", adaptive=cfg.pll.kind.startswith("adaptive"))
 

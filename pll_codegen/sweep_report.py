@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import ConfigError
 from .sweep_spec import SweepSpec, typed
 
 __all__ = ["wilson", "sensitivity", "worst_runs", "write_summary", "toml_text"]
@@ -133,8 +134,7 @@ def _repro(spec: SweepSpec, row: dict, where: Path, controller: str) -> str:
     """Write the run's scenario (and configuration) beside the summary; the command that runs it."""
     point = {p.path: _back(row[p.path]) for p in spec.parameters}
     where.mkdir(parents=True, exist_ok=True)
-    scn = spec._scn_table(point)
-    scn["name"] = f"{spec.name}_run{row['run']}"
+    scn = spec._scn_table(point)             # its name kept: it seeds the ADC noise of a run
     (where / "scenario.toml").write_text(f"# {spec.name} run {row['run']} (pll-codegen sweep)\n" + toml_text(scn))
     cmd = f"pll-codegen sim --scenario {where / 'scenario.toml'} --controller {controller}"
     if any(p.target == "config" for p in spec.parameters) or spec.config_ref:
@@ -256,7 +256,10 @@ def write_summary(spec: SweepSpec, rows: list[dict], out: Path, controller: str,
         failed = [c.name for c in spec.criteria if not data[f"pass.{c.name}"][j]]
         lines.append(f"| {r['run']} | {'yes' if data['pass'][j] else 'no'} | {', '.join(failed) or '-'} | "
                      + " | ".join(_fmt(data[m][j]) for m in shown) + " |")
-        cmds.append(_repro(spec, r, out / "worst" / f"run_{r['run']}", controller))
+        try:
+            cmds.append(_repro(spec, r, out / "worst" / f"run_{r['run']}", controller))
+        except (ConfigError, ValueError, TypeError) as e:  # a point that cannot run: its row says why
+            cmds.append(f"(run {r['run']} cannot run again: {e})")
     lines += ["", "Parameters of the worst runs, and where each lies in the sweep's range (0 %: its "
               "lowest value, 100 %: its highest):", "",
               "| parameter | " + " | ".join(f"run {rows[j]['run']}" for j in idx) + " | shared |",

@@ -37,9 +37,11 @@ CONTROLLERS = ("float", "fixed", "sil")
 BATCH_K = 256
 
 
-def spec_digest(spec: SweepSpec) -> str:
-    """A digest of what decides the runs' results: tables, sampling, parameters, metrics, criteria."""
-    d = dict(scenario=spec.scenario_table, config=spec.config_table, sampling=spec.sampling, runs=spec.runs,
+def spec_digest(spec: SweepSpec, controller: str = "sil") -> str:
+    """A digest of what decides the runs' results: tables, sampling, parameters, metrics,
+    criteria, the controller."""
+    d = dict(controller=controller, scenario=spec.scenario_table, config=spec.config_table, sampling=spec.sampling,
+             runs=spec.runs,
              seed=spec.seed, duration=spec.duration,
              parameters=[(p.path, p.dist, list(p.args)) for p in spec.parameters],
              metrics=list(spec.metrics), criteria=[(c.name, c.expr) for c in spec.criteria])
@@ -77,11 +79,17 @@ def _batched(spec: SweepSpec, chunk: list[tuple[int, dict]]) -> dict[int, object
     return done
 
 
-def run_chunk(spec: SweepSpec, chunk: list[tuple[int, dict]], controller: str = "sil", batch: bool = True) -> list[dict]:
+def run_chunk(spec: SweepSpec, chunk: list[tuple[int, dict]], controller: str = "sil", batch: bool = True,
+              analyse: bool = False) -> list[dict]:
     """Run the points of ``chunk`` ((index, point) pairs): one row each (see the module).
-    With the SIL, ``batch``: the points of one configuration run in lockstep (the batched SIL)."""
+    With the SIL, ``batch``: the points of one configuration run in lockstep (the batched SIL).
+    ``analyse``: a configuration the range file does not hold is analysed (cached) instead
+    of refused (a sweep over configuration fields with an integer controller)."""
     from host_sim.metrics import compute_metrics
     from host_sim.runner import run_scenario
+    if analyse:
+        from .range_file import analyse_when_missing
+        analyse_when_missing(True)
     rows = []
     pre = _batched(spec, chunk) if controller == "sil" and batch else {}
     for idx, point in chunk:
@@ -116,15 +124,37 @@ def run_chunk(spec: SweepSpec, chunk: list[tuple[int, dict]], controller: str = 
     return rows
 
 
-def read_rows(path: Path) -> list[dict]:
-    """The rows of a ``results.csv`` (values as text; ``run`` as int)."""
+def read_rows(path: Path, cols: list[str] | None = None) -> list[dict]:
+    """The whole rows of a ``results.csv`` (values as text; ``run`` as int). A row cut short
+    (a sweep killed while writing) or with another set of columns is left out."""
     if not path.is_file():
         return []
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        r["run"] = int(r["run"])
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or (cols is not None and header != cols) or "run" not in header:
+            return []
+        rows = []
+        for vals in reader:
+            if len(vals) != len(header):
+                continue
+            r = dict(zip(header, vals))
+            try:
+                r["run"] = int(r["run"])
+            except ValueError:
+                continue
+            rows.append(r)
     return rows
+
+
+def _rewrite(path: Path, cols: list[str], rows: list[dict]) -> None:
+    """``results.csv`` with its header and ``rows`` only (atomic)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
 
 
 class SweepResult:
@@ -150,7 +180,7 @@ def _progress_bar(done: int, total: int, t0: float) -> None:
 
 def run_sweep(spec: SweepSpec, out: Path, *, controller: str = "sil", scheduler: str | None = None,
               workers: int | None = None, resume: bool = False, chunk: int | None = None, retries: int = 2,
-              task: Callable = run_chunk, say: Callable[[str], None] = print) -> SweepResult:
+              task: Callable = run_chunk, say: Callable[[str], None] = print, analyse: bool = False) -> SweepResult:
     """Run ``spec``'s points on Dask into ``out`` (``results.csv``, ``results.parquet``,
     ``sweep.json``); see the module. ``task``: the chunk function (tests give one that
     fails on purpose)."""
@@ -164,18 +194,22 @@ def run_sweep(spec: SweepSpec, out: Path, *, controller: str = "sil", scheduler:
         raise ConfigError("--scheduler", scheduler, "dask.distributed is not installed "
                           "(pip install 'dask[distributed]')") from None
     out.mkdir(parents=True, exist_ok=True)
-    digest = spec_digest(spec)
+    digest = spec_digest(spec, controller)
     meta_path, csv_path = out / "sweep.json", out / "results.csv"
     cols = columns(spec)
     done: dict[int, dict] = {}
     if resume and csv_path.is_file():
-        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        try:
+            meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        except ValueError:
+            meta = {}
         if meta.get("digest") != digest:
-            raise ConfigError("--resume", str(out), "its results are of another spec or seed (digest "
-                              f"{meta.get('digest')}, this spec {digest}): use another --out")
-        done = {r["run"]: r for r in read_rows(csv_path) if not r.get("error")}
-    elif csv_path.is_file():
-        csv_path.unlink()
+            raise ConfigError("--resume", str(out), "its results are of another spec, seed or controller (digest "
+                              f"{meta.get('digest')}, this sweep {digest}): use another --out")
+        done = {r["run"]: r for r in read_rows(csv_path, cols) if not r.get("error")}
+        _rewrite(csv_path, cols, [done[i] for i in sorted(done)])    # whole rows only, the header first
+    else:
+        _rewrite(csv_path, cols, [])
     points = list(enumerate(spec.points()))
     todo = [(i, p) for i, p in points if i not in done]
     meta = {"spec": spec.name, "source": spec.source, "digest": digest, "controller": controller,
@@ -204,12 +238,11 @@ def run_sweep(spec: SweepSpec, out: Path, *, controller: str = "sil", scheduler:
             k = chunk or max(1, min(cap, math.ceil(len(todo) / n_workers)))
             chunks = [todo[j:j + k] for j in range(0, len(todo), k)]
             spec_f = client.scatter(spec, broadcast=True)
-            futs = {client.submit(task, spec_f, c, controller, retries=retries, pure=False): c for c in chunks}
-            fresh = not csv_path.is_file()
+            extra = {"analyse": True} if analyse else {}
+            futs = {client.submit(task, spec_f, c, controller, retries=retries, pure=False, **extra): c
+                    for c in chunks}
             with open(csv_path, "a", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
-                if fresh:
-                    w.writeheader()
                 n_done = 0
                 for fut in as_completed(futs):
                     c = futs[fut]
@@ -230,7 +263,7 @@ def run_sweep(spec: SweepSpec, out: Path, *, controller: str = "sil", scheduler:
             client.close()
             if cluster is not None:
                 cluster.close()
-    rows = sorted(read_rows(csv_path), key=lambda r: r["run"])
+    rows = sorted(read_rows(csv_path, cols), key=lambda r: r["run"])
     # the last row of a run wins (a resumed run that failed before and ran again)
     by_run = {}
     for r in rows:

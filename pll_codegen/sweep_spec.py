@@ -176,8 +176,8 @@ class SweepSpec:
         for c in self.criteria:
             try:
                 out[c.name] = bool(evaluate(c.tree, metrics))
-            except (KeyError, TypeError, IndexError):
-                out[c.name] = False
+            except (KeyError, TypeError, IndexError, ArithmeticError, RecursionError, ValueError):
+                out[c.name] = False                     # a metric missing or None, a division by zero
         return out
 
 
@@ -246,8 +246,8 @@ def evaluate(node: ast.AST, m: dict) -> Any:
         return abs(evaluate(node.args[0], m))
     if isinstance(node, ast.BinOp):
         a, b = evaluate(node.left, m), evaluate(node.right, m)
-        return {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b}[type(node.op)] if not isinstance(
-            node.op, ast.Div) else a / b
+        op = type(node.op)
+        return a + b if op is ast.Add else a - b if op is ast.Sub else a * b if op is ast.Mult else a / b
     if isinstance(node, (ast.List, ast.Tuple)):
         return [evaluate(e, m) for e in node.elts]
     raise TypeError(type(node).__name__)
@@ -257,7 +257,7 @@ def metric_value(m: dict, path: str) -> Any:
     """A metric by its path (``events[1].current_settle_s``); None when the run has none."""
     try:
         return evaluate(ast.parse(path, mode="eval"), m)
-    except (KeyError, IndexError, TypeError, SyntaxError):
+    except (KeyError, IndexError, TypeError, SyntaxError, ArithmeticError, RecursionError, ValueError):
         return None
 
 
@@ -472,6 +472,9 @@ def load_spec(path_or_name: str | Path, data: dict | None = None) -> SweepSpec:
         duration = _number("duration", duration)
         if not 0 < duration <= 100:
             raise ConfigError("duration", duration, "must be in (0, 100] [s]")
+    if duration is not None:                        # the events the duration keeps are the ones a path names
+        scn_table = dict(scn_table, event=[e for e in scn_table.get("event", [])
+                                           if isinstance(e, dict) and e.get("t", 0) <= duration])
     raw_params = data.get("parameter", [])
     if not isinstance(raw_params, list) or not raw_params:
         raise ConfigError("parameter", raw_params, "missing: at least one [[parameter]]")
@@ -489,8 +492,10 @@ def load_spec(path_or_name: str | Path, data: dict | None = None) -> SweepSpec:
         raise ConfigError("metrics", metrics, "must be an array of metric paths (keys of metrics.json)")
     for m in metrics:
         try:
+            if len(m) > 200:
+                raise SyntaxError(m)
             ast.parse(m, mode="eval")
-        except SyntaxError:
+        except (SyntaxError, RecursionError, MemoryError, ValueError):
             raise ConfigError("metrics", m, "not a metric path (e.g. events[1].current_settle_s)") from None
     crit_raw = data.get("criteria", {})
     if not isinstance(crit_raw, dict):
@@ -500,10 +505,14 @@ def load_spec(path_or_name: str | Path, data: dict | None = None) -> SweepSpec:
         f = f"criteria.{cname}"
         if not isinstance(expr, str):
             raise ConfigError(f, expr, "must be an expression in a string")
+        if len(expr) > 2000:
+            raise ConfigError(f, expr, "longer than 2000 characters")
         try:
             tree = ast.parse(expr, mode="eval")
         except SyntaxError as e:
             raise ConfigError(f, expr, f"not an expression ({e.msg})") from None
+        except (RecursionError, MemoryError, ValueError):
+            raise ConfigError(f, expr, "nested too deeply") from None
         _check_tree(tree, f, expr)
         criteria.append(Criterion(cname, expr, tree))
     spec = SweepSpec(name=name, description=desc, source=source, scenario_ref=scn_ref, config_ref=cfg_ref,

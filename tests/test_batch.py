@@ -70,6 +70,9 @@ def _cases():
         dataclasses.replace(vg, duration=min(vg.duration, 1.7), enable_t=0.05),
         dataclasses.replace(base, duration=0.6, events=(Event(0.3, "grid_phase_jump", 30.0),
                                                         Event(0.4, "vdc_v", 660.0))),
+        # a disable in the very period the enable rises, an enable later (the order of the two)
+        dataclasses.replace(base, duration=0.4, enable_t=0.1, events=(Event(0.1, "disable", True),
+                                                                      Event(0.2, "enable", True))),
     ]
 
 

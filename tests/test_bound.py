@@ -57,6 +57,12 @@ def test_blocks_cover_each_function_once(img):
         for b in blocks.values():
             for a, _ in b.succ:
                 assert f.addr <= a < f.end and a in blocks, (name, hex(a))
+        # every cbz/cbnz has both its edges: the target (taken) and the fall-through
+        for ins in f.instructions:
+            if ins.mnemonic.startswith(("cbz", "cbnz")):
+                blk = next(b for b in blocks.values() if b.start <= ins.addr < b.end)
+                target = int(ins.operands.split(",")[1].split()[0], 16)
+                assert (target, True) in blk.succ and len(blk.succ) == 2 and not blk.ret, (name, hex(ins.addr))
 
 
 def test_a_loop_is_refused_not_guessed(img):

@@ -276,3 +276,28 @@ def test_the_interactive_session(idle_emulation):
     assert "error: command = 'bogus'" in text and "error: enable = 'now': enable takes no arguments" in text
     assert "stream --seconds S --out FILE.csv" in text and c.failures == 2
     link.set_power(600)                                       # the module's target back at its build set point
+
+
+def test_commands_in_run_faster_than_the_isr_lets_an_interrupt_take_them(cfg):
+    # at 2.5 Mbaud a byte takes 680 cycles, the control ISR in RUN about 1600 (count=True: the
+    # emulation's time follows the modelled cycles): two bytes arrive during one ISR, which a
+    # receive interrupt below it could not take (an overrun); the DMA takes them
+    from host_sim.emulate import Emulation
+    from pll_codegen.config import with_overrides
+    fast = with_overrides(cfg, board={"link_baud": 2_500_000})
+    scn = dataclasses.replace(load_scenario("paper_p_step"), duration=30.0, events=())
+    emu = Emulation(fast, scn, count=True).start()
+    link = Link(emu.port, timeout=30.0)
+    try:
+        link.set_power(300)
+        link.enable()
+        _wait_state(emu, link, "RUN", 0.3)
+        for _ in range(10):
+            assert link.status()["state"] == "RUN"
+        pil = emu.pil
+        assert pil.cost_summary()["isr_cycles_est_max"] > 2 * pil.uart.byte_cycles
+        words = [int.from_bytes(pil.uc.mem_read(pil._addr("fw_link_uart") + 4 * k, 4), "little") for k in range(3)]
+        assert words[1] == 0 and words[0] > 0, words            # rx_errors, rx_bytes
+        assert pil.uart.overruns == 0
+    finally:
+        emu.stop()

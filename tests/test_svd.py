@@ -36,12 +36,13 @@ GROUPS = {
     "IWDG": (("IWDG",), ""),
     "PWR": (("PWR",), ""),
     "USART": (("USART1",), ""),
+    "DMA": (("DMA2",), ""),
 }
 BASES = {"IWDG_BASE": "IWDG", "TIM1_BASE": "TIM1", "ADC1_BASE": "ADC1", "ADC2_BASE": "ADC2",
          "ADC3_BASE": "ADC3", "ADC_COMMON_BASE": "C_ADC", "GPIOA_BASE": "GPIOA",
          "RCC_BASE": "RCC", "FLASH_R_BASE": "FLASH", "DBGMCU_BASE": "DBG", "NVIC_BASE": "NVIC",
          "PWR_BASE": "PWR", "USART1_BASE": "USART1", "USART2_BASE": "USART2", "USART3_BASE": "USART3",
-         "USART6_BASE": "USART6"}
+         "USART6_BASE": "USART6", "DMA1_BASE": "DMA1", "DMA2_BASE": "DMA2"}
 IRQS = {"ADC_IRQn": "ADC_IRQ", "TIM1_BRK_TIM9_IRQn": "TIM1_BRK_TIM9_IRQ"}
 # Spellings where the SVD differs from RM0090 (header follows RM0090).
 REG_ALIASES = {("TIM1", "CCMR1"): "CCMR1_Output", ("TIM1", "CCMR2"): "CCMR2_Output"}
@@ -226,6 +227,12 @@ class Checker:
             for n in range(1, 5):
                 got = mmio_address(body, m, {"base": 0, "n": n})
                 self.expect(f"{name}({n})", got, svd["ADC1"]["regs"][f"JDR{n}"][0], "offset")
+            return
+        if name in ("DMA_SCR", "DMA_SNDTR", "DMA_SPAR", "DMA_SM0AR"):   # stream n's register
+            reg = name[len("DMA_S"):]
+            for n in range(8):
+                got = mmio_address(body, m, {"base": 0, "n": n})
+                self.expect(f"{name}({n})", got, svd["DMA2"]["regs"][f"S{n}{reg}"][0], "offset")
             return
         group = max((g for g in GROUPS if name.startswith(g + "_")), key=len, default=None)
         hit = group and self.register(group, name[len(group) + 1:])

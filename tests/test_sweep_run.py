@@ -65,7 +65,7 @@ def test_a_small_sweep_its_files_and_resume(tmp_path):
     assert {k: v for k, v in t3.items() if k != "wall_s"} == {k: v for k, v in t.items() if k != "wall_s"}
     # another seed is another sweep: resume refuses it
     from pll_codegen.config import ConfigError
-    with pytest.raises(ConfigError, match="another spec or seed"):
+    with pytest.raises(ConfigError, match="another spec, seed or controller"):
         run_sweep(small(seed=6), out, controller="float", workers=2, resume=True, say=lambda m: None)
     md = write_summary(s, r3.rows, out, "float").read_text()
     assert "Pass rate: 6/6 = 100.0 %" in md and "pll-codegen sim --scenario" in md
@@ -119,3 +119,28 @@ def test_the_command_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pll_codegen", "sweep", str(spec), "--scheduler", "nonsense"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--scheduler" in r.stderr
+
+
+def test_resume_after_a_kill_mid_row_and_before_the_header(tmp_path):
+    s = small(runs=4)
+    out = tmp_path / "o"
+    run_sweep(s, out, controller="float", workers=1, say=lambda m: None)
+    text = (out / "results.csv").read_text()
+    lines = text.splitlines(keepends=True)
+    (out / "results.csv").write_text("".join(lines[:3]) + lines[3][:40])     # runs 0, 1 and a cut run 2
+    r = run_sweep(s, out, controller="float", workers=1, resume=True, say=lambda m: None)
+    assert r.skipped == 2 and r.new == 2 and [row["run"] for row in r.rows] == [0, 1, 2, 3]
+    assert all(row["error"] == "" and row["tripped"] in ("False", False) for row in r.rows)
+    (out / "results.csv").write_text("")                                     # killed before the header
+    r = run_sweep(s, out, controller="float", workers=1, resume=True, say=lambda m: None)
+    assert r.new == 4 and [row["run"] for row in r.rows] == [0, 1, 2, 3]
+    from pll_codegen.config import ConfigError
+    with pytest.raises(ConfigError, match="controller"):
+        run_sweep(s, out, controller="sil", workers=1, resume=True, say=lambda m: None)
+
+
+def test_the_summary_of_a_sweep_with_a_point_that_cannot_run(tmp_path):
+    g = small(sampling="grid", parameter=[{"path": "config.pll.kp", "values": [200.0, -5.0]}])
+    r = run_sweep(g, tmp_path / "o", controller="float", workers=1, say=lambda m: None)
+    md = write_summary(g, r.rows, tmp_path / "o", "float").read_text()
+    assert "cannot run again" in md and "pll.kp" in md

@@ -143,3 +143,13 @@ def test_a_worst_runs_scenario_is_written_as_a_loadable_file():
     t = s._scn_table({"scenario.sensors.offset_lsb.ia": 7.5, "scenario.event[0].p_ref": 420.0})
     scn = parse_scenario(tomllib.loads(toml_text(t)))
     assert scn.sensor_offset_lsb == (("ia", 7.5),) and scn.events[0].value == 420.0
+
+
+def test_a_criterion_that_divides_by_zero_fails_without_an_error():
+    s = spec(criteria={"x": "final.f_hat_hz / 0 > 1", "y": "'a' + 'b' == 'ab'", "z": "not tripped"})
+    assert s.passed({"final": {"f_hat_hz": 50.0}, "tripped": False}) == {"x": False, "y": True, "z": True}
+    refused("criteria.deep", criteria={"deep": "not " * 5000 + "tripped"})
+
+
+def test_a_duration_that_cuts_a_swept_event_is_refused_by_name():
+    refused("parameter.path", duration=0.5, parameter=[{"path": "scenario.event[0].p_ref", "uniform": [100, 500]}])

@@ -83,9 +83,8 @@ void control_set_reference(int32_t id_ref, int32_t iq_ref, uint32_t phi_ref);
 
 /* --- the operator link (link_uart.c, link.c) ------------------------------------------- */
 typedef struct {
-    uint32_t rx_overruns;     /* bytes lost in the USART (its interrupt was late) */
-    uint32_t rx_errors;       /* framing, noise or parity errors */
-    uint32_t rx_dropped;      /* bytes lost because the receive ring was full */
+    uint32_t rx_bytes;        /* bytes received (through the DMA) */
+    uint32_t rx_errors;       /* overrun, framing, noise or parity errors seen by the USART */
     uint32_t tx_bytes;        /* bytes sent */
 } fw_link_uart_t;
 extern volatile fw_link_uart_t fw_link_uart;

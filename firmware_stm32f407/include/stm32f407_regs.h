@@ -29,6 +29,8 @@
 #define USART3_BASE      0x40004800u
 #define USART1_BASE      0x40011000u
 #define USART6_BASE      0x40011400u
+#define DMA1_BASE        0x40026000u
+#define DMA2_BASE        0x40026400u
 #define RCC_BASE         0x40023800u
 #define FLASH_R_BASE     0x40023C00u
 #define BKPSRAM_BASE     0x40024000u  /* 4 KiB backup SRAM (AHB1; RM0090 memory map) */
@@ -84,6 +86,8 @@
 #define RCC_AHB1ENR_GPIOCEN  (1u << 2)
 #define RCC_AHB1ENR_GPIODEN  (1u << 3)
 #define RCC_AHB1ENR_GPIOEEN  (1u << 4)
+#define RCC_AHB1ENR_DMA1EN   (1u << 21)
+#define RCC_AHB1ENR_DMA2EN   (1u << 22)
 #define RCC_AHB1ENR_BKPSRAMEN  (1u << 18)
 
 #define RCC_APB1ENR_USART2EN  (1u << 17)
@@ -239,6 +243,20 @@
 #define USART_CR1_RXNEIE  (1u << 5)
 #define USART_CR1_TXEIE   (1u << 7)
 #define USART_CR1_UE      (1u << 13)
+#define USART_CR3_DMAR    (1u << 6)
+
+/* --- DMA1/2: stream n's registers (n = 0..7); the bits named after stream 0's, the same
+ * in every stream ------------------------------------------------------------------------- */
+#define DMA_SCR(base, n)    MMIO32((base) + 0x10u + 0x18u * (n))
+#define DMA_SNDTR(base, n)  MMIO32((base) + 0x14u + 0x18u * (n))
+#define DMA_SPAR(base, n)   MMIO32((base) + 0x18u + 0x18u * (n))
+#define DMA_SM0AR(base, n)  MMIO32((base) + 0x1Cu + 0x18u * (n))
+
+#define DMA_S0CR_EN           (1u << 0)
+#define DMA_S0CR_CIRC         (1u << 8)
+#define DMA_S0CR_MINC         (1u << 10)
+#define DMA_S0CR_PL_SHIFT     16u
+#define DMA_S0CR_CHSEL_SHIFT  25u
 
 /* --- ADC1..3 and the common registers ------------------------------------------------ */
 #define ADC_SR(base)     MMIO32((base) + 0x00u)

@@ -14,7 +14,9 @@
  *  - telemetry: a copy of fw_ctrl_out between two reads of fw_telemetry.isr_count (the
  *    ISR counts after it has written its output): equal counts, a consistent copy.
  *
- * A ramp (set_power with ramp_w_s > 0) moves the set point here, every millisecond.
+ * A ramp (set_power with ramp_w_s > 0) moves the set point here, every millisecond. The
+ * set point at boot is the build's (reference.p_ref_w and the Q that holds the PCC voltage at
+ * reference.v_ref_v_ll_rms: the references ctrl_init loads).
  */
 #include <string.h>
 
@@ -37,7 +39,7 @@ static struct {
     float p_to, q_to;           /* the ramp's target */
     float step;                 /* its step per RAMP_TICKS [W or var]; 0: no ramp */
     uint32_t next;              /* isr_count of its next step */
-} sp = {PLLC_REFS_P_INIT_W, 0.0f, PLLC_REFS_P_INIT_W, 0.0f, 0.0f, 0u};
+} sp = {PLLC_REFS_P_INIT_W, PLLC_REFS_Q_INIT_VAR, PLLC_REFS_P_INIT_W, PLLC_REFS_Q_INIT_VAR, 0.0f, 0u};
 
 static struct {
     uint16_t decimation;        /* 0: off */
@@ -151,8 +153,8 @@ static void status(uint8_t seq)
     m.fault = o.fault;
     m.reset_cause = fw_reset_cause;
     fill_estimates(&o, &m.f_hat, &m.vg_hat, &m.e_phi, &m.id, &m.iq, &m.id_ref, &m.iq_ref, &m.vdc);
-    m.p_ref_w = (int32_t)sp.p;
-    m.q_ref_var = (int32_t)sp.q;
+    m.p_ref_w = (int32_t)(sp.p + (sp.p >= 0.0f ? 0.5f : -0.5f));   /* rounded to whole W and var */
+    m.q_ref_var = (int32_t)(sp.q + (sp.q >= 0.0f ? 0.5f : -0.5f));
     m.sync_tries = (uint16_t)o.telemetry[CTRL_TEL_SYNC_TRIES];
     m.bad_frames = (uint16_t)rx.bad_frames;
     send(f, pllc_link_encode_status_reply(seq, &m, f));
@@ -174,7 +176,7 @@ static void command(const pllc_link_cmd_t *c, uint32_t count, uint8_t state)
     case PLLC_LINK_STATUS:
         break;
     case PLLC_LINK_ENABLE:
-        if (state == CTRL_STATE_FAULT) {
+        if (state == CTRL_STATE_FAULT || fw_ctrl_out.state == CTRL_STATE_FAULT) {   /* also a trip since the pass began */
             res = PLLC_LINK_RESULT_WRONG_STATE;         /* acknowledge first */
         } else {
             fw_link_enable = 1u;
@@ -187,6 +189,7 @@ static void command(const pllc_link_cmd_t *c, uint32_t count, uint8_t state)
         res = set_power(&c->u.set_power, count);
         break;
     case PLLC_LINK_ACK:
+        fw_link_enable = 0u;                           /* an acknowledge never restarts: enable again after it */
         fw_reset_request = 1u;                         /* the next control period takes it */
         break;
     case PLLC_LINK_STREAM:
@@ -210,7 +213,9 @@ static void sample(void)
     ctrl_output_t o;
     pllc_link_sample_t m;
     uint8_t f[PLLC_LINK_FRAME_MAX];
-    if (link_uart_tx_free() < PLLC_LINK_FRAME_MAX) {
+    /* room kept for an answer (a result and a status or info reply): a stream faster than
+     * the line loses samples, never answers */
+    if (link_uart_tx_free() < 3u * PLLC_LINK_FRAME_MAX) {
         fw_link.samples_lost++;                        /* the link is full: the index shows the gap */
         stream.next += stream.decimation;
         return;

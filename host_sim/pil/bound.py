@@ -35,7 +35,11 @@ from .cycles import CycleModel, cycle_table
 
 __all__ = ["Block", "Bound", "isr_bound", "path_summary"]
 
-_TARGET = re.compile(r"^([0-9a-f]+)\b")
+#: a direct branch's target: the address objdump prints (after the register of cbz/cbnz)
+_TARGET = re.compile(r"^(?:\w+,\s*)?([0-9a-f]{5,})\b")
+#: the transfers that return: bx lr, pop/ldm of the stack with pc, ldr pc, [sp], #4
+_RETURN = re.compile(r"^(?:bx\w*(?:\.n)?\s+lr|(?:pop\w*|ldm\w*)(?:\.w)?\s+(?:sp!,\s*)?\{[^}]*\bpc\}|"
+                     r"ldr\w*(?:\.w)?\s+pc,\s*\[sp\],\s*#4)$")
 
 
 @dataclass
@@ -137,6 +141,8 @@ def _blocks(img: ElfImage, name: str, insns: dict, model: CycleModel) -> dict[in
         elif c.branch:
             target = int(t.group(1), 16) if t and c.base in ("b", "cbz", "cbnz") else None
             inside = target is not None and f.addr <= target < f.end
+            if target is None and not _RETURN.match(f"{i.mnemonic.split('.')[0]} {i.operands}".strip()):
+                raise PilError(f"{name}: an indirect branch at {i.addr:#x} ({i}): not bounded by this analysis")
             if c.branch == "c":
                 if target is None:                          # a conditional return (bxne lr, popne {pc})
                     cur.ret = True

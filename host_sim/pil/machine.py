@@ -152,6 +152,8 @@ class PilStep:
             ln = self.link_uart
             self.uart = UartModel(ln.base, 10.0 * F_CPU_HZ / ln.baud_actual)
             self.regs.uart = self.uart
+            self.uart.attach_dma(self.regs, ln.dma_base + 0x10 + 0x18 * ln.dma_stream,
+                                 lambda a, b: uc.mem_write(a, bytes([b])))
         for base, size in ((PERIPH_BASE, PERIPH_SIZE), (PPB_BASE, PPB_SIZE)):
             uc.mmio_map(base, size, self.regs.read_cb, base, self.regs.write_cb, base)
         uc.mem_write(STOP, b"\x00\xbf\x00\xbf")                  # nop; nop
@@ -778,13 +780,17 @@ class PilStep:
         self._slot_phase = t - period
         t_now = float(self.adc_seq_cycles + isr_cycles)
         self._woken = True                             # the ISR's output and count are new
+        t_isr = t_now
         for ts in slots:
             if ts > t_now and (self._woken or not self._main_idle):
                 self._woken = False
                 self._run_main((ts - t_now) / self.MAIN_CPI)
             t_now = max(t_now, ts)
             if self.uart.busy():
-                self.uart.tick()
+                self.uart.tick()                       # the line and the DMA run during the ISR too
+            if ts >= t_isr:
+                self._link_irq()                       # the USART's interrupt waits for the control ISR's end
+        if slots and slots[-1] < t_isr:
             self._link_irq()
         if t_now < period and (self._woken or not self._main_idle):
             self._woken = False
