@@ -41,7 +41,7 @@ __all__ = ["BATCH_EVENTS", "batchable", "BatchSil", "run_batch", "RECORD_BYTES",
 #: what the batch records per instance and period for the metrics [bytes], and the most a
 #: batch may hold (longer scenarios run in smaller batches)
 RECORD_BYTES = 45
-MEMORY_BYTES = 600_000_000
+MEMORY_BYTES = 1_000_000_000
 
 #: the event kinds a batch takes
 BATCH_EVENTS = frozenset({"p_ref", "grid_frequency", "grid_amplitude", "grid_phase_jump", "vdc_v", "enable",
@@ -208,7 +208,7 @@ class BatchSil:
             ("phi_err_deg", np.float32), ("i_err", np.float32), ("state", np.uint8), ("fault", np.uint32),
             ("f_true_hz", np.float64), ("vg_true_v", np.float64))}
         tel_cols = [_TEL[c] for c in ("f_hat", "vg_hat", "saturated", "sync_tries")]
-        tel_rec = np.zeros((n, K, len(tel_cols)), dtype=np.int32)
+        tel_rec = np.zeros((len(tel_cols), n, K), dtype=np.int32)
         i_peak = np.zeros(K)
         i_rated = facts.i_rated_a
         q16 = 1.0 / 65536.0
@@ -220,6 +220,7 @@ class BatchSil:
         c_lsb, c_top = col("lsb_v"), col("code_max")
         vals = np.zeros((10, K))
         xb = np.zeros((10, K))
+        code_t = np.zeros((10, K), dtype=np.uint16)
         pairs = ((0, 0, 1), (3, 4, 5), (6, 2, 3))       # (first channel, alpha state, beta state)
 
         # inv_clarke of (i, ig, v) as one product: the states 0..5 to the nine phase values
@@ -235,10 +236,19 @@ class BatchSil:
                 np.multiply(vals, gain, out=xb)
                 np.add(xb, off, out=xb)
             else:
-                xb[:] = vals
-            x = np.clip(xb, c_lo, c_hi, out=xb)
-            k_ = np.floor((c_off + c_g * x) / c_lsb + 0.5)
-            codes[:] = np.clip(k_, 0, c_top).T
+                np.copyto(xb, vals)
+            np.maximum(xb, c_lo, out=xb)                    # the chain's clip (np.clip is slower)
+            np.minimum(xb, c_hi, out=xb)
+            # SensorFrontEnd's arithmetic, in place: floor((off + g x) / lsb + 0.5), the rails
+            np.multiply(xb, c_g, out=xb)
+            np.add(xb, c_off, out=xb)
+            np.divide(xb, c_lsb, out=xb)
+            np.add(xb, 0.5, out=xb)
+            np.floor(xb, out=xb)
+            np.maximum(xb, 0.0, out=xb)                     # the ADC's rails
+            np.minimum(xb, c_top, out=xb)
+            np.copyto(code_t, xb, casting="unsafe")
+            codes[:] = code_t.T
 
         measure(raw=True)                                   # the single run's boot step reads the plant as it is
         flags_v[:] = 0
@@ -285,7 +295,8 @@ class BatchSil:
             rec["i_err"][k] = np.sqrt(ed * ed + eq * eq) / i_rated
             rec["state"][k] = state_v
             rec["fault"][k] = fault_v
-            tel_rec[k] = tel_v[:, tel_cols]
+            for c_, col_ in enumerate(tel_cols):
+                tel_rec[c_, k] = tel_v[:, col_]
             rec["f_true_hz"][k] = f_hz
             rec["vg_true_v"][k] = amp
             np.maximum(i_peak, np.abs(vals[:3]).max(axis=0), out=i_peak)   # the phase currents as measured
@@ -317,8 +328,12 @@ class BatchSil:
                 M = np.where(on[None, None, :], phi_on, phi_off)
             X = np.einsum("ijk,jk->ik", M, X)
             v_ = vdc
-            i_dc = np.where(on & (v_ > 1.0), 0.75 * (X[8] * (i0a + X[0]) + X[9] * (i0b + X[1]))
-                            / np.where(v_ > 1.0, v_, 1.0), 0.0)
+            live = v_ > 1.0                               # a collapsed link delivers nothing
+            if all_on and live.all():
+                i_dc = 0.75 * (X[8] * (i0a + X[0]) + X[9] * (i0b + X[1])) / v_
+            else:
+                i_dc = np.where(on & live, 0.75 * (X[8] * (i0a + X[0]) + X[9] * (i0b + X[1]))
+                                / np.where(live, v_, 1.0), 0.0)
             if rs == 0.0:
                 vdc = e_dc.copy()
             else:
@@ -334,10 +349,10 @@ class BatchSil:
         for j, s in enumerate(scenarios):
             m = ns[j]
             d = {name: a[:m, j].astype(float) for name, a in rec.items()}
-            d["f_hat_hz"] = tel_rec[:m, j, 0] * q16
-            d["vg_hat_v"] = tel_rec[:m, j, 1] * q16
-            d["saturated"] = tel_rec[:m, j, 2].astype(float)
-            d["sync_tries"] = tel_rec[:m, j, 3].astype(float)
+            d["f_hat_hz"] = tel_rec[0, :m, j] * q16
+            d["vg_hat_v"] = tel_rec[1, :m, j] * q16
+            d["saturated"] = tel_rec[2, :m, j].astype(float)
+            d["sync_tries"] = tel_rec[3, :m, j].astype(float)
             d["t_s"] = np.arange(m) * ts
             # compute_metrics reads the current error as |target - i| / i_rated: give it so
             d["id_target_a"] = d.pop("i_err") * i_rated
