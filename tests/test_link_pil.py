@@ -301,3 +301,62 @@ def test_commands_in_run_faster_than_the_isr_lets_an_interrupt_take_them(cfg):
         assert pil.uart.overruns == 0
     finally:
         emu.stop()
+
+
+def test_a_ramped_set_point_moves_at_its_rate(cfg):
+    # set-power 600 --ramp 1000 from 300 W in RUN: the d reference climbs for about 0.3 s
+    # (1 W per millisecond, a step every millisecond), not at once
+    scn = dataclasses.replace(load_scenario("paper_p_step"), duration=30.0, events=())
+    emu, link = _emulation(cfg, scn)
+    try:
+        link.set_power(300)
+        link.enable()
+        _wait_state(emu, link, "RUN", 0.3)
+        emu.wait_until(emu.t + 0.1)                            # the start's ramp done
+        id0 = link.status()["id_ref"]
+        link.set_power(600, ramp_w_s=1000)
+        rows = link.stream(0.4, decimation=300)                # a sample every 10 ms
+        idr = [r["id_ref"] for r in rows]
+        t = [r["t_s"] for r in rows]
+        s = link.status()
+        assert s["p_ref_w"] == 600
+    finally:
+        emu.stop()
+    # P rises 1000 W/s: id_ref reaches its 600 W value about 0.3 s after the command
+    top = max(idr)
+    k_half = next(k for k, v in enumerate(idr) if v > id0 + 0.5 * (top - id0))
+    k_end = next(k for k, v in enumerate(idr) if v > id0 + 0.98 * (top - id0))
+    assert 0.2 < t[k_end] - t[0] < 0.4, (t[k_end] - t[0], idr)
+    assert 0.08 < t[k_half] - t[0] < 0.25, (t[k_half] - t[0])
+    # monotonic climb, no step larger than a tenth of the way per 10 ms
+    steps = [b - a for a, b in zip(idr, idr[1:])]
+    assert min(steps) > -1e-3 and max(steps) < 0.1 * (top - id0)
+
+
+def test_the_references_never_tear_for_the_control_isr(cfg):
+    # the main loop stepped one instruction at a time through a set_power: at every instruction
+    # where ctrl_state holds a mix of old and new references, BASEPRI masks the control
+    # interrupt (priority 0x10), so no ISR can see the mix
+    from host_sim.pil import PilStep
+    pil = PilStep(cfg, "isr", link=True, count=False, measure_stack=False)
+    off = {n: pil.ffi.offsetof("ctrl_state_t", n) for n in ("ref_id", "ref_iq", "ref_phi")}
+
+    def refs():
+        return tuple(int.from_bytes(pil.uc.mem_read(pil.p_state + o, 4), "little") for o in off.values())
+    old = refs()
+    pil.uart.feed(encode("set_power", 5, p_w=250, q_var=20, ramp_w_s=0))
+    while pil.uart.busy():
+        pil.uart.tick()                                   # the bytes through the DMA into the buffer
+    seen_mix = masked_mix = 0
+    for _ in range(20000):
+        pil._run_main(1)
+        now = refs()
+        if now not in (old,) and any(a == b for a, b in zip(now, old)):
+            seen_mix += 1                                 # some stored, some not yet
+            masked_mix += pil._masked(0x10)
+        if all(a != b for a, b in zip(now, old)) and pil._main_idle:
+            break
+    new = refs()
+    assert all(a != b for a, b in zip(new, old)), "the references never changed"
+    assert seen_mix >= 1 and masked_mix == seen_mix, (seen_mix, masked_mix)
+    assert not pil._masked(0x10)                          # and unmasked again afterwards
