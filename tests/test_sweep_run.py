@@ -40,10 +40,19 @@ def flaky_chunk(spec, chunk, controller):
 
 
 def test_a_small_sweep_its_files_and_resume(tmp_path):
+    import re
+    import urllib.request
+
     import pyarrow.parquet as pq
     s = small()
     out = tmp_path / "o"
-    r = run_sweep(s, out, controller="float", workers=2, say=lambda m: None)
+    served = []
+
+    def say(msg):                                  # the dashboard printed is served while the sweep runs
+        url = re.search(r"dashboard (http\S+)", msg).group(1)
+        served.append(urllib.request.urlopen(url, timeout=20).status)
+    r = run_sweep(s, out, controller="float", workers=2, say=say)
+    assert served == [200]
     assert r.new == 6 and r.skipped == 0 and [row["run"] for row in r.rows] == list(range(6))
     t = pq.read_table(out / "results.parquet").to_pydict()
     assert t["run"] == list(range(6)) and all(e is None or e == "" for e in t["error"])
