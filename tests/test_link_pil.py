@@ -161,9 +161,10 @@ def test_status_and_ack_through_a_trip(cfg):
         emu.stop()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def idle_emulation(cfg):
-    """A target left in READY for the frame tests (a long scenario, stopped at the end)."""
+    """A target left in READY for the frame tests (a long scenario, stopped after the test: a
+    running emulation holds the interpreter and would slow the next tests' own)."""
     scn = dataclasses.replace(load_scenario("paper_p_step"), duration=30.0, events=())
     emu, link = _emulation(cfg, scn)
     yield emu, link

@@ -37,9 +37,10 @@ volatile fw_link_t fw_link;
 static struct {
     float p, q;                 /* the set point in force [W, var] */
     float p_to, q_to;           /* the ramp's target */
-    float step;                 /* its step per RAMP_TICKS [W or var]; 0: no ramp */
+    float dp, dq;               /* its step per RAMP_TICKS along the straight line [W, var] */
+    uint32_t left;              /* steps left; 0: no ramp */
     uint32_t next;              /* isr_count of its next step */
-} sp = {PLLC_REFS_P_INIT_W, PLLC_REFS_Q_INIT_VAR, PLLC_REFS_P_INIT_W, PLLC_REFS_Q_INIT_VAR, 0.0f, 0u};
+} sp = {PLLC_REFS_P_INIT_W, PLLC_REFS_Q_INIT_VAR, PLLC_REFS_P_INIT_W, PLLC_REFS_Q_INIT_VAR, 0.0f, 0.0f, 0u, 0u};
 
 static struct {
     uint16_t decimation;        /* 0: off */
@@ -91,23 +92,22 @@ static int apply(float p, float q)
     return 0;
 }
 
-static float toward(float x, float to, float step)
-{
-    return x < to ? (to - x > step ? x + step : to) : (x - to > step ? x - step : to);
-}
-
+/* A ramp moves the set point along the straight line to its target, the larger of |dP| [W]
+ * and |dQ| [var] at the rate asked, one step every millisecond; its last step lands on the
+ * target exactly. A point on the way without a steady state (the feasible P-Q region need
+ * not be convex) stops the ramp there, counted in fw_link.ramp_errors. */
 static void ramp(uint32_t count)
 {
-    if (sp.step <= 0.0f || (int32_t)(count - sp.next) < 0) {
+    if (sp.left == 0u || (int32_t)(count - sp.next) < 0) {
         return;
     }
     sp.next = count + RAMP_TICKS;
-    if (apply(toward(sp.p, sp.p_to, sp.step), toward(sp.q, sp.q_to, sp.step)) != 0) {
-        sp.step = 0.0f;                                /* cannot happen between two valid ends: stop */
+    sp.left--;
+    const float p = sp.left == 0u ? sp.p_to : sp.p + sp.dp;
+    const float q = sp.left == 0u ? sp.q_to : sp.q + sp.dq;
+    if (apply(p, q) != 0) {
+        sp.left = 0u;
         fw_link.ramp_errors++;
-    }
-    if (sp.p == sp.p_to && sp.q == sp.q_to) {
-        sp.step = 0.0f;
     }
 }
 
@@ -118,14 +118,22 @@ static uint8_t set_power(const pllc_link_set_power_t *c, uint32_t count)
     if (pllc_power_refs(p, q, &r) != 0) {
         return PLLC_LINK_RESULT_OUT_OF_RANGE;           /* beyond a limit, or no steady state */
     }
-    if (c->ramp_w_s == 0u) {
-        sp.step = 0.0f;
+    const float step = (float)c->ramp_w_s * ((float)RAMP_TICKS / (float)PLLC_LINK_F_PWM_HZ);
+    const float dp = p - sp.p, dq = q - sp.q;
+    const float span = (dp < 0.0f ? -dp : dp) > (dq < 0.0f ? -dq : dq) ? (dp < 0.0f ? -dp : dp)
+                                                                       : (dq < 0.0f ? -dq : dq);
+    if (c->ramp_w_s == 0u || span <= step) {
+        sp.left = 0u;
         (void)apply(p, q);                             /* a step: the next period takes it */
         return PLLC_LINK_RESULT_OK;
     }
+    /* span / step < 2^32 / 1000 / 30: P, Q and the rate are int32 and uint32 */
+    const uint32_t n = (uint32_t)(span / step) + 1u;
     sp.p_to = p;
     sp.q_to = q;
-    sp.step = (float)c->ramp_w_s * ((float)RAMP_TICKS / (float)PLLC_LINK_F_PWM_HZ);
+    sp.dp = dp / (float)n;
+    sp.dq = dq / (float)n;
+    sp.left = n;
     sp.next = count;
     return PLLC_LINK_RESULT_OK;
 }
