@@ -49,7 +49,6 @@ BATCH_EVENTS = frozenset({"p_ref", "grid_frequency", "grid_amplitude", "grid_pha
 _F_ENABLE, _F_BREAK = abi.FLAG_BITS["ENABLE"], abi.FLAG_BITS["BREAK"]
 _RUN, _FAULT = abi.STATE_CODES["RUN"], abi.STATE_CODES["FAULT"]
 _SQ3_2 = 0.5 * math.sqrt(3.0)
-_INV_SQRT3 = 1.0 / math.sqrt(3.0)
 _BAM = 2.0 * math.pi / 2.0 ** 32
 _TEL = {name: idx for idx, name, _ in abi.TELEMETRY}
 
@@ -60,11 +59,6 @@ def batchable(scn: Scenario) -> str | None:
         if ev.kind not in BATCH_EVENTS:
             return f"event kind {ev.kind} (a batch takes {', '.join(sorted(BATCH_EVENTS))})"
     return None
-
-
-def _inv_clarke(a, b):
-    """abc from (alpha, beta), amplitude invariant, vectorised (pll_codegen.frames.inv_clarke)."""
-    return a, -0.5 * a + _SQ3_2 * b, -0.5 * a - _SQ3_2 * b
 
 
 class BatchSil:
@@ -82,13 +76,6 @@ class BatchSil:
         self.facts = self.design.facts
         self.ffi, self.lib = build_controller(cfg)
         self.front = SensorFrontEnd(cfg, self.facts)
-
-    # -- the sensor chains, vectorised (SensorFrontEnd's arithmetic) -------------------------
-    @staticmethod
-    def _codes(ch, x):
-        x = np.clip(x, ch.clip_lo, ch.clip_hi)
-        k = np.floor((ch.offset_v + ch.gain_v_per_unit * x) / ch.lsb_v + 0.5)
-        return np.clip(k, 0, ch.code_max).astype(np.uint16)
 
     def _phi(self, pl: dict, j: int, w: float, enabled: bool) -> np.ndarray:
         key = (j, w, enabled)
