@@ -86,6 +86,8 @@ class CStep:
         inp.flags = flags
         self.lib.ctrl_step(self.s, inp, self.out)
         o = self.out
+        if o.observe:
+            self.lib.ctrl_observe(self.s)    # the observer task, before the next period
         return FixedOutput(ccr=tuple(o.ccr), enable=o.enable, state=o.state, fault=o.fault,
                            telemetry=tuple(o.telemetry))
 

@@ -44,6 +44,7 @@ FLAGS = (
     ("BREAK", 0, "hardware break (BKIN, TLC372) seen"),
     ("RESET", 1, "fault acknowledge: FAULT -> READY when no fault is present"),
     ("ENABLE", 2, "operator enable (level): READY -> INIT -> SYNC -> RUN; cleared: RUN -> STOP -> READY"),
+    ("OBS_LATE", 3, "the observer task of the last request (ctrl_observe) has not finished"),
 )
 FLAG_BITS = {name: 1 << bit for name, bit, _ in FLAGS}
 
@@ -67,6 +68,7 @@ FAULTS = (
     ("rocof", 15, "|df/dt| of f_hat above protection.rocof_hz_s for protection.rocof_s"),
     ("mcu_fault", 16, "a processor fault (HardFault, MemManage, BusFault, UsageFault) reset the MCU"),
     ("watchdog", 17, "the independent watchdog reset the MCU"),
+    ("observer_overrun", 18, "the observer task (ctrl_observe) had not finished when its result was due"),
 )
 FAULT_BITS = {name: 1 << bit for name, bit, _ in FAULTS}
 #: fault bit -> name
@@ -123,25 +125,46 @@ OUTPUT = (
     Field("ccr", "uint16_t", 3, "timer counts", "[0, ARR]", "TIM1 CCR1..3, active at the next update"),
     Field("enable", "uint8_t", 1, "", "", "1: outputs on (MOE)"),
     Field("state", "uint8_t", 1, "", "", "CTRL_STATE_*"),
+    Field("observe", "uint8_t", 1, "", "", "1: run ctrl_observe once before the next ctrl_step's due period "
+          "(the observer task: the firmware pends PendSV)"),
     Field("fault", "uint32_t", 1, "", "", "CTRL_FAULT_*"),
     Field("telemetry", "int32_t", len(TELEMETRY), "", "", "CTRL_TEL_*"),
 )
 
 _O = "observer"
+_T = "task"
 #: ctrl_state_t, in this order everywhere (FixedController.state_tuple, the PIL's reads)
 STATE = (
     Field("theta", "pllc_bam32_t", 1, "rad", "binary angle", "frame angle"),
     Field("u1", "int32_t", 1, "rad/s", "Q(F_U1)", "PLL output dtheta/dt", ("U1_FF",), _O),
     Field("xi_pll", "int32_t", 1, "rad/s", "Q(F_U1)", "PLL integrator", (0,), _O),
-    Field("zs", "int32_t", 2, "A", "Q(F_Z)", "dynamic extension z, stationary frame", (0, 0), _O),
-    Field("fz_prev", "int32_t", 2, "V/H", "Q(F_FZ)", "previous (v - rg ig)/Lg", (0, 0), _O),
-    Field("started", "int32_t", 1, "", "", "1 once the observer has run", (0,), _O),
-    Field("f_y", "int32_t", 4, "A", "Q(F_I)", "F[y12]: output d, q; previous input d, q", (0,) * 4, _O),
-    Field("f_g", "int32_t", 4, "A/s", "Q(F_G)", "F[g]", (0,) * 4, _O),
-    Field("f_w", "int32_t", 4, "A", "Q(F_W)", "F[w]", (0,) * 4, _O),
-    Field("f_phi", "int32_t", 4, "", "Q30", "F[cos theta], F[sin theta]", (0,) * 4, _O),
-    Field("r", "int32_t", 4, "", "Q(F_R)", "information matrix a, b, c, d", ("R0", 0, 0, "R0"), _O),
-    Field("th", "int32_t", 3, "1/s, A/s", "Q(F_TH)", "theta_hat = [w, c1, c2]", ("TH0_W", 0, 0), _O),
+    # the observer task's own state (ctrl_observe; reset by it when the request says restart)
+    Field("zs", "int32_t", 2, "A", "Q(F_Z)", "dynamic extension z, stationary frame", (0, 0), _T),
+    Field("fz_prev", "int32_t", 2, "V/H", "Q(F_FZ)", "previous (v - rg ig)/Lg", (0, 0), _T),
+    Field("started", "int32_t", 1, "", "", "1 once the observer has run", (0,), _T),
+    Field("f_y", "int32_t", 4, "A", "Q(F_I)", "F[y12]: output d, q; previous input d, q", (0,) * 4, _T),
+    Field("f_g", "int32_t", 4, "A/s", "Q(F_G)", "F[g]", (0,) * 4, _T),
+    Field("f_w", "int32_t", 4, "A", "Q(F_W)", "F[w]", (0,) * 4, _T),
+    Field("f_phi", "int32_t", 4, "", "Q30", "F[cos theta], F[sin theta]", (0,) * 4, _T),
+    Field("r", "int32_t", 4, "", "Q(F_R)", "information matrix a, b, c, d", ("R0", 0, 0, "R0"), _T),
+    Field("th", "int32_t", 3, "1/s, A/s", "Q(F_TH)", "theta_hat = [w, c1, c2]", ("TH0_W", 0, 0), _T),
+    Field("res", "int32_t", 3, "rad, Hz, V", "binary angle, Q16, Q16", "the task's result: e_phi, f_hat, vg_hat",
+          (0, "F_NOM_Q16", 0)),
+    # the request (ctrl_step writes it in a due period, when the task has finished; the task reads it)
+    Field("in_y", "int32_t", 4, "A, V", "Q(F_I), Q(F_V)", "request: ig and v in the frame (d, q)", (0,) * 4),
+    Field("in_vg", "int32_t", 4, "V, A", "Q(F_V), Q(F_I)", "request: v and ig, stationary frame "
+          "(alpha, beta)", (0,) * 4),
+    Field("in_sc", "int32_t", 2, "", "Q30", "request: sin, cos of the frame angle", (0, 0)),
+    Field("in_u1", "int32_t", 1, "rad/s", "Q(F_U1)", "request: the PLL's frequency"),
+    Field("in_ref", "pllc_bam32_t", 1, "rad", "binary angle", "request: the grid-voltage angle reference"),
+    Field("in_restart", "int32_t", 1, "", "", "request: 1 = reset the task's state first"),
+    # ctrl_step's side of the hand-off
+    Field("obs_phase", "int32_t", 1, "periods", "", "periods since the last due period (0: due)"),
+    Field("obs_pending", "int32_t", 1, "", "", "1: a request is out; its result is read at the next due period",
+          (0,), _O),
+    Field("obs_restart", "int32_t", 1, "", "", "1: the next request restarts the task", (1,), _O),
+    Field("obs_hold", "int32_t", 3, "rad, Hz, V", "binary angle, Q16, Q16", "the result in use: e_phi, f_hat, "
+          "vg_hat (until the next due period)", (0, "F_NOM_Q16", 0), _O),
     Field("xi", "int32_t", 2, "V", "Q(F_U)", "current-PI integrators d, q", (0, 0)),
     Field("ramp", "int32_t", 1, "", "Q31", "reference ramp"),
     Field("state", "int32_t", 1, "", "", "CTRL_STATE_*", ("STATE_READY",)),
@@ -225,6 +248,7 @@ def cdef() -> str:
         "void ctrl_init(ctrl_state_t *s);",
         "void ctrl_set_reference(ctrl_state_t *s, int32_t id_ref, int32_t iq_ref, uint32_t phi_ref);",
         "void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out);",
+        "void ctrl_observe(ctrl_state_t *s);",
         "void ctrl_latch(ctrl_state_t *s, uint32_t fault);",
         ""])
 
@@ -265,14 +289,23 @@ def _assignments(fields) -> list[str]:
 
 
 def reset_source() -> str:
-    """``reset_observer`` and ``ctrl_init`` in the integer step's language, from :data:`STATE`."""
+    """``reset_observer``, ``reset_task`` and ``ctrl_init`` in the integer step's language,
+    from :data:`STATE`."""
     obs = [f for f in STATE if f.group == "observer"]
-    cold = [f for f in STATE if f.group != "observer"]
+    task = [f for f in STATE if f.group == "task"]
+    cold = [f for f in STATE if f.group == "cold"]
     return "\n".join([
         "def reset_observer(s: State):",
-        '    """The observer, the least squares and the PLL integrator to their initial values;',
-        '    the calibration sums to zero (every restart of the synchronisation)."""',
+        '    """The PLL integrator to its initial value, the calibration sums to zero, the',
+        '    observer\'s result in use to its default, and the next request to the observer task',
+        '    a restart (every restart of the synchronisation)."""',
         *_assignments(obs),
+        "",
+        "",
+        "def reset_task(s: State):",
+        '    """The observer task\'s state (the dynamic extension, the filters, the least',
+        '    squares) to its initial values: ctrl_observe, on a request that says restart."""',
+        *_assignments(task),
         "",
         "",
         "@public",
@@ -280,4 +313,5 @@ def reset_source() -> str:
         '    """Cold start: state READY, the references of the configured operating point."""',
         *_assignments(cold),
         "    reset_observer(s)",
+        "    reset_task(s)",
         ""])

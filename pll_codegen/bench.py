@@ -265,7 +265,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
     try:
         from host_sim.pil import load_image as _load
         from host_sim.pil.bound import isr_bound, path_summary
-        from host_sim.pil.common import PilError
+        from host_sim.pil.common import F_CPU_HZ, PilError
         try:
             b = isr_bound(_load(build.elf))
             res["isr_instructions_bound"] = b.instructions
@@ -276,6 +276,21 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         except PilError as e:
             res["isr_instructions_bound"] = res["isr_cycles_bound"] = None
             res["isr_bound_error"] = str(e)
+        if cfg.pll.kind.startswith("adaptive"):
+            # the observer task (PendSV_Handler: ctrl_observe), bounded the same way; with the
+            # ISR's bound, the worst load it allows: N ISRs and one task per N periods
+            try:
+                ob = isr_bound(_load(build.elf), "PendSV_Handler")
+                res["observer_instructions_bound"] = ob.instructions
+                res["observer_cycles_bound"] = ob.cycles
+                res["observer_bound_path_top"] = dict(path_summary(ob))
+                if res.get("isr_cycles_bound") is not None:
+                    n = cfg.ls.decimation
+                    per = F_CPU_HZ * cfg.ts_s            # cycles per control period
+                    res["cpu_load_bound_zero_ws_pct"] = 100.0 * (n * res["isr_cycles_bound"] + ob.cycles) / (n * per)
+            except PilError as e:
+                res["observer_instructions_bound"] = res["observer_cycles_bound"] = None
+                res["observer_bound_error"] = str(e)
     except ImportError:  # pragma: no cover - without unicorn: no host_sim.pil
         res["isr_instructions_bound"] = res["isr_cycles_bound"] = None
 
@@ -304,7 +319,10 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
                   "cpu_load_art_prefetch_pct", "cpu_load_art_noprefetch_pct", "icache_misses_max",
                   "cpu_load_est_zero_ws_pct", "cpu_load_model", "isr_cycles_realistic_max",
                   "isr_cycles_realistic_mean", "dcache_misses_max", "flash_data_reads_max",
-                  "flash_code_lines_max", "invocations", "boot_instructions", "flash_acr"):
+                  "flash_code_lines_max", "invocations", "boot_instructions", "flash_acr",
+                  "observer_runs", "observer_instructions_max", "observer_instructions_mean",
+                  "observer_cycles_est_max", "observer_cycles_realistic_max", "observer_decimation",
+                  "observer_deadline_met"):
             if k in cost:
                 res[k] = cost[k]
         # revision A: the same code with the prefetch off (clock.c), i.e. the ART model without it
@@ -345,7 +363,11 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
             res["cpu_load_est_pct_all"] = max(res["cpu_load_est_pct"], lim["cpu_load_est_pct"],
                                               cls["cpu_load_est_pct"])
             res["cpu_load_est_zero_ws_pct_all"] = max(res.get("cpu_load_est_zero_ws_pct", 0.0),
-                                                      100.0 * lim["isr_cycles_est_max"] / res["cycle_budget"])
+                                                      lim["cpu_load_est_zero_ws_pct"], cls["cpu_load_est_zero_ws_pct"])
+        obs = [c["observer_instructions_max"] for c in (res, lim, cls) if c.get("observer_instructions_max")]
+        if obs:
+            res["observer_instructions_max_all"] = max(obs)
+            res["observer_deadline_met_all"] = all(c.get("observer_deadline_met", True) for c in (res, lim, cls))
 
     _judge(res, cfg)
 
@@ -383,12 +405,19 @@ def format_bench(res: dict) -> str:
          f"{f(g('isr_cycles_bound'))} (the longest path of the control-flow graph; zero wait states)"
          + (f" - not computed: {g('isr_bound_error')}" if g("isr_bound_error") else "")),
         ("cpu_load_est_pct (realistic)", f(g("cpu_load_est_pct"), "{:.1f}") + budget
+         + (" (N control ISRs and one observer task per N periods)" if g("observer_decimation") else "")
          + (f"; {g('cpu_load_model')}" if g("cpu_load_model") else "")),
         ("cpu_load_est_zero_ws_pct", f(g("cpu_load_est_zero_ws_pct"), "{:.1f}") + " % (zero wait states); "
          f"revision A (no prefetch): {f(g('cpu_load_est_rev_a_pct'), '{:.1f}')} %"),
         ("with ART model (prefetch / none)",
          f"{f(g('isr_cycles_art_prefetch_max'))} / {f(g('isr_cycles_art_noprefetch_max'))} cycles, "
          f"{f(g('cpu_load_art_prefetch_pct'), '{:.1f}')} / {f(g('cpu_load_art_noprefetch_pct'), '{:.1f}')} %"),
+        ("observer task (every N periods)",
+         "-" if g("observer_instructions_max") is None else
+         f"N = {g('observer_decimation')}: {f(g('observer_instructions_max_all') or g('observer_instructions_max'))}"
+         f" instructions max, {f(g('observer_cycles_realistic_max'))} cycles (realistic); bound "
+         f"{f(g('observer_instructions_bound'))} instructions / {f(g('observer_cycles_bound'))} cycles; "
+         f"deadline {'met' if g('observer_deadline_met_all', g('observer_deadline_met')) else 'MISSED'}"),
         ("stack_bytes_isr (static / measured)", f"{f(g('stack_bytes_isr'))} / {f(g('stack_bytes_isr_measured'))}"),
         ("flash_bytes", f(res["flash_bytes"])),
         ("ram_bytes", f(res["ram_bytes"])),
@@ -397,7 +426,7 @@ def format_bench(res: dict) -> str:
     lines = [f"{k:<{w}}  {v}" for k, v in rows]
     lines += [f"budget: {budget_text(c)}" for c in res.get("budget_checks", ())]
     if res.get("isr_profile_inclusive"):
-        lines.append("ISR profile (instructions per ISR, inclusive): " + ", ".join(
+        lines.append("profile (instructions per control period, the observer task's spread; inclusive): " + ", ".join(
             f"{k} {v:.0f}" for k, v in list(res["isr_profile_inclusive"].items())[:10]))
     return "\n".join(lines)
 

@@ -186,6 +186,9 @@ class LsConfig:
     f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0, ge=1e-6, le=1e6)  # bounds: numerics of R(0) = f0 I
     dc_block_rad_s: float = _f(10.0, "rad/s", "corner of the DC-rejecting stage on the observer's voltage and "
                                "grid-current inputs (0: off); its phase lead is compensated", ge=0.0, le=50.0)
+    decimation: int = _f(2, "", "the observer and the least squares run every N-th PWM period (the adaptive PLLs), "
+                         "in a task below the control interrupt (the firmware's PendSV); their result is "
+                         "used N periods after its sample", ge=1, le=8)  # bounds: 8 keeps f_pwm/N above 3.75 kHz at 30 kHz, 75 samples per grid period
 
 
 @dataclass(frozen=True)
@@ -375,13 +378,16 @@ class BudgetConfig:
 
     The ISR figures are executed instructions per control interrupt (``ADC_IRQHandler``
     and everything it calls) in the processor-in-the-loop run, the worst case over the
-    bench's two runs (``paper_vg_step`` and the run in which the voltage limit acts).
+    bench's runs (``paper_vg_step``, the run in which the voltage limit acts, the run
+    through the calibration's end, a trip and an acknowledge). The observer task (PendSV,
+    every ``ls.decimation`` periods) is not part of the ISR; the CPU load counts it: N
+    control ISRs and one task per N periods must fit in N periods (its deadline).
     The defaults are the project's budget: at most 1300 instructions, 800 the aim; the
     CPU load, flash and RAM default to what the STM32F407VG has.
     """
     isr_instructions_max: int = _f(1300, "instructions", "worst-case executed instructions per control ISR "
                                    "(PIL, both bench runs)", ge=1, le=168_000)  # bounds: the cycles of one period at the slowest control rate (168 MHz / 1 kHz), at least one per instruction
-    isr_instructions_bound_max: int = _f(1550, "instructions", "the static bound of the control ISR (the "
+    isr_instructions_bound_max: int = _f(1000, "instructions", "the static bound of the control ISR (the "
                                          "longest path of its control-flow graph, every path counted)",
                                          ge=1, le=168_000)  # bounds: as isr_instructions_max
     isr_instructions_aim: int = _f(800, "instructions", "the aim for the worst-case ISR (reported, not a limit)",
@@ -440,6 +446,11 @@ class Config:
     def ts_s(self) -> float:
         """Control period [s]."""
         return 1.0 / self.converter.f_pwm_hz
+
+    @property
+    def ts_obs_s(self) -> float:
+        """The observer's period [s]: ``ls.decimation`` control periods (the adaptive PLLs)."""
+        return self.ls.decimation / self.converter.f_pwm_hz
 
     @property
     def omega_nom(self) -> float:
@@ -615,17 +626,18 @@ def _check_cross(cfg: Config) -> None:
     if cfg.startup.sync_timeout_s <= cfg.startup.lock_hold_s:
         raise ConfigError("startup.sync_timeout_s", cfg.startup.sync_timeout_s,
                           f"must be > startup.lock_hold_s = {cfg.startup.lock_hold_s} [s] (a lock must fit)")
-    if cfg.ls.beta * cfg.ts_s >= math.log(2.0):   # 1 - exp(-beta Ts) is a Q32 factor below 1/2
-        raise ConfigError("ls.beta", cfg.ls.beta, f"must be < ln 2 x converter.f_pwm_hz = "
-                          f"{math.log(2.0) * cfg.converter.f_pwm_hz:.0f} [1/s] (forgetting within one period)")
+    if cfg.ls.beta * cfg.ts_obs_s >= math.log(2.0):   # 1 - exp(-beta Ts_obs) is a Q32 factor below 1/2
+        raise ConfigError("ls.beta", cfg.ls.beta, f"must be < ln 2 x converter.f_pwm_hz / ls.decimation = "
+                          f"{math.log(2.0) / cfg.ts_obs_s:.0f} [1/s] (forgetting within one observer period)")
     if cfg.budget.isr_instructions_aim > cfg.budget.isr_instructions_max:
         raise ConfigError("budget.isr_instructions_aim", cfg.budget.isr_instructions_aim,
                           f"must be <= budget.isr_instructions_max = {cfg.budget.isr_instructions_max} "
                           "[instructions] (the aim lies within the budget)")
-    nyq = cfg.converter.f_pwm_hz / 2.0
+    nyq = 0.5 / cfg.ts_obs_s
     if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
         raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,
-                          f"filter pole must be well below the Nyquist rate {nyq:.0f} Hz")
+                          f"filter pole must be well below the observer's Nyquist rate {nyq:.0f} Hz "
+                          f"(converter.f_pwm_hz / ls.decimation / 2)")
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -72,6 +72,7 @@ class FixedController:
         self._init, self._step = ns["ctrl_init"], ns["ctrl_step"]
         self._set_reference, self._reset_observer = ns["ctrl_set_reference"], ns["reset_observer"]
         self._latch = ns["ctrl_latch"]
+        self._observe = ns["ctrl_observe"]
         self.s = CtrlState()
         self._in = CtrlInput()
         self._out = CtrlOutput()
@@ -128,10 +129,14 @@ class FixedController:
             k += n
 
     def step(self, i_abc, ig_abc, v_abc, flags: int = 0, vdc: int | None = None) -> FixedOutput:
-        """One period on ADC codes; ``vdc``: the DC-link code (None: that of converter.vdc_v)."""
+        """One period on ADC codes; ``vdc``: the DC-link code (None: that of converter.vdc_v).
+        When the step requests it (``observe``), the observer task ``ctrl_observe`` runs
+        after it, as in the firmware before the next period."""
         inp, out = self._in, self._out
         inp.i_abc, inp.ig_abc, inp.v_abc, inp.flags = i_abc, ig_abc, v_abc, flags
         inp.vdc = self.p.k("VDC_NOM_CODE") if vdc is None else vdc
         self._step(self.s, inp, out)
+        if out.observe:
+            self._observe(self.s)        # the observer task, run before the next period
         return FixedOutput(ccr=tuple(out.ccr), enable=out.enable, state=out.state, fault=out.fault,
                            telemetry=tuple(out.telemetry))

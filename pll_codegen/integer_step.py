@@ -139,7 +139,7 @@ def dc_block(s: State, x: Arr[i32, 4]):
 
 
 @when("ADAPTIVE")
-def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 6], v_al: i32, v_be: i32,
+def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 4], v_al: i32, v_be: i32,
              g_al: i32, g_be: i32) -> tuple[i32, i32, i32]:
     """GPEBO dynamic extension, F(p) filters, least squares, x_hat: (e_phi [binary angle],
     f_hat [Hz Q16], vg_hat [V Q16])."""
@@ -165,9 +165,9 @@ def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 6], v_al: i
     w2 = sub_sat32(conv_q(y[0], P.F_I, P.F_W), conv_q(z2, P.F_Z, P.F_W))
     # g = (u1 J - rg/Lg) y12 + y34/Lg
     g1 = sub_sat32(sub_sat32(mulc(y[2], P.INV_LG_G), mulc(y[0], P.RG_LG_G)),
-                   conv_hi(mulhr(st.u1, y[1]), fu, P.F_G))
+                   conv_hi(mulhr(st.in_u1, y[1]), fu, P.F_G))
     g2 = add_sat32(sub_sat32(mulc(y[3], P.INV_LG_G), mulc(y[1], P.RG_LG_G)),
-                   conv_hi(mulhr(st.u1, y[0]), fu, P.F_G))
+                   conv_hi(mulhr(st.in_u1, y[0]), fu, P.F_G))
     if not st.started:
         # the filters start at their inputs' first values (steady state)
         st.f_y[0] = st.f_y[2] = y[0]
@@ -243,7 +243,7 @@ def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 6], v_al: i
     m: u32
     if P.ATAN:
         # the reference turned by the DC-rejecting stage's phase at the estimated frequency
-        ref = u32(st.ref_phi + u32(P.DC_D0) + u32(mulc(sub_sat32(th[0], P.TH0_W), P.DC_D1)))
+        ref = u32(st.in_ref + u32(P.DC_D0) + u32(mulc(sub_sat32(th[0], P.TH0_W), P.DC_D1)))
         ang, m = atan2_mag_bam32(x2h, x1h)
         e = bam_diff(ref, ang)
     else:
@@ -251,6 +251,22 @@ def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 6], v_al: i
         m = mag32(x2h, x1h)
     mag = i32((m + 1) >> 1)                          # m <= 2^31 sqrt(2) + 1/2
     return e, mulc(th[0], P.FHAT_TH), mulc(mag, P.VG_X)
+
+
+@public
+def ctrl_observe(s: State):
+    """The observer task: one run of the observer and the least squares on the request
+    ctrl_step wrote in its last due period (in_*), the result into res. It owns the
+    observer's state (reset_task), which no other function touches after ctrl_init; the
+    firmware runs it below the control interrupt (PendSV), ctrl_step reads res only in
+    the next due period, when the task has finished (else: FAULT_OBSERVER_OVERRUN)."""
+    if s.in_restart != 0:
+        reset_task(s)
+    if P.ADAPTIVE:
+        rot = rot31(s.in_sc[0], s.in_sc[1])
+        vg = s.in_vg
+        s.res[0], s.res[1], s.res[2] = observer(s, s.in_sc[0], s.in_sc[1], rot, s.in_y, vg[0], vg[1], vg[2],
+                                                vg[3])
 
 
 @inline
@@ -586,9 +602,36 @@ def ctrl_step(s: State, inp: Input, out: Output):
     e: i32 = 0
     f_hat: i32 = P.F_NOM_Q16
     vg_hat: i32 = 0
+    out.observe = 0
     if s.state != STATE_INIT and s.state != STATE_READY:
         if P.ADAPTIVE:
-            e, f_hat, vg_hat = observer(s, sn, cs, rot, y, v_al, v_be, g_al, g_be)
+            # the observer task runs every OBS_N periods, on this sample's request; its result
+            # is taken in the next due period (OBS_N periods later) and held until the one after
+            if s.obs_phase == 0:
+                if (inp.flags & IN_OBS_LATE) != 0:
+                    fault |= FAULT_OBSERVER_OVERRUN     # the task still owns the request: no new one
+                else:
+                    if s.obs_pending != 0:
+                        s.obs_hold[0] = s.res[0]
+                        s.obs_hold[1] = s.res[1]
+                        s.obs_hold[2] = s.res[2]
+                    for k in range(4):
+                        s.in_y[k] = y[k]
+                    s.in_vg[0] = v_al
+                    s.in_vg[1] = v_be
+                    s.in_vg[2] = g_al
+                    s.in_vg[3] = g_be
+                    s.in_sc[0] = sn
+                    s.in_sc[1] = cs
+                    s.in_u1 = s.u1
+                    s.in_ref = s.ref_phi
+                    s.in_restart = s.obs_restart
+                    s.obs_restart = 0
+                    s.obs_pending = 1
+                    out.observe = 1
+            e = s.obs_hold[0]
+            f_hat = s.obs_hold[1]
+            vg_hat = s.obs_hold[2]
         else:
             if P.ATAN:
                 e = bam_to_s32(u32(0 - atan2_bam32(y[3], y[2])))
@@ -608,6 +651,8 @@ def ctrl_step(s: State, inp: Input, out: Output):
         u1 = 0 if u1 < 0 else (P.U1_MAX if u1 > P.U1_MAX else u1)
     s.u1 = i32(u1)
     s.theta = bam_add(theta, mulc(s.u1, P.DTH))
+    if P.ADAPTIVE:
+        s.obs_phase = 0 if s.obs_phase >= P.OBS_N - 1 else s.obs_phase + 1   # any stored value: a phase
 
     fault |= slow_checks(s, inp, y, v_sq, e, f_hat, vg_hat, vdc)
     state_machine(s, fault, inp.flags, e, f_hat, vg_hat, v_sq)

@@ -74,6 +74,7 @@ N_SLOW = 16                             #: slow checks, one per sample in turn (
 FLAG_BREAK = abi.FLAG_BITS["BREAK"]     #: input flag: hardware break (BKIN) seen
 FLAG_RESET = abi.FLAG_BITS["RESET"]     #: input flag: fault acknowledge
 FLAG_ENABLE = abi.FLAG_BITS["ENABLE"]   #: input flag: operator enable (level)
+FLAG_OBS_LATE = abi.FLAG_BITS["OBS_LATE"]   #: input flag: the observer task has not finished
 
 FAULT_OVERCURRENT = abi.FAULT_BITS["overcurrent"]
 FAULT_BREAK = abi.FAULT_BITS["break"]
@@ -237,18 +238,22 @@ class FloatController:
         self.rg_lg = pl.rg_ohm / pl.lg_h
         w0 = cfg.omega_nom
         self.w0 = w0
+        # the observer (adaptive kinds) runs every n_obs periods, as a task after the step
+        # of its due period; its result is used from the next due period on
+        self.n_obs = cfg.ls.decimation
+        tso = cfg.ts_obs_s
         # prewarped trapezoid: exact integral of a sinusoid at the nominal frequency
-        half = 0.5 * w0 * self.ts
-        self.k_int = 0.5 * self.ts * math.tan(half) / half
-        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * self.ts
+        half = 0.5 * w0 * tso
+        self.k_int = 0.5 * tso * math.tan(half) / half
+        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * tso
         self.fa = (1.0 - lam_ts2) / (1.0 + lam_ts2)
         self.fb = lam_ts2 / (1.0 + lam_ts2)
         ls = cfg.ls
         if ls.beta > 0.0:
-            self.lam = math.exp(-ls.beta * self.ts)
+            self.lam = math.exp(-ls.beta * tso)
             self.gam = ls.alpha * (1.0 - self.lam) / ls.beta
         else:
-            self.lam, self.gam = 1.0, ls.alpha * self.ts
+            self.lam, self.gam = 1.0, ls.alpha * tso
         self.leak = (1.0 - self.lam) / ls.m
         self.reach = modulator_reach(cfg)
         # decoupling and the output-angle advance use the nominal w, not the PLL's
@@ -327,14 +332,26 @@ class FloatController:
         self.rocof_sum = 0.0        # the ROCOF window's sum of f_hat - f_nom [Hz]
         self.rocof_prev = 0.0       # the previous window's [Hz]
         self.kv = 1.0               # the Vdc feed-forward VDC_NOM / max(Vdc, floor)
+        self.obs_phase = 0          # periods since the observer's last due period
+        self.obs_res = (0.0, cfg.grid.f_hz, 0.0)
         self._reset_observer()
+        self._reset_task()
 
     def _reset_observer(self) -> None:
-        """Observer, least squares and PLL integrator at their initial values;
-        the offset calibration starts again."""
+        """The PLL integrator at its initial value, the offset calibration starts again, the
+        observer's result in use at its default and its next run a restart."""
         cfg = self.cfg
         self.xi_pll = 0.0          # PLL integrator Ki * integral(e) [rad/s]
         self.u1 = self.w0 if cfg.pll.feedforward else 0.0
+        self.obs_pending = False    # a run is out: its result is taken at the next due period
+        self.obs_restart = True     # the next run resets the observer's state first
+        self.obs_hold = (0.0, cfg.grid.f_hz, 0.0)   # (e, f_hat, vg_hat) in use
+        self.cal_sum = [0.0] * 3
+
+    def _reset_task(self) -> None:
+        """The observer's own state (dynamic extension, filters, least squares) at its
+        initial values."""
+        cfg = self.cfg
         self.zs = [0.0, 0.0]
         self.f_prev = None
         self.f_y = _Tustin2(self.fa, self.fb)
@@ -346,7 +363,6 @@ class FloatController:
         self.R = [[f0, 0.0, 0.0], [0.0, f0, 0.0], [0.0, 0.0, f0]]
         self.th = [self.w0, 0.0, 0.0]
         self.x_hat = (0.0, 0.0)
-        self.cal_sum = [0.0] * 3
 
     def _dc_block(self, iga, igb, va, vb):
         """The observer's inputs without their DC (see :func:`dc_block_constants`)."""
@@ -430,7 +446,19 @@ class FloatController:
         if self.state in (State.INIT, State.READY):
             e, f_hat, vg_hat = 0.0, cfg.grid.f_hz, 0.0
         elif self.adaptive:
-            e, f_hat, vg_hat = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta)
+            if self.obs_phase == 0:
+                if flags & FLAG_OBS_LATE:
+                    fault |= _FB["observer_overrun"]
+                else:
+                    if self.obs_pending:
+                        self.obs_hold = self.obs_res
+                    # the request, and the task's run on it (after this step, before the next due one)
+                    if self.obs_restart:
+                        self._reset_task()
+                    self.obs_restart = False
+                    self.obs_pending = True
+                    self.obs_res = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta, self.u1)
+            e, f_hat, vg_hat = self.obs_hold
         else:
             if self.atan:
                 e = wrap_pi(-math.atan2(y4, y3))
@@ -454,6 +482,8 @@ class FloatController:
             u1 = min(max(ff + up + self.xi_pll, 0.0), u1_max)
         self.u1 = u1
         self.theta = (theta + ts * u1) % TWO_PI
+        if self.adaptive:
+            self.obs_phase = 0 if self.obs_phase >= self.n_obs - 1 else self.obs_phase + 1
 
         # --- state machine ---
         fault |= self._slow_checks(v_amp, e, f_hat, vg_hat, vdc, i_abc, (y1, y2))
@@ -492,8 +522,9 @@ class FloatController:
                           theta=theta, e_phi=e, f_hat_hz=f_hat, vg_hat_v=vg_hat,
                           i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat, sync_tries=self.sync_tries)
 
-    def _observer(self, y1, y2, y3, y4, va, vb, iga, igb, theta):
-        """GPEBO + least squares; returns (e_phi, f_hat [Hz], vg_hat [V])."""
+    def _observer(self, y1, y2, y3, y4, va, vb, iga, igb, theta, u1):
+        """GPEBO + least squares on one sample (every ``n_obs`` periods; ``u1``: the PLL's
+        frequency then); returns (e_phi, f_hat [Hz], vg_hat [V])."""
         cfg = self.cfg
         # z in the stationary frame: dz_s/dt = -J f, f = (v - rg ig)/Lg
         fa = (va - cfg.plant.rg_ohm * iga) * self.inv_lg
@@ -512,7 +543,6 @@ class FloatController:
         w2 = -z2 + y1
         c = math.cos(theta)
         s = math.sin(theta)
-        u1 = self.u1
         g1 = -u1 * y2 - self.rg_lg * y1 + y3 * self.inv_lg
         g2 = u1 * y1 - self.rg_lg * y2 + y4 * self.inv_lg
         if not self.filters_started:

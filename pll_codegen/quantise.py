@@ -177,19 +177,22 @@ class FixedParams:
         # observer
         self.c("INV_LG", 1.0 / pl.lg_h, F["v"], F["fz"], "1/Lg [1/H]")
         self.c("RG_LG_FZ", pl.rg_ohm / pl.lg_h, F["i"], F["fz"], "rg/Lg [1/s] (into fz)")
-        half = 0.5 * w0 * ts
-        self.c("K_INT", 0.5 * ts * math.tan(half) / half, F["fz"], F["z"], "Ts/2, prewarped at f_nom [s]")
+        # the observer runs every OBS_N periods (ls.decimation): its discretisation is at Ts_obs
+        tso = cfg.ts_obs_s
+        self.i("OBS_N", cfg.ls.decimation, cfg.ls.decimation, "periods per run of the observer task")
+        half = 0.5 * w0 * tso
+        self.c("K_INT", 0.5 * tso * math.tan(half) / half, F["fz"], F["z"], "Ts_obs/2, prewarped at f_nom [s]")
         self.c("RG_LG_G", pl.rg_ohm / pl.lg_h, F["i"], F["g"], "rg/Lg [1/s] (into g)")
         self.c("INV_LG_G", 1.0 / pl.lg_h, F["v"], F["g"], "1/Lg [1/H] (into g)")
-        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * ts
+        lam_ts2 = 0.5 * cfg.ls.lambda_rad_s * tso
         # y+ = FA y + FB (u + u_prev) with FA = 1 - 2 FB, computed as y + FB ((u - y) + (u_prev - y))
         self.q32("FB", lam_ts2 / (1.0 + lam_ts2), "Tustin input weight of F(p)")
         self.c("LAM", cfg.ls.lambda_rad_s, F["i"], F["y"], "lambda of F(p) [rad/s]")
         ls = cfg.ls
-        lam = math.exp(-ls.beta * ts) if ls.beta > 0 else 1.0
-        gam = ls.alpha * (1.0 - lam) / ls.beta if ls.beta > 0 else ls.alpha * ts
+        lam = math.exp(-ls.beta * tso) if ls.beta > 0 else 1.0
+        gam = ls.alpha * (1.0 - lam) / ls.beta if ls.beta > 0 else ls.alpha * tso
         # lam R = R - (1 - lam) R: the complement fits a high-word product
-        self.q32("ONE_M_FORGET", 1.0 - lam, "1 - forgetting factor, 1 - exp(-beta Ts)")
+        self.q32("ONE_M_FORGET", 1.0 - lam, "1 - forgetting factor, 1 - exp(-beta Ts_obs)")
         # the products Omega^T Omega and Omega^T err are sums of high-word products: their
         # formats follow from those of the factors
         b_om, b_err = formats["om"].bound, formats["err"].bound

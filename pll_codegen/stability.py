@@ -12,9 +12,10 @@ one period later, rotated by the output-angle advance ``a`` (1.5 periods with
 delay compensation): ``U_dq[k+1] = e^{j(a - wTs)} c_k``. The closed loop is a
 complex 5x5 matrix; it is stable when its spectral radius is below 1.
 
-PLL loop (adaptive, with the estimate taken as exact): ``phi[k+1] = phi[k] +
+PLL loop (with the estimate taken as exact): ``phi[k+1] = phi[k] +
 Ts (u1[k] - w)``, ``u1 = w_ff + Kp e + Ki xc``, ``xc[k] = xc[k-1] + Ts e[k]``,
-``e = phi_ref - phi``.
+``e = phi_ref - phi``; for the adaptive kinds ``e`` is the observer task's, sampled every
+``ls.decimation`` periods and used from the next due period on (:func:`pll_loop_radius`).
 
 The conventional PLL on the PCC voltage of a weak grid couples with the current
 loop; its linearisation is numerical (:func:`conventional_pll_radius`).
@@ -133,15 +134,37 @@ def propose_current_gains(cfg: Config) -> tuple[float, float]:
 
 
 def pll_loop_radius(cfg: Config, kp: float | None = None, ki: float | None = None) -> float:
-    """Spectral radius of the sampled PLL loop with an exact phase detector."""
+    """Spectral radius (per period) of the sampled PLL loop with an exact phase detector.
+
+    The conventional kinds detect the phase in the sample itself. The adaptive kinds take
+    it from the observer task, which runs every ``N = ls.decimation`` periods: the error
+    of a due period's sample is used from the next due period on (N periods later) and
+    held for N periods. That loop is periodic; its radius is that of the map over N
+    periods (the monodromy matrix), to the power 1/N.
+    """
     kp = cfg.pll.kp if kp is None else kp
     ki = cfg.pll.ki if ki is None else ki
     ts = cfg.ts_s
-    # state [phi_k, xc_{k-1}], e = -phi (small signal):
-    # xc_k = xc_{k-1} - Ts phi_k;  phi_{k+1} = phi_k + Ts (-Kp phi_k + Ki xc_k)
-    m = np.array([[1.0 - ts * kp + ts * ts * ki, ts * ki],
-                  [-ts, 1.0]])
-    return float(np.max(np.abs(np.linalg.eigvals(m))))
+    if not cfg.pll.kind.startswith("adaptive"):
+        # state [phi_k, xc_{k-1}], e = -phi (small signal):
+        # xc_k = xc_{k-1} - Ts phi_k;  phi_{k+1} = phi_k + Ts (-Kp phi_k + Ki xc_k)
+        m = np.array([[1.0 - ts * kp + ts * ts * ki, ts * ki],
+                      [-ts, 1.0]])
+        return float(np.max(np.abs(np.linalg.eigvals(m))))
+    n = cfg.ls.decimation
+    # state [phi, xc, h, q]: h the error in use, q the one of the last request (e = -phi)
+    hold = np.array([[1.0, ts * ts * ki, ts * kp + ts * ts * ki, 0.0],
+                     [0.0, 1.0, ts, 0.0],
+                     [0.0, 0.0, 1.0, 0.0],
+                     [0.0, 0.0, 0.0, 1.0]])
+    take = np.array([[1.0, 0.0, 0.0, 0.0],      # due period: h <- q, q <- -phi, then as hold
+                     [0.0, 1.0, 0.0, 0.0],
+                     [0.0, 0.0, 0.0, 1.0],
+                     [-1.0, 0.0, 0.0, 0.0]])
+    # phi' = phi + Ts (Kp h + Ki xc'), xc' = xc + Ts h
+    hold[0, 1] = ts * ki
+    m = np.linalg.matrix_power(hold, n - 1) @ hold @ take
+    return float(np.max(np.abs(np.linalg.eigvals(m)))) ** (1.0 / n)
 
 
 def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: float = 1.0) -> float:
@@ -237,8 +260,9 @@ def stability_report(cfg: Config) -> list[LoopReport]:
     out = [LoopReport("current loop (converter current, dq PI + feed-forward + decoupling)",
                       current_loop_radius(cfg, cfg.current.kp_v_per_a, cfg.current.ki_v_per_as),
                       {"kp_v_per_a": cfg.current.kp_v_per_a, "ki_v_per_as": cfg.current.ki_v_per_as})]
-    out.append(LoopReport("PLL loop (exact phase detector)", pll_loop_radius(cfg),
-                          {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))
+    what = (f"PLL loop (exact phase detector; the observer's every {cfg.ls.decimation} periods, held)"
+            if cfg.pll.kind.startswith("adaptive") else "PLL loop (exact phase detector)")
+    out.append(LoopReport(what, pll_loop_radius(cfg), {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))
     if cfg.pll.kind.startswith("conventional"):
         out.append(LoopReport("conventional PLL on the PCC voltage, weak grid, nominal",
                               conventional_pll_radius(cfg), {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))

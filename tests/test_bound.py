@@ -26,7 +26,26 @@ def test_the_bound_is_within_the_configured_budget(img):
     assert b.instructions <= budget
     assert sum(k for _, k, _, _ in b.path) == b.instructions        # the path is the bound
     assert b.functions["ADC_IRQHandler"][0] == b.instructions
-    assert set(b.functions) == {"ADC_IRQHandler", "ctrl_step", "backup_fault_changed", "reset_observer"}
+    # what the ISR calls (reset_observer is inlined into ctrl_step since the observer task took
+    # the observer's state: it only marks a restart); the observer task is not among them
+    need = {"ADC_IRQHandler", "ctrl_step", "backup_fault_changed"}
+    assert need <= set(b.functions) <= need | {"reset_observer"}
+
+
+def test_the_observer_task_is_bounded_and_meets_its_deadline(img):
+    """PendSV_Handler (the observer task) bounded the same way; with the ISR's bound, the
+    worst N periods (N ISRs and one task) fit in N periods at zero wait states."""
+    from host_sim.pil.bound import isr_bound
+    from host_sim.pil.common import F_CPU_HZ
+    cfg = load_config()
+    isr, task = isr_bound(img), isr_bound(img, "PendSV_Handler")
+    assert "ctrl_observe" in task.functions and "ctrl_observe" not in isr.functions
+    n = cfg.ls.decimation
+    per = F_CPU_HZ * cfg.ts_s
+    load = (n * isr.cycles + task.cycles) / (n * per)
+    print(f"\nobserver task bound: {task.instructions} instructions, {task.cycles} cycles; "
+          f"with the ISR's bound {100 * load:.1f} % of N = {n} periods")
+    assert load < 0.5
 
 
 def test_the_bound_lies_above_every_measured_isr(img):
@@ -50,7 +69,7 @@ def test_blocks_cover_each_function_once(img):
     from host_sim.pil.cycles import CycleModel, cycle_table
     m = CycleModel()
     t = cycle_table(img, m)
-    for name in ("ADC_IRQHandler", "ctrl_step", "reset_observer", "backup_fault_changed"):
+    for name in ("ADC_IRQHandler", "ctrl_step", "backup_fault_changed", "PendSV_Handler", "ctrl_observe"):
         blocks = _blocks(img, name, t, m)
         assert sum(b.n for b in blocks.values()) == img.function(name).instruction_count, name
         f = img.function(name)

@@ -280,9 +280,10 @@ def test_the_interactive_session(idle_emulation):
 
 
 def test_commands_in_run_faster_than_the_isr_lets_an_interrupt_take_them(cfg):
-    # at 2.5 Mbaud a byte takes 680 cycles, the control ISR in RUN about 1600 (count=True: the
-    # emulation's time follows the modelled cycles): two bytes arrive during one ISR, which a
-    # receive interrupt below it could not take (an overrun); the DMA takes them
+    # at 2.5 Mbaud a byte takes 680 cycles; the control ISR in RUN and the observer task after it
+    # (both above the link's interrupt) about 1700 (count=True: the emulation's time follows the
+    # modelled cycles): two bytes arrive while they run, which a receive interrupt below them
+    # could not take (an overrun); the DMA takes them
     from host_sim.emulate import Emulation
     from pll_codegen.config import with_overrides
     fast = with_overrides(cfg, board={"link_baud": 2_500_000})
@@ -296,7 +297,8 @@ def test_commands_in_run_faster_than_the_isr_lets_an_interrupt_take_them(cfg):
         for _ in range(10):
             assert link.status()["state"] == "RUN"
         pil = emu.pil
-        assert pil.cost_summary()["isr_cycles_est_max"] > 2 * pil.uart.byte_cycles
+        c = pil.cost_summary()
+        assert c["isr_cycles_est_max"] + c["observer_cycles_est_max"] > 2 * pil.uart.byte_cycles
         words = [int.from_bytes(pil.uc.mem_read(pil._addr("fw_link_uart") + 4 * k, 4), "little") for k in range(3)]
         assert words[1] == 0 and words[0] > 0, words            # rx_errors, rx_bytes
         assert pil.uart.overruns == 0

@@ -342,7 +342,10 @@ def test_cost_figures(sil_closed_loop, pil_isr):
     assert c["isr_cycles_art_prefetch_max"] >= c["isr_cycles_est_max"]
     assert 0 < c["stack_bytes_measured_max"] < 1024
     prof = pil_isr.profile()
-    assert sum(prof["self"].values()) == pytest.approx(c["isr_instructions_mean"], rel=1e-9)
+    # per control period: the ISR and the observer task's runs spread over the periods
+    per_period = c["isr_instructions_mean"] + c["observer_instructions_mean"] * c["observer_runs"] / c["invocations"]
+    assert sum(prof["self"].values()) == pytest.approx(per_period, rel=1e-9)
+    assert c["observer_runs"] > 0 and c["observer_deadline_met"]
     top = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["inclusive"].items())[:12])
     print(f"\nISR (ADC_IRQHandler, {c['invocations']} samples): instructions {c['isr_instructions_mean']:.0f} mean, "
           f"{c['isr_instructions_max']} max; cycles {c['isr_cycles_est_mean']:.0f} mean, {c['isr_cycles_est_max']} max "

@@ -71,7 +71,7 @@ def _random_state(rng: random.Random) -> tuple:
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2 ** 32 - 1),
-       codes=st.lists(CODE, min_size=10, max_size=10), flags=st.integers(0, 7))
+       codes=st.lists(CODE, min_size=10, max_size=10), flags=st.integers(0, 15))
 def test_c_step_equals_golden_model_from_random_states(cstep, params, seed, codes, flags):
     state = _random_state(random.Random(seed))
     py = FixedController(params)
@@ -193,6 +193,9 @@ int main(void)
         in.vdc = (uint16_t)c[9];
         in.flags = f;
         ctrl_step(&s, &in, &out);
+        if (out.observe != 0u) {
+            ctrl_observe(&s);   /* the observer task, before the next period */
+        }
         printf("%u %u %u %u %u %u", out.ccr[0], out.ccr[1], out.ccr[2], out.enable, out.state, (unsigned)out.fault);
         for (int k = 0; k < (int)(sizeof out.telemetry / sizeof out.telemetry[0]); k++) {
             printf(" %d", (int)out.telemetry[k]);

@@ -145,6 +145,6 @@ def test_struct_layouts_follow_the_table():
     # the layouts the DWARF of the firmware shows (tests/test_pil.py checks them there)
     vals_in = list(range(1, 11)) + [7]
     assert struct.pack(abi.struct_format(abi.INPUT), *vals_in) == struct.pack("<10HI", *vals_in)
-    vals_out = [1, 2, 3, 1, 2, 9] + list(range(11))
-    assert struct.pack(abi.struct_format(abi.OUTPUT), *vals_out) == struct.pack("<3HBBI11i", *vals_out)
+    vals_out = [1, 2, 3, 1, 2, 1, 9] + list(range(11))       # ccr, enable, state, observe, fault, telemetry
+    assert struct.pack(abi.struct_format(abi.OUTPUT), *vals_out) == struct.pack("<3HBBB3xI11i", *vals_out)
     assert "uint16_t i_abc[3];" in abi.cdef() and "int32_t sync_tries;" in abi.cdef()

@@ -59,7 +59,9 @@ NOT_IN_SVD = {"STM32F407_REGS_H", "MMIO32", "MMIO8", "SCB_CPACR", "SCB_CPACR_CP1
               "DWT_CTRL_CYCCNTENA", "DWT_CYCCNT",
               # the Cortex-M4 SCB (ARMv7-M ARM B3.2.6); the backup SRAM is memory, not a peripheral
               # of the SVD (RM0090 2.3 memory map: 0x4002 4000 - 0x4002 4FFF)
-              "SCB_AIRCR", "SCB_AIRCR_VECTKEY", "SCB_AIRCR_SYSRESETREQ", "BKPSRAM_BASE"}
+              "SCB_AIRCR", "SCB_AIRCR_VECTKEY", "SCB_AIRCR_SYSRESETREQ", "BKPSRAM_BASE",
+              # ARMv7-M ARM B3.2.4 (ICSR: PENDSVSET bit 28) and B3.2.12 (SHPR3: PRI_14, PendSV, bits 23:16)
+              "SCB_ICSR", "SCB_ICSR_PENDSVSET", "SCB_SHPR3", "SCB_SHPR3_PRI_14_SHIFT"}
 
 
 # --- SVD ------------------------------------------------------------------------------
@@ -310,7 +312,7 @@ PIL_PERIPH = {"RCC": ("RCC", ""), "FLASH": ("FLASH", ""), "IWDG": ("IWDG", ""), 
               "ADC1": ("ADC1", ""), "ADC2": ("ADC2", ""), "ADC3": ("ADC3", ""), "DBGMCU": ("DBG", "DBGMCU_"),
               "PWR": ("PWR", ""), **{f"GPIO{p}": (f"GPIO{p}", "") for p in "ABCDE"}}
 #: Cortex-M4 core registers (ARMv7-M ARM: DWT, SCB), not in the SVD
-PIL_CORE = {"DWT_CYCCNT": 0xE000_1004, "SCB_CPACR": 0xE000_ED88}
+PIL_CORE = {"DWT_CYCCNT": 0xE000_1004, "SCB_CPACR": 0xE000_ED88, "SCB_ICSR": 0xE000_ED04}
 #: host_sim.pil.regs bit constant -> (SVD peripheral, register, field)
 PIL_BITS = {"ADC_SR_JEOC": ("ADC1", "SR", "JEOC"), "ADC_SR_JSTRT": ("ADC1", "SR", "JSTRT"),
             "TIM_SR_BIF": ("TIM1", "SR", "BIF"), "TIM_DIER_BIE": ("TIM1", "DIER", "BIE"),

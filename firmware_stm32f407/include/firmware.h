@@ -16,6 +16,9 @@ typedef struct {
     uint32_t isr_count;       /* control periods run */
     uint32_t isr_overruns;    /* the next sequence completed before the ISR ended */
     uint32_t break_count;     /* hardware breaks (BKIN) seen */
+    uint32_t obs_cycles;      /* last observer task (PendSV), DWT cycles from entry to exit,
+                                 preemptions by the control ISR included */
+    uint32_t obs_cycles_max;  /* its worst since reset */
 } fw_telemetry_t;
 
 extern volatile fw_telemetry_t fw_telemetry;

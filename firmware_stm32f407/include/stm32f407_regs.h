@@ -308,6 +308,10 @@
 #define SCB_CPACR        MMIO32(0xE000ED88u)
 #define SCB_CPACR_CP10_FULL  (0x3u << 20)
 #define SCB_CPACR_CP11_FULL  (0x3u << 22)
+#define SCB_ICSR         MMIO32(0xE000ED04u)
+#define SCB_ICSR_PENDSVSET    (1u << 28)       /* pend PendSV */
+#define SCB_SHPR3        MMIO32(0xE000ED20u)   /* bits 23:16: PendSV's priority */
+#define SCB_SHPR3_PRI_14_SHIFT 16u
 #define SCB_AIRCR        MMIO32(0xE000ED0Cu)
 #define SCB_AIRCR_VECTKEY     (0x05FAu << 16)  /* write key */
 #define SCB_AIRCR_SYSRESETREQ (1u << 2)        /* system reset request */

@@ -7,6 +7,8 @@
  * fw_link_enable; fw_reset_request = the fault acknowledge), step, write CCR1..3 (active
  * at the next update), gate the outputs with MOE, keep the backup record of the fault
  * word (backup.c), refresh the watchdog, and time itself with the DWT cycle counter.
+ * When the step asks for it (out.observe, every ls.decimation periods for the adaptive
+ * PLLs), pend PendSV: the observer task ctrl_observe runs there, below this interrupt.
  *
  * MOE and the first period: CCR1..3 are preloaded, so the values written by an ISR only
  * become active at the next update. Setting MOE in the ISR that first sees the enabled
@@ -33,8 +35,9 @@
 #error "pllc_params.h (PLLC_ARR) and board_config.h (PWM_ARR) disagree on the PWM period"
 #endif
 
-#define PRIO_BREAK   0x00u  /* highest: the break handler may preempt the control ISR */
-#define PRIO_CONTROL 0x10u
+#define PRIO_BREAK    0x00u  /* highest: the break handler may preempt the control ISR */
+#define PRIO_CONTROL  0x10u
+#define PRIO_OBSERVER 0x80u  /* the observer task (PendSV): below control, above the link (0xC0) */
 
 /* Controller state and I/O in CCM RAM (data only, no DMA touches them). */
 #define CCM __attribute__((section(".ccmbss")))
@@ -46,6 +49,7 @@ volatile fw_telemetry_t fw_telemetry;
 volatile uint32_t fw_reset_request;
 volatile uint32_t fw_link_enable;
 static volatile uint32_t break_latched;
+static volatile uint32_t obs_busy;       /* the observer task has been pended and has not finished */
 static uint32_t moe_armed;       /* the last ISR wanted the outputs on: its CCRs are active now */
 uint32_t fw_bkp_fault;           /* the fault word the backup record holds (backup.c keeps it) */
 
@@ -60,6 +64,8 @@ void control_init(void)
     }
     NVIC_IPR(TIM1_BRK_TIM9_IRQn) = PRIO_BREAK;               /* break above control */
     NVIC_IPR(ADC_IRQn) = PRIO_CONTROL;                       /* control ISR priority */
+    SCB_SHPR3 = (SCB_SHPR3 & ~(0xFFu << SCB_SHPR3_PRI_14_SHIFT)) |
+                (PRIO_OBSERVER << SCB_SHPR3_PRI_14_SHIFT);    /* the observer task's priority */
     NVIC_ISER(TIM1_BRK_TIM9_IRQn / 32u) = 1u << (TIM1_BRK_TIM9_IRQn % 32u); /* enable break IRQ */
     NVIC_ISER(ADC_IRQn / 32u) = 1u << (ADC_IRQn % 32u);      /* enable ADC IRQ */
 }
@@ -107,6 +113,9 @@ static uint32_t input_flags(void)
     }
     if (break_latched != 0u || (TIM_SR(TIM1_BASE) & TIM_SR_BIF) != 0u) {
         flags |= CTRL_IN_BREAK;
+    }
+    if (obs_busy != 0u) {
+        flags |= CTRL_IN_OBS_LATE;                 /* ctrl_step trips if its result is due now */
     }
     return flags;
 }
@@ -161,6 +170,10 @@ void ADC_IRQHandler(void)
     read_inputs(&ctrl_in);
     ctrl_step(&ctrl_state, &ctrl_in, &fw_ctrl_out);
     write_outputs(&fw_ctrl_out);
+    if (fw_ctrl_out.observe != 0u) {
+        obs_busy = 1u;
+        SCB_ICSR = SCB_ICSR_PENDSVSET;             /* the observer task runs when this ISR ends */
+    }
     if (fw_ctrl_out.fault != fw_bkp_fault) {
         backup_fault_changed(fw_ctrl_out.fault);   /* a trip or an acknowledge: the record follows */
     }
@@ -178,6 +191,22 @@ void ADC_IRQHandler(void)
         fw_telemetry.isr_cycles_max = dt;
     }
     fw_telemetry.isr_count++;
+}
+
+/* The observer task: the request the last due ctrl_step wrote, run below the control
+ * interrupt (which preempts it) and above the link. ctrl_step reads its result in the
+ * next due period; if it has not finished by then, CTRL_IN_OBS_LATE trips the converter. */
+void PendSV_Handler(void)
+{
+    const uint32_t t0 = DWT_CYCCNT;
+    ctrl_observe(&ctrl_state);
+    obs_busy = 0u;
+    const uint32_t dt = DWT_CYCCNT - t0;
+    fw_telemetry.obs_cycles = dt;
+    /* cppcheck-suppress unsignedLessThanZero */
+    if (dt > fw_telemetry.obs_cycles_max) {
+        fw_telemetry.obs_cycles_max = dt;
+    }
 }
 
 void TIM1_BRK_TIM9_IRQHandler(void)

@@ -100,11 +100,14 @@ class PilStep:
             self.f_pwm_hz = 1.0 / cfg.ts_s
         else:
             self.f_pwm_hz = 30e3
+        #: periods per run of the observer task (its deadline), None without a configuration
+        self.obs_n = cfg.ls.decimation if cfg is not None else None
         self._board_of(cfg)
         self.uart = None
         self.ffi = cffi.FFI()
         self.ffi.cdef(CDEF)
         check_layout(self.ffi, self.img)
+        self._obs_off = self.ffi.offsetof("ctrl_output_t", "observe")
         self._U, self._A = unicorn, A
         self.count = count
         self.measure_stack = measure_stack
@@ -445,11 +448,18 @@ class PilStep:
         for arr, v in zip(self._series, res):
             arr.append(v)
 
+    def _record_task(self, res) -> None:
+        """Record one run of the observer task (its costs apart from the control ISR's)."""
+        for arr, v in zip(self._tseries, res):
+            arr.append(v)
+
     def _clear_stats(self) -> None:
         self._series = tuple(array("q") for _ in range(10))
         (self.s_insns, self.s_base, self.s_taken, self.s_div, self.s_ilines, self.s_dlines,
          self.s_dreads, self.s_imiss, self.s_imiss_jump, self.s_dmiss) = self._series
         self.s_stack = array("q")
+        #: the observer task's runs: instructions, base cycles, taken, ..., as _series
+        self._tseries = tuple(array("q") for _ in range(10))
         self.block_hits.clear()
         self.taken_hits.clear()
         if self.native is not None and hasattr(self, "_acct"):
@@ -560,6 +570,7 @@ class PilStep:
             self._run(self.f_init, self.sp0, (self.p_state,))
             self._end()
             self._stub_step = self._trampoline(0, self.f_step, (self.p_state, self.p_in, self.p_out))
+            self._stub_obs = self._trampoline(4, self._addr("ctrl_observe"), (self.p_state,))
             self.uc.reg_write(self._A.UC_ARM_REG_SP, self.sp0)
             return
         # ISR level: from the vector table, up to main's idle point
@@ -589,6 +600,10 @@ class PilStep:
         self.tim_active = tuple(self.regs.v.get(a, 0) for a in TIM1_CCR)
         self._stub_adc = self._trampoline(1, self.h_adc)
         self._stub_brk = self._trampoline(2, self.h_brk)
+        self.h_pendsv = self.img.vector(14) & ~1
+        if self._function_at(self.h_pendsv) != "PendSV_Handler":
+            raise PilError(f"the PendSV vector points at {self._function_at(self.h_pendsv)}, not PendSV_Handler")
+        self._stub_pendsv = self._trampoline(5, self.h_pendsv)
         if self.link:
             self.h_link = self.img.vector(16 + self.link_uart.irq) & ~1
             want = f"{self.link_uart.name}_IRQHandler"
@@ -637,10 +652,16 @@ class PilStep:
         if self.count:
             self._record(self._end())
         self._stack_used(self.sp0)
+        if self.uc.mem_read(self.p_out + self._obs_off, 1)[0]:
+            # the observer task the step requested, before the next period (costs apart)
+            self._begin()
+            self._call(self._stub_obs)
+            if self.count:
+                self._record_task(self._end())
         return self._read_out()
 
     def _read_out(self, enable=None, ccr=None) -> FixedOutput:
-        c0, c1, c2, en, state, fault, *tel = _OUT.unpack(self.uc.mem_read(self.p_out, _OUT.size))
+        c0, c1, c2, en, state, _observe, fault, *tel = _OUT.unpack(self.uc.mem_read(self.p_out, _OUT.size))
         return FixedOutput(ccr=(c0, c1, c2) if ccr is None else ccr, enable=en if enable is None else enable,
                            state=state, fault=fault, telemetry=tuple(tel))
 
@@ -679,6 +700,21 @@ class PilStep:
             self._record(self._end(self.model.exception_cycles))
         isr_cycles = self._cycles_now() - c0
         self._stack_used(self.sp_isr)
+        task_cycles = 0
+        if regs.pendsv:
+            # the observer task (PendSV, priority 0x80): it runs when the ISR ends, to its end
+            # here (the firmware's control ISR may preempt it; its result is read only N
+            # periods later, so the outcome is the same when it meets that deadline, which
+            # cost_summary checks from the recorded costs)
+            if self.link:
+                self._main_unmask(self.PRIO_OBS)
+            regs.pendsv = False
+            self._begin()
+            t0 = self._cycles_now()
+            self._call(self._stub_pendsv)
+            if self.count:
+                self._record_task(self._end(self.model.exception_cycles))
+            task_cycles = self._cycles_now() - t0
         regs.bkin = False
         ccr = (v.get(TIM1_CCR[0], 0), v.get(TIM1_CCR[1], 0), v.get(TIM1_CCR[2], 0))
         enable = 1 if v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
@@ -686,7 +722,7 @@ class PilStep:
                        "isr_end_cycles": self.adc_seq_cycles + isr_cycles}
         out = self._read_out(enable=enable, ccr=ccr)
         if self.link:
-            self._background(isr_cycles)
+            self._background(isr_cycles + task_cycles)
         return out
 
     # --- the main loop and the link's USART (link=True) --------------------------------------
@@ -695,6 +731,8 @@ class PilStep:
     MAIN_CPI = 1.5
     #: the link's interrupt priority (link_uart.c: PRIO_LINK)
     PRIO_LINK = 0xC0
+    #: the observer task's (control.c: PRIO_OBSERVER, PendSV)
+    PRIO_OBS = 0x80
 
     def _isr_sp(self) -> None:
         """An interrupt's stack: below the main loop's, past the extended (FPU) frame."""
@@ -876,8 +914,10 @@ class PilStep:
     def firmware_telemetry(self) -> dict:
         """The firmware's ``fw_telemetry`` (ISR level): its own DWT cycle measurement etc."""
         a = self._addr("fw_telemetry")
-        w = [int.from_bytes(self.uc.mem_read(a + 4 * k, 4), "little") for k in range(5)]
-        out = dict(zip(("isr_cycles", "isr_cycles_max", "isr_count", "isr_overruns", "break_count"), w))
+        names = ("isr_cycles", "isr_cycles_max", "isr_count", "isr_overruns", "break_count", "obs_cycles",
+                 "obs_cycles_max")
+        w = [int.from_bytes(self.uc.mem_read(a + 4 * k, 4), "little") for k in range(len(names))]
+        out = dict(zip(names, w))
         out["iwdg_reloads"] = self.regs.iwdg_reloads
         return out
 
@@ -950,6 +990,7 @@ class PilStep:
             out["cpu_load_model"] = (f"{ws} flash wait states, ART I-cache 64 lines and D-cache 8 lines, prefetch "
                                      f"{'on' if prf else 'off'}, " + ("code and data reads" if self.flash_stats else
                                                                      "code fetches only (flash_stats off)"))
+        out.update(self._task_summary(out))
         if self.s_stack:
             out["stack_bytes_measured_max"] = max(self.s_stack)   # without the exception frame
         if self.boot:
@@ -957,8 +998,48 @@ class PilStep:
             out["flash_acr"] = self.boot["flash_acr"]
         return out
 
+    def _task_summary(self, isr: dict) -> dict:
+        """The observer task's costs, and the load and deadline with it: over the N periods
+        between its requests the CPU runs N control ISRs and one task, so the worst load is
+        (N ISR_max + task_max) / (N period) and the task meets its deadline when that is
+        below 100 %."""
+        t = self._tseries
+        m = len(t[0])
+        if m == 0:
+            return {"observer_runs": 0}
+        P = self.model.branch_refill
+        ws = self.model.flash_wait_states
+        cyc = [b + P * k for b, k in zip(t[1], t[2])]
+        out = {"observer_runs": m, "observer_instructions_max": max(t[0]),
+               "observer_instructions_mean": sum(t[0]) / m, "observer_cycles_est_max": max(cyc)}
+        if self.native is not None:
+            dm = t[9] if self.flash_stats else [0] * m
+            prf = True if not self.boot else bool(self.boot["flash_acr"] & FLASH_ACR_PRFTEN)
+            real = [c + ws * ((j if prf else i) + d) for c, j, i, d in zip(cyc, t[8], t[7], dm)]
+            out["observer_cycles_realistic_max"] = max(real)
+        n = self.obs_n
+        if n:
+            budget = F_CPU_HZ / self.f_pwm_hz
+            isr_zero = isr["isr_cycles_est_max"]
+            out["observer_decimation"] = n
+            out["cpu_load_est_zero_ws_pct"] = 100.0 * (n * isr_zero + max(cyc)) / (n * budget)
+            out["cpu_load_est_mean_pct"] = 100.0 * (isr["isr_cycles_est_mean"] + sum(cyc) / m / n) / budget
+            if "observer_cycles_realistic_max" in out:
+                real_isr = isr["isr_cycles_realistic_max"]
+                out["cpu_load_est_pct"] = 100.0 * (n * real_isr + out["observer_cycles_realistic_max"]) / (n * budget)
+                npf_isr = isr["isr_cycles_art_noprefetch_max"]
+                dm = t[9] if self.flash_stats else [0] * m
+                npf = max(c + ws * (i + d) for c, i, d in zip(cyc, t[7], dm))
+                out["cpu_load_art_noprefetch_pct"] = 100.0 * (n * npf_isr + npf) / (n * budget)
+                pf_isr = isr["isr_cycles_art_prefetch_max"]
+                pf = max(c + ws * (j + d) for c, j, d in zip(cyc, t[8], dm))
+                out["cpu_load_art_prefetch_pct"] = 100.0 * (n * pf_isr + pf) / (n * budget)
+            out["observer_deadline_met"] = out["cpu_load_est_pct"] < 100.0
+        return out
+
     def profile(self) -> dict:
-        """Executed instructions and estimated cycles per C function, per invocation on average.
+        """Executed instructions and estimated cycles per C function, per control period on
+        average (the control ISR, and the observer task's runs spread over the periods).
 
         ``inclusive``: every function on the inline chain of an instruction (``ctrl_step``
         includes everything it inlined; calls are not followed: ``ADC_IRQHandler`` does not

@@ -20,6 +20,8 @@ with reset values and these behaviours (RM0090):
   ``BKPSRAM_BASE``) reads 0 without ``RCC_AHB1ENR.BKPSRAMEN``, takes writes only with
   that clock and ``PWR_CR.DBP``, and keeps its contents through :meth:`RegisterModel.reset`
   (a reset of the MCU), not through :meth:`RegisterModel.power_on`;
+* ``SCB_ICSR``: a write of PENDSVSET sets ``pendsv`` (the machine runs ``PendSV_Handler``
+  after the control ISR and clears it); it reads back as PENDSVSET while pending;
 * ``SCB_AIRCR``: a write of the key with SYSRESETREQ sets ``reset_requested`` and calls
   ``on_reset_request`` (the machine stops the emulation there);
 * the operator link's USART, when :attr:`RegisterModel.uart` is set: the registers of
@@ -62,6 +64,7 @@ SCB_CPACR = _H.address("SCB_CPACR")
 DBGMCU_IDCODE = _H.address("DBGMCU_IDCODE")
 RCC_CSR, RCC_APB1ENR, RCC_AHB1ENR = (_H.address(n) for n in ("RCC_CSR", "RCC_APB1ENR", "RCC_AHB1ENR"))
 PWR_CR, SCB_AIRCR = _H.address("PWR_CR"), _H.address("SCB_AIRCR")
+SCB_ICSR, ICSR_PENDSVSET = _H.address("SCB_ICSR"), _H.value("SCB_ICSR_PENDSVSET")
 BKPSRAM_BASE, BKPSRAM_SIZE = _H.value("BKPSRAM_BASE"), 0x1000
 GPIO_BASES = tuple(_H.value("GPIOA_BASE") + 0x400 * k for k in range(5))  # ports A..E
 GPIO_IDR = tuple(_H.address("GPIO_IDR", base=b) for b in GPIO_BASES)
@@ -104,7 +107,7 @@ ADDRESSES: dict[str, int] = {
     **{f"TIM1_CCR{k + 1}": a for k, a in enumerate(TIM1_CCR)},
     **{f"ADC{k + 1}_SR": a for k, a in enumerate(ADC_SR)},
     **{f"ADC{k + 1}_JDR{n + 1}": a for k, row in enumerate(ADC_JDR) for n, a in enumerate(row)},
-    "DWT_CYCCNT": DWT_CYCCNT, "SCB_CPACR": SCB_CPACR, "DBGMCU_IDCODE": DBGMCU_IDCODE,
+    "DWT_CYCCNT": DWT_CYCCNT, "SCB_CPACR": SCB_CPACR, "SCB_ICSR": SCB_ICSR, "DBGMCU_IDCODE": DBGMCU_IDCODE,
     "RCC_CSR": RCC_CSR, "RCC_APB1ENR": RCC_APB1ENR, "RCC_AHB1ENR": RCC_AHB1ENR, "PWR_CR": PWR_CR,
     **{f"GPIO{'ABCDE'[k]}_IDR": a for k, a in enumerate(GPIO_IDR)},
     **{f"GPIO{'ABCDE'[k]}_PUPDR": a for k, a in enumerate(GPIO_PUPDR)},
@@ -142,6 +145,7 @@ class RegisterModel:
         self.csr_flags |= RESET_FLAGS[cause]
         self.v: dict[int, int] = {RCC_CR: RCC_CR_RESET, RCC_PLLCFGR: RCC_PLLCFGR_RESET, DBGMCU_IDCODE: self.idcode}
         self.bkin = False
+        self.pendsv = False
         self.iwdg_reloads = 0
         self.cyccnt_offset = 0
         if getattr(self, "uart", None) is not None:
@@ -195,6 +199,8 @@ class RegisterModel:
             v |= TIM_SR_BIF
         elif word == DWT_CYCCNT:
             v = (self.cycles_now() - self.cyccnt_offset) & 0xFFFF_FFFF
+        elif word == SCB_ICSR:
+            v = ICSR_PENDSVSET if self.pendsv else 0        # PENDSVSET reads the pending state
         return v
 
     def put(self, word: int, old: int, new: int, written: int, mask: int) -> int:
@@ -214,6 +220,10 @@ class RegisterModel:
             new &= 0x00FF_FFFF & ~RCC_CSR_RMVF
         elif word == PWR_CR and not self.v.get(RCC_APB1ENR, 0) & RCC_APB1ENR_PWREN:
             new = old                                       # no PWR clock: the write is lost
+        elif word == SCB_ICSR:
+            if written & ICSR_PENDSVSET:
+                self.pendsv = True                          # PendSV pending (the machine runs it)
+            new = 0
         elif word == SCB_AIRCR:
             if (written & mask) >> 16 == AIRCR_KEY >> 16 and written & AIRCR_SYSRESETREQ:
                 self.reset_requested = True
