@@ -93,8 +93,8 @@ TELEMETRY = (
 class Field(NamedTuple):
     """One member of a struct: its C type, element count, unit and format, and for the
     state its reset values (a number or the name of a constant of ``pllc_params.h``,
-    one per element) and the reset that sets it (``"cold"``: ctrl_init only;
-    ``"observer"``: also every restart of the synchronisation)."""
+    one per element) and the reset that sets it (``"cold"``: ctrl_init only; ``"observer"``: also every restart of the
+    synchronisation; ``"task"``: by the observer task, on a request that says restart)."""
     name: str
     ctype: str
     n: int
@@ -148,10 +148,14 @@ STATE = (
     Field("f_phi", "int32_t", 4, "", "Q30", "F[cos theta], F[sin theta]", (0,) * 4, _T),
     Field("r", "int32_t", 4, "", "Q(F_R)", "information matrix a, b, c, d", ("R0", 0, 0, "R0"), _T),
     Field("th", "int32_t", 3, "1/s, A/s", "Q(F_TH)", "theta_hat = [w, c1, c2]", ("TH0_W", 0, 0), _T),
+    Field("psc", "int32_t", 8, "V, A", "Q(F_V), Q(F_I)", "the positive-sequence filter: v's output and previous "
+          "input (re, im, re, im), then ig's; the task's, set at its first run after a restart (psc_start), "
+          "so reset by ctrl_init only", (0,) * 8),
+    Field("th0_lp", "int32_t", 1, "1/s", "Q(F_TH)", "low-pass of theta_hat[0] (its slope, for the lag compensation "
+          "of the positive-sequence filter)", ("TH0_W",), _T),
     Field("res", "int32_t", 3, "rad, Hz, V", "binary angle, Q16, Q16", "the task's result: e_phi, f_hat, vg_hat",
           (0, "F_NOM_Q16", 0)),
     # the request (ctrl_step writes it in a due period, when the task has finished; the task reads it)
-    Field("in_y", "int32_t", 4, "A, V", "Q(F_I), Q(F_V)", "request: ig and v in the frame (d, q)", (0,) * 4),
     Field("in_vg", "int32_t", 4, "V, A", "Q(F_V), Q(F_I)", "request: v and ig, stationary frame "
           "(alpha, beta)", (0,) * 4),
     Field("in_sc", "int32_t", 2, "", "Q30", "request: sin, cos of the frame angle", (0, 0)),

@@ -186,6 +186,10 @@ class LsConfig:
     f0: float = _f(1.0, "", "initial gain F(0) = I/f0", gt=0.0, ge=1e-6, le=1e6)  # bounds: numerics of R(0) = f0 I
     dc_block_rad_s: float = _f(10.0, "rad/s", "corner of the DC-rejecting stage on the observer's voltage and "
                                "grid-current inputs (0: off); its phase lead is compensated", ge=0.0, le=50.0)
+    psc_rad_s: float = _f(0.0, "rad/s", "bandwidth of the positive-sequence filter on the observer's inputs "
+                          "(a complex first-order filter with a null at the negative sequence of f_nom; its phase, "
+                          "gain and group delay are compensated; 200 rejects unbalance; 0: off, the paper's "
+                          "observer)", ge=0.0, le=1000.0)  # bounds: above about 600 rad/s the filter amplifies the 5th to 13th harmonics
     decimation: int = _f(2, "", "the observer and the least squares run every N-th PWM period (the adaptive PLLs), "
                          "in a task below the control interrupt (the firmware's PendSV); their result is "
                          "used N periods after its sample", ge=1, le=8)  # bounds: 8 keeps f_pwm/N above 3.75 kHz at 30 kHz, 75 samples per grid period

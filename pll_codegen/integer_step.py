@@ -241,16 +241,62 @@ def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 4], v_al: i
     # halved to Q(F_X - 1) so that it is an int32
     e: i32
     m: u32
+    # the reference turned by the phase of the input stages (the DC-rejecting stage, the
+    # positive-sequence filter) at the estimated frequency
+    dw = sub_sat32(th[0], P.TH0_W)
+    ref = u32(st.in_ref + u32(P.DC_D0) + u32(mulc(dw, P.DC_D1)))
     if P.ATAN:
-        # the reference turned by the DC-rejecting stage's phase at the estimated frequency
-        ref = u32(st.in_ref + u32(P.DC_D0) + u32(mulc(sub_sat32(th[0], P.TH0_W), P.DC_D1)))
         ang, m = atan2_mag_bam32(x2h, x1h)
         e = bam_diff(ref, ang)
     else:
-        e = mulc(rshr_sat32(i64(P.SPHI) * x1h - i64(P.CPHI) * x2h, 30), P.SRF_X)
+        sr, cr = sincos_q30(ref)
+        e = mulc(rshr_sat32(i64(sr) * x1h - i64(cr) * x2h, 30), P.SRF_X)
         m = mag32(x2h, x1h)
     mag = i32((m + 1) >> 1)                          # m <= 2^31 sqrt(2) + 1/2
-    return e, mulc(th[0], P.FHAT_TH), mulc(mag, P.VG_X)
+    w_hat: i32
+    if P.PSC:
+        # the filter's group delay, added back on a ramp: tau (th0 - lp(th0)) / FLP_S, the
+        # slope limited to the grid code's ROCOF; and
+        # its gain off w0, 1/|H| = 1 + c1 dw + c2 dw^2 (a Q31 fraction, |.| < 1/2 in the envelope)
+        st.th0_lp = add_sat32(st.th0_lp, mulhr(sub_sat32(th[0], st.th0_lp), P.K_FLP))
+        sl = sub_sat32(th[0], st.th0_lp)
+        sl = P.FLP_MAX if sl > P.FLP_MAX else (-P.FLP_MAX if sl < -P.FLP_MAX else sl)   # the ROCOF limit's
+        w_hat = add_sat32(th[0], mulc(sl, P.PSC_TAU))
+        gk = add_sat32(mulc(dw, P.PSC_C1), mulc(mulhr(dw, dw), P.PSC_C2))
+        mag = add_sat32(mag, dbl(mulhr(mag, gk)))
+    else:
+        w_hat = th[0]
+    return e, mulc(w_hat, P.FHAT_TH), mulc(mag, P.VG_X)
+
+
+@when("PSC")
+@inline
+def psc_start(f: Arr[i32, 8], k: int, xr: i32, xi: i32):
+    """The filter's steady state for x at w0: y_prev = x_prev = w x (w = e^(-j w0 Ts_obs), Q31)."""
+    ar = dbl(hm(P.PSC_WR, xr, P.PSC_WI, xi))
+    ai = dbl(hp(P.PSC_WR, xi, P.PSC_WI, xr))
+    f[k] = ar
+    f[k + 1] = ai
+    f[k + 2] = ar
+    f[k + 3] = ai
+
+
+@when("PSC")
+@inline
+def psc_step(f: Arr[i32, 8], k: int, xr: i32, xi: i32) -> tuple[i32, i32]:
+    """One step of y+ = y + (p - 1) y + g (x - w x_prev) on the complex x = xr + j xi, the
+    coefficients in Q31 (|p - 1|, |g| < 1/2, |w| = 1), each complex product as two sums of
+    high-word products, doubled; f[k..k+3] = y (re, im), x_prev (re, im)."""
+    dr = sub_sat32(xr, dbl(hm(P.PSC_WR, f[k + 2], P.PSC_WI, f[k + 3])))
+    di = sub_sat32(xi, dbl(hp(P.PSC_WR, f[k + 3], P.PSC_WI, f[k + 2])))
+    yr = add_sat32(add_sat32(f[k], dbl(hm(P.PSC_QR, f[k], P.PSC_QI, f[k + 1]))), dbl(hm(P.PSC_GR, dr, P.PSC_GI, di)))
+    yi = add_sat32(add_sat32(f[k + 1], dbl(hp(P.PSC_QR, f[k + 1], P.PSC_QI, f[k]))),
+                   dbl(hp(P.PSC_GR, di, P.PSC_GI, dr)))
+    f[k] = yr
+    f[k + 1] = yi
+    f[k + 2] = xr
+    f[k + 3] = xi
+    return yr, yi
 
 
 @public
@@ -264,9 +310,20 @@ def ctrl_observe(s: State):
         reset_task(s)
     if P.ADAPTIVE:
         rot = rot31(s.in_sc[0], s.in_sc[1])
-        vg = s.in_vg
-        s.res[0], s.res[1], s.res[2] = observer(s, s.in_sc[0], s.in_sc[1], rot, s.in_y, vg[0], vg[1], vg[2],
-                                                vg[3])
+        vg: Arr[i32, 4] = [s.in_vg[0], s.in_vg[1], s.in_vg[2], s.in_vg[3]]     # v, ig (alpha, beta)
+        if P.PSC:
+            # the positive sequence of v and ig (model.psc_constants); at the first run the
+            # filter starts in its steady state at w0
+            f = s.psc
+            if s.started == 0:
+                psc_start(f, 0, vg[0], vg[1])
+                psc_start(f, 4, vg[2], vg[3])
+            vg[0], vg[1] = psc_step(f, 0, vg[0], vg[1])
+            vg[2], vg[3] = psc_step(f, 4, vg[2], vg[3])
+        y: Arr[i32, 4] = [0, 0, 0, 0]                  # ig and v in the frame
+        y[0], y[1] = park(rot, vg[2], vg[3])
+        y[2], y[3] = park(rot, vg[0], vg[1])
+        s.res[0], s.res[1], s.res[2] = observer(s, s.in_sc[0], s.in_sc[1], rot, y, vg[0], vg[1], vg[2], vg[3])
 
 
 @inline
@@ -615,8 +672,6 @@ def ctrl_step(s: State, inp: Input, out: Output):
                         s.obs_hold[0] = s.res[0]
                         s.obs_hold[1] = s.res[1]
                         s.obs_hold[2] = s.res[2]
-                    for k in range(4):
-                        s.in_y[k] = y[k]
                     s.in_vg[0] = v_al
                     s.in_vg[1] = v_be
                     s.in_vg[2] = g_al

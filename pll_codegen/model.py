@@ -53,7 +53,8 @@ from .powerflow import OperatingPoint
 __all__ = [
     "State", "FLAG_BREAK", "FLAG_RESET", "FLAG_ENABLE", "FAULT_OVERCURRENT", "FAULT_BREAK",
     "FAULT_OVERVOLTAGE", "FAULT_UNDERVOLTAGE", "FAULT_LOST_LOCK", "FAULT_SYNC_FAILED", "FAULT_NAMES",
-    "StepOutput", "FloatController", "modulator_reach", "dc_block_constants", "estimate_bounds",
+    "StepOutput", "FloatController", "modulator_reach", "dc_block_constants", "estimate_bounds", "psc_constants",
+    "FLAG_OBS_LATE", "FLP_S",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -98,6 +99,74 @@ class DcBlock(NamedTuple):
     c_im: float     #: imaginary part of c
 
 
+class Psc(NamedTuple):
+    """The positive-sequence filter on the observer's inputs (:func:`psc_constants`)."""
+    p: complex       #: pole, r e^(j w0 Ts_obs)
+    w: complex       #: e^(-j w0 Ts_obs): the zero, a null at the negative sequence of w0
+    g: complex       #: gain: unit gain, zero phase at +w0
+    tau: float       #: group delay at w0 [s] (the frequency estimate's lag it adds)
+    c1: float        #: 1/|H(w)| = 1 + c1 (w - w0) + c2 (w - w0)^2 + ...: the amplitude estimate's
+    c2: float        #: correction (the zero's gain grows with the frequency: c1 ~ 1/(2 w0))
+
+
+#: time constant of the low-pass whose difference from theta_hat[0] gives its slope (the
+#: positive-sequence filter's lag compensation) [s]
+FLP_S = 0.02
+
+
+def psc_filter(cfg: Config):
+    """``H(w)`` of the positive-sequence filter at the observer's rate, or None when it is
+    off (``ls.psc_rad_s = 0`` or a conventional PLL)."""
+    import cmath
+    a = cfg.ls.psc_rad_s
+    if a <= 0.0 or not cfg.pll.kind.startswith("adaptive"):
+        return None
+    t = cfg.ts_obs_s
+    w0 = cfg.omega_nom
+    r = math.exp(-a * t)
+    p = r * cmath.exp(1j * w0 * t)
+    wz = cmath.exp(-1j * w0 * t)
+    g = (1.0 - r) / (1.0 - cmath.exp(-2j * w0 * t))
+
+    def h(w):
+        z1 = cmath.exp(-1j * w * t)
+        return g * (1.0 - wz * z1) / (1.0 - p * z1)
+    return h, p, wz, g
+
+
+def psc_constants(cfg: Config) -> Psc | None:
+    """The positive-sequence filter on the observer's inputs (v and i_g, stationary frame,
+    as ``x = alpha + j beta``), or None when it is off.
+
+    ``y+ = p y + g (x - w x_prev)`` at the observer's rate: a complex first-order filter
+    whose zero ``w = e^(-j w0 Ts_obs)`` cancels the negative sequence at ``w0`` exactly
+    and whose pole ``p = r e^(j w0 Ts_obs)``, ``r = exp(-a Ts_obs)``, passes the positive
+    sequence with unit gain and zero phase at ``w0`` (``g`` normalises it). The grid is
+    linear and the same on every phase, so its sequences are independent: filtered alike,
+    v and i_g obey the plant's equation with the grid voltage filtered alike, and the
+    observer estimates the positive sequence of the grid voltage, without the 2w ripple
+    a negative sequence gives it. Off the nominal frequency the filter turns the estimate by
+    ``arg H(w)`` (about ``-tau (w - w0)``), scales it by ``|H(w)|`` and lets
+    ``|H(-w)|`` (about ``a |w - w0| / (4 w0^2)``) of the negative sequence through; the
+    phase goes into the detector's reference with the DC-rejecting stage's
+    (:func:`dc_block_constants`), the gain into the amplitude estimate (``c2``), the
+    group delay ``tau`` into the frequency estimate's lag compensation.
+    ``1/|H|`` is taken to second order in ``w - w0`` (``c1``, ``c2``).
+    """
+    f = psc_filter(cfg)
+    if f is None:
+        return None
+    h, p, wz, g = f
+    w0 = cfg.omega_nom
+    dw = 0.01 * w0
+    import cmath
+    tau = -(cmath.phase(h(w0 + dw)) - cmath.phase(h(w0 - dw))) / (2.0 * dw)
+    inv = lambda w: 1.0 / abs(h(w))
+    c1 = (inv(w0 + dw) - inv(w0 - dw)) / (2.0 * dw)
+    c2 = (inv(w0 + dw) + inv(w0 - dw) - 2.0 * inv(w0)) / (2.0 * dw * dw)
+    return Psc(p, wz, g, tau, c1, c2)
+
+
 def dc_block_constants(cfg: Config) -> DcBlock:
     """The observer's DC-rejecting stage and its phase compensation.
 
@@ -107,7 +176,8 @@ def dc_block_constants(cfg: Config) -> DcBlock:
     same on every input of the observer it keeps the observer's relations exact: the
     observer then estimates the grid voltage through the same filter, a sinusoid
     that leads by ``delta(w) = arg H(e^(j w Ts))`` (about ``eps/w``) with gain
-    ``|H| = 1 - (eps/w)^2/2``. The phase detector adds ``delta``, taken linear in the
+    ``|H| = 1 - (eps/w)^2/2``. The phase detector adds ``delta`` (with the positive-sequence
+    filter's phase, :func:`psc_constants`, when it is on), taken linear in the
     frequency estimate about the nominal (the
     neglected curvature is ``eps/w0 (dw/w0)^2``: 8e-5 rad at 5 % and eps = 10 rad/s).
 
@@ -120,14 +190,21 @@ def dc_block_constants(cfg: Config) -> DcBlock:
     """
     import cmath
     eps = cfg.ls.dc_block_rad_s
-    if eps <= 0.0 or not cfg.pll.kind.startswith("adaptive"):
-        return DcBlock(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-    k = eps * cfg.ts_s
+    adaptive = cfg.pll.kind.startswith("adaptive")
+    k = eps * cfg.ts_s if eps > 0.0 and adaptive else 0.0
     ts = cfg.ts_s
+    psc = psc_filter(cfg)
+    if k == 0.0 and psc is None:
+        return DcBlock(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
 
     def h(w):
-        z1 = cmath.exp(-1j * w * ts)
-        return (1.0 - z1) / (1.0 - (1.0 - k) * z1)
+        out = 1.0 + 0j
+        if k:
+            z1 = cmath.exp(-1j * w * ts)
+            out *= (1.0 - z1) / (1.0 - (1.0 - k) * z1)
+        if psc is not None:
+            out *= psc[0](w)                # the positive-sequence filter's, compensated with it
+        return out
 
     def delta(w):
         return cmath.phase(h(w))
@@ -135,7 +212,7 @@ def dc_block_constants(cfg: Config) -> DcBlock:
     dw = 0.01 * w0
     # a lead in time is a smaller angle in the paper's dq frame (phi = theta - w t): the
     # estimate's dq angle is phi - delta, so the detector's reference is phi_ref - delta
-    c = k / (cmath.exp(1j * w0 * ts) - 1.0 + k)
+    c = k / (cmath.exp(1j * w0 * ts) - 1.0 + k) if k else 0j
     return DcBlock(k, -delta(w0), -(delta(w0 + dw) - delta(w0 - dw)) / (2.0 * dw), 1.0 / abs(h(w0)),
                    c.real, c.imag)
 
@@ -295,6 +372,12 @@ class FloatController:
         self.bounds = estimate_bounds(cfg)
         self.dcb = dc_block_constants(cfg)
         self.k_dc, self.d0, self.d1, self.h_inv = self.dcb.k, self.dcb.d0, self.dcb.d1, self.dcb.h_inv
+        #: the positive-sequence filter on the observer's inputs (None: off), and the first-order
+        #: low-pass of theta_hat[0] whose difference estimates its slope for the lag compensation
+        self.psc = psc_constants(cfg)
+        self.k_flp = cfg.ts_obs_s / FLP_S
+        #: the slope estimate's limit: the grid code's ROCOF limit (faster is a trip, or a step)
+        self.flp_max = FLP_S * TWO_PI * grid_code_values(cfg)["rocof_hz_s"]
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -363,6 +446,8 @@ class FloatController:
         self.R = [[f0, 0.0, 0.0], [0.0, f0, 0.0], [0.0, 0.0, f0]]
         self.th = [self.w0, 0.0, 0.0]
         self.x_hat = (0.0, 0.0)
+        self.psc_v = self.psc_g = None   # the filter's (y, x_prev) per input, set at the first run
+        self.th0_lp = self.w0
 
     def _dc_block(self, iga, igb, va, vb):
         """The observer's inputs without their DC (see :func:`dc_block_constants`)."""
@@ -526,6 +611,18 @@ class FloatController:
         """GPEBO + least squares on one sample (every ``n_obs`` periods; ``u1``: the PLL's
         frequency then); returns (e_phi, f_hat [Hz], vg_hat [V])."""
         cfg = self.cfg
+        psc = self.psc
+        if psc is not None:
+            # the positive sequence of v and i_g (psc_constants), then their dq values
+            xv, xg = complex(va, vb), complex(iga, igb)
+            if self.psc_v is None:                 # the filter's steady state at w0
+                self.psc_v, self.psc_g = (psc.w * xv, psc.w * xv), (psc.w * xg, psc.w * xg)
+            yv = psc.p * self.psc_v[0] + psc.g * (xv - psc.w * self.psc_v[1])
+            yg = psc.p * self.psc_g[0] + psc.g * (xg - psc.w * self.psc_g[1])
+            self.psc_v, self.psc_g = (yv, xv), (yg, xg)
+            va, vb, iga, igb = yv.real, yv.imag, yg.real, yg.imag
+            y1, y2 = park(iga, igb, theta)
+            y3, y4 = park(va, vb, theta)
         # z in the stationary frame: dz_s/dt = -J f, f = (v - rg ig)/Lg
         fa = (va - cfg.plant.rg_ohm * iga) * self.inv_lg
         fb = (vb - cfg.plant.rg_ohm * igb) * self.inv_lg
@@ -594,12 +691,25 @@ class FloatController:
             sg["x"] = (x1, x2)
         # the DC-rejecting stage's phase lead at the estimated frequency, compensated
         # (ATAN: at the estimated frequency; SRF: at the nominal one)
+        phi = self.phi_ref + self.d0 + self.d1 * (th[0] - self.w0)
         if self.atan:
-            e = wrap_pi(self.phi_ref + self.d0 + self.d1 * (th[0] - self.w0) - math.atan2(x2, x1))
+            e = wrap_pi(phi - math.atan2(x2, x1))
         else:
-            phi = self.phi_ref + self.d0
             e = (math.sin(phi) * x1 - math.cos(phi) * x2) / self.x_norm
-        return e, th[0] / TWO_PI, cfg.plant.lg_h * self.h_inv * math.hypot(x1, x2)
+        w_hat = th[0]
+        vg_hat = cfg.plant.lg_h * self.h_inv * math.hypot(x1, x2)
+        if psc is not None:
+            # the filter's group delay makes the frequency estimate lag a ramp by tau ROCOF:
+            # added back from theta_hat[0]'s slope (its difference from a low-pass of time
+            # constant FLP_S), the slope limited to the grid code's ROCOF (a step is not a ramp:
+            # its overshoot stays within tau x ROCOF); and its gain off w0,
+            # 1/|H| = 1 + c1 (w - w0) + c2 (w - w0)^2
+            self.th0_lp += self.k_flp * (th[0] - self.th0_lp)
+            slope = min(max(th[0] - self.th0_lp, -self.flp_max), self.flp_max)
+            w_hat = th[0] + psc.tau / FLP_S * slope
+            dw = th[0] - self.w0
+            vg_hat *= 1.0 + dw * (psc.c1 + psc.c2 * dw)
+        return e, w_hat / TWO_PI, vg_hat
 
     def _slow_checks(self, v_amp: float, e: float, f_hat: float, vg_hat: float, vdc: float, i_abc, ig_dq) -> int:
         """The checks run one per sample in turn, as in C (integer_step.slow_checks)."""

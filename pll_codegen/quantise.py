@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 from .config import Config, grid_code_values
 from .facts import Facts, facts_for
-from .model import N_SLOW, dc_block_constants, estimate_bounds, modulator_reach, stage_ticks
+from .model import (FLP_S, N_SLOW, Psc, dc_block_constants, estimate_bounds, modulator_reach, psc_constants,
+                    stage_ticks)
 from .powerflow import OperatingPoint
 from .range_file import formats_for
 from .ranges import SignalRange
@@ -206,15 +207,34 @@ class FixedParams:
                "(1 - lam)/M in the R format (keeps R >= I/M)")
         self.i("R0", ls.f0, round(ls.f0 * 2 ** F["r"]), "initial R = f0 I")
         self.i("TH0_W", w0, round(w0 * 2 ** F["th"]), "initial theta_hat[0] = w_nom")
+        # the positive-sequence filter on the observer's inputs (model.psc_constants)
+        psc = psc_constants(cfg)
+        self.i("PSC", float(psc is not None), int(psc is not None), "1: the observer's inputs pass the "
+               "positive-sequence filter")
+        i31 = lambda name, v, doc: self.i(name, v, max(-I32_MAX, min(I32_MAX, round(v * 2 ** 31))), doc + " (Q31)")
+        if psc is None:       # off: its constants exist all the same (zero), as every switch's do
+            psc, fm, k_flp = Psc(1.0 + 0j, 0j, 0j, 0.0, 0.0, 0.0), 0.0, 0.0
+        else:
+            fm = FLP_S * 2.0 * math.pi * grid_code_values(cfg)["rocof_hz_s"]
+            k_flp = cfg.ts_obs_s / FLP_S
+        i31("PSC_QR", psc.p.real - 1.0, "positive-sequence filter: p - 1, real part")
+        i31("PSC_QI", psc.p.imag, "positive-sequence filter: p - 1, imaginary part")
+        i31("PSC_WR", psc.w.real, "positive-sequence filter: the zero w = e^(-j w0 Ts_obs), real part")
+        i31("PSC_WI", psc.w.imag, "positive-sequence filter: w, imaginary part")
+        i31("PSC_GR", psc.g.real, "positive-sequence filter: gain g, real part")
+        i31("PSC_GI", psc.g.imag, "positive-sequence filter: g, imaginary part")
+        self.q32("FLP", k_flp, "Ts_obs / FLP_S: the low-pass of theta_hat[0]")
+        self.i("FLP_MAX", fm, round(fm * 2 ** F["th"]), "the slope estimate th0 - lp(th0) at the grid code's "
+               "ROCOF limit (its bound)")
+        self.c("PSC_TAU", psc.tau / FLP_S, F["th"], F["th"], "the filter's group delay / FLP_S "
+               "(the frequency estimate's lag compensation)")
+        self.c("PSC_C1", psc.c1, F["th"], 31, "1/|H| = 1 + c1 dw + c2 dw^2: c1 [s/rad] into a Q31 fraction")
+        self.c("PSC_C2", psc.c2, 2 * F["th"] - 32, 31, "c2 [s^2/rad^2] into a Q31 fraction")
         # PLL
         op = facts.op
         adaptive = cfg.pll.kind.startswith("adaptive")
         phi_ref = op.phi_ref_rad if adaptive else 0.0
         self.i("PHIREF", phi_ref, round(phi_ref * bam) & U32, "phi_ref [binary angle]")
-        self.i("SPHI", math.sin(phi_ref + d0), round(math.sin(phi_ref + d0) * 2 ** 30),
-               "sin(phi_ref + DC_D0) Q30")
-        self.i("CPHI", math.cos(phi_ref + d0), round(math.cos(phi_ref + d0) * 2 ** 30),
-               "cos(phi_ref + DC_D0) Q30")
         self.c("SRF_X", bam * pl.lg_h / cfg.grid.vg_v, F["x"], 0, "SRF: 1/(Vg/Lg) to binary angle")
         self.c("SRF_V", bam / cfg.v_ref_peak_v, F["v"], 0, "SRF: 1/V_ref to binary angle")
         self.c("KP", cfg.pll.kp / bam, 0, F["u1"], "PLL Kp [rad/s per rad]")
@@ -341,7 +361,7 @@ class FixedParams:
                         return
                     break
         if value == 0:
-            k, frac = 0, 0
+            k, frac = 0, max(0, fo - fx)        # a zero product: any shift that is not a left one
         else:
             frac = 30 - math.ceil(math.log2(abs(value)))   # |k| < 2**30
         n = fx + frac - fo

@@ -14,6 +14,8 @@ Two runs over the firmware:
 Suppressions, each needed and nothing more:
 
 * ``missingIncludeSystem``: cppcheck does not see newlib's ``<stdint.h>``;
+* ``toomanyconfigs``: an information message (more than 12 ``#if`` combinations in the
+  step; the ones that build are those ``pllc_params.h`` sets, which cppcheck checks);
   that is expected, and its own knowledge of the standard types is used;
 * ``unusedStructMember`` in run 2 only: a header analysed alone has no users of
   its types (``ctrl_state_t``' members are used in ``pllc_controller.c``, which
@@ -53,6 +55,7 @@ BASE = [
     "--language=c",
     "--platform={platform}",      # unix32: ILP32, as arm-none-eabi
     "--suppress=missingIncludeSystem",
+    "--suppress=toomanyconfigs",  # information only: the step's #if switches are set by pllc_params.h
     "--quiet",
     f"--template={TEMPLATE}",
 ]
