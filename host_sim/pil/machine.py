@@ -660,6 +660,16 @@ class PilStep:
                 self._record_task(self._end())
         return self._read_out()
 
+    def _exception(self, stub, record) -> int:
+        """Run an exception handler through its stub to its return, its costs (with the
+        entry and exit) given to ``record``; the cycles it took."""
+        self._begin()
+        c0 = self._cycles_now()
+        self._call(stub)
+        if self.count:
+            record(self._end(self.model.exception_cycles))
+        return self._cycles_now() - c0
+
     def _read_out(self, enable=None, ccr=None) -> FixedOutput:
         c0, c1, c2, en, state, _observe, fault, *tel = _OUT.unpack(self.uc.mem_read(self.p_out, _OUT.size))
         return FixedOutput(ccr=(c0, c1, c2) if ccr is None else ccr, enable=en if enable is None else enable,
@@ -693,12 +703,7 @@ class PilStep:
         if flags & CTRL_IN_RESET:
             self.uc.mem_write(self._addr("fw_reset_request"), (1).to_bytes(4, "little"))
         self._paint(self.sp_isr)
-        self._begin()
-        c0 = self._cycles_now()
-        self._call(self._stub_adc)
-        if self.count:
-            self._record(self._end(self.model.exception_cycles))
-        isr_cycles = self._cycles_now() - c0
+        isr_cycles = self._exception(self._stub_adc, self._record)
         self._stack_used(self.sp_isr)
         task_cycles = 0
         if regs.pendsv:
@@ -709,12 +714,7 @@ class PilStep:
             if self.link:
                 self._main_unmask(self.PRIO_OBS)
             regs.pendsv = False
-            self._begin()
-            t0 = self._cycles_now()
-            self._call(self._stub_pendsv)
-            if self.count:
-                self._record_task(self._end(self.model.exception_cycles))
-            task_cycles = self._cycles_now() - t0
+            task_cycles = self._exception(self._stub_pendsv, self._record_task)
         regs.bkin = False
         ccr = (v.get(TIM1_CCR[0], 0), v.get(TIM1_CCR[1], 0), v.get(TIM1_CCR[2], 0))
         enable = 1 if v.get(TIM1_BDTR, 0) & TIM_BDTR_MOE else 0
