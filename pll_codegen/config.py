@@ -189,7 +189,7 @@ class LsConfig:
     psc_rad_s: float = _f(0.0, "rad/s", "bandwidth of the positive-sequence filter on the observer's inputs "
                           "(a complex first-order filter with a null at the negative sequence of f_nom; its phase, "
                           "gain and group delay are compensated; 200 rejects unbalance; 0: off, the paper's "
-                          "observer)", ge=0.0, le=1000.0)  # bounds: above about 600 rad/s the filter amplifies the 5th to 13th harmonics
+                          "observer)", ge=0.0, le=600.0)  # bounds: above 600 rad/s the filter amplifies the 5th to 13th harmonics, and its gain g (about a / 2 w0) leaves the Q31 range near 2 w0
     decimation: int = _f(2, "", "the observer and the least squares run every N-th PWM period (the adaptive PLLs), "
                          "in a task below the control interrupt (the firmware's PendSV); their result is "
                          "used N periods after its sample", ge=1, le=8)  # bounds: 8 keeps f_pwm/N above 3.75 kHz at 30 kHz, 75 samples per grid period
@@ -396,8 +396,9 @@ class BudgetConfig:
                                          ge=1, le=168_000)  # bounds: as isr_instructions_max
     isr_instructions_aim: int = _f(800, "instructions", "the aim for the worst-case ISR (reported, not a limit)",
                                    ge=1, le=168_000)  # bounds: as isr_instructions_max, and <= it (cross check)
-    cpu_load_max_pct: float = _f(100.0, "%", "worst-case estimated ISR cycles per control period "
-                                 "(the flash as it is: 5 wait states, the ART's caches and prefetch)", gt=0.0,
+    cpu_load_max_pct: float = _f(100.0, "%", "worst-case estimated cycles of N control ISRs and one observer "
+                                 "task over N control periods (N = ls.decimation; the flash as it is: 5 wait "
+                                 "states, the ART's caches and prefetch)", gt=0.0,
                                  le=100.0)  # bounds: an ISR longer than its period overruns
     flash_bytes_max: int = _f(1048576, "B", "flash image (vector table, code, rodata, .data image)",
                               ge=1, le=1048576)  # bounds: the STM32F407VG's 1 MiB flash
@@ -637,6 +638,14 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError("budget.isr_instructions_aim", cfg.budget.isr_instructions_aim,
                           f"must be <= budget.isr_instructions_max = {cfg.budget.isr_instructions_max} "
                           "[instructions] (the aim lies within the budget)")
+    if cfg.ls.psc_rad_s > 0.0:
+        # the filter's gain g = (1 - r) / (2 sin(w0 Ts_obs)) is a Q31 coefficient (model.psc_constants)
+        t = cfg.ts_obs_s
+        g = (1.0 - math.exp(-cfg.ls.psc_rad_s * t)) / (2.0 * math.sin(cfg.omega_nom * t))
+        if not 0.0 < g < 0.99:
+            raise ConfigError("ls.psc_rad_s", cfg.ls.psc_rad_s,
+                              f"gives the positive-sequence filter a gain of {g:.3g} (it must stay below 0.99, a Q31 "
+                              f"coefficient): at most about {1.9 * cfg.omega_nom:.0f} rad/s at this grid frequency")
     nyq = 0.5 / cfg.ts_obs_s
     if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
         raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,

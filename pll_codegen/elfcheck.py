@@ -222,7 +222,7 @@ def worst_case_stack(image: ElfImage, root: str, su: dict | None = None,
 # --- the report -------------------------------------------------------------------------
 
 def firmware_report(build, isr: str = "ADC_IRQHandler", break_isr: str = "TIM1_BRK_TIM9_IRQHandler",
-                    reset: str = "Reset_Handler") -> dict:
+                    reset: str = "Reset_Handler", task: str = "PendSV_Handler") -> dict:
     """Sizes, stack and the control ISR's static figures of a firmware build.
 
     Parameters
@@ -243,11 +243,12 @@ def firmware_report(build, isr: str = "ADC_IRQHandler", break_isr: str = "TIM1_B
         ``stack_bytes_isr_frames``: its call tree without the exception frame,
         ``isr_stack_path``; ``isr_static_instructions``: instructions of the ISR
         and its callees, ``isr_functions``; ``isr_fp_instructions``,
-        ``break_fp_instructions`` (lists of text); ``soft_double_symbols``,
+        ``break_fp_instructions``, ``observer_fp_instructions`` (the observer task's,
+        PendSV; lists of text); ``stack_bytes_observer``; ``soft_double_symbols``,
         ``soft_double_calls``; ``thread_fp`` (the code the ISR interrupts uses the
         FPU: the extended frame can really occur); ``stack_bytes_thread`` (reset
-        handler and main), ``stack_bytes_total`` (thread + control ISR + break ISR
-        preempting it + a fault on top, each with the frame it can really get),
+        handler and main), ``stack_bytes_total`` (thread + the observer task + control ISR
+        preempting it + break ISR + a fault on top, each with the frame it can really get),
         ``unknown`` (indirect calls, unknown frames, recursion).
     """
     elf = Path(getattr(build, "elf", build))
@@ -266,6 +267,10 @@ def firmware_report(build, isr: str = "ADC_IRQHandler", break_isr: str = "TIM1_B
     flt_s = worst_case_stack(img, fault_name, su) if fault_name else None
     isr_fp = img.fp_instructions(isr_g.functions)
     brk_fp = img.fp_instructions(brk_g.functions)
+    # the observer task (PendSV, below the control ISR, which may preempt it)
+    has_task = img.has_symbol(task)
+    task_s = worst_case_stack(img, task, su) if has_task else None
+    task_fp = img.fp_instructions(img.call_graph(task).functions) if has_task else []
     thread_fp = img.fp_instructions(thr_g.functions)
     sd = img.soft_double()
     reserve = img.symbol("_min_stack").addr if img.has_symbol("_min_stack") else None
@@ -274,10 +279,15 @@ def firmware_report(build, isr: str = "ADC_IRQHandler", break_isr: str = "TIM1_B
         return None if a is None or b is None else a + b
 
     isr_frames = isr_s.bytes
-    # Nesting: thread -> control ISR -> break ISR (higher priority) -> a fault. Each
-    # exception frame is extended only if the interrupted context has used the FPU.
+    # Nesting: thread -> the observer task -> control ISR -> break ISR (higher priority) ->
+    # a fault. Each exception frame is extended only if the interrupted context has used
+    # the FPU.
     total = thr_s.bytes
-    total = plus(total, plus(isr_s.bytes, exception_frame_bytes(bool(thread_fp))))
+    below = bool(thread_fp)
+    if task_s is not None:
+        total = plus(total, plus(task_s.bytes, exception_frame_bytes(below)))
+        below = bool(task_fp)
+    total = plus(total, plus(isr_s.bytes, exception_frame_bytes(below)))
     total = plus(total, plus(brk_s.bytes, exception_frame_bytes(bool(isr_fp))))
     if flt_s is not None:
         total = plus(total, plus(flt_s.bytes, exception_frame_bytes(bool(brk_fp))))
@@ -301,13 +311,15 @@ def firmware_report(build, isr: str = "ADC_IRQHandler", break_isr: str = "TIM1_B
         "isr_functions": sorted(isr_g.functions),
         "isr_fp_instructions": [f"{n}: {i}" for n, i in isr_fp],
         "break_fp_instructions": [f"{n}: {i}" for n, i in brk_fp],
+        "observer_fp_instructions": [f"{n}: {i}" for n, i in task_fp],
+        "stack_bytes_observer": None if task_s is None else plus(task_s.bytes, exception_frame_bytes(True)),
         "thread_fp": bool(thread_fp),
         "soft_double_symbols": sd["symbols"],
         "soft_double_calls": [f"{c} -> {d} at {i.addr:08x}" for c, d, i in sd["calls"]],
         "stack_bytes_break_isr": plus(brk_s.bytes, exception_frame_bytes(True)),
         "stack_bytes_thread": thr_s.bytes,
         "stack_bytes_total": total,
-        "unknown": isr_s.unknown + brk_s.unknown + thr_s.unknown
+        "unknown": isr_s.unknown + brk_s.unknown + thr_s.unknown + (task_s.unknown if task_s else [])
                    + [" -> ".join(c) for c in isr_s.recursion + brk_s.recursion + thr_s.recursion],
     }
 

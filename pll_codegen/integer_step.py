@@ -285,8 +285,8 @@ def psc_start(f: Arr[i32, 8], k: int, xr: i32, xi: i32):
 @inline
 def psc_step(f: Arr[i32, 8], k: int, xr: i32, xi: i32) -> tuple[i32, i32]:
     """One step of y+ = y + (p - 1) y + g (x - w x_prev) on the complex x = xr + j xi, the
-    coefficients in Q31 (|p - 1|, |g| < 1/2, |w| = 1), each complex product as two sums of
-    high-word products, doubled; f[k..k+3] = y (re, im), x_prev (re, im)."""
+    coefficients in Q31 (each part below 1: quantise refuses one that is not), each complex
+    product as two sums of high-word products, doubled; f[k..k+3] = y (re, im), x_prev (re, im)."""
     dr = sub_sat32(xr, dbl(hm(P.PSC_WR, f[k + 2], P.PSC_WI, f[k + 3])))
     di = sub_sat32(xi, dbl(hp(P.PSC_WR, f[k + 3], P.PSC_WI, f[k + 2])))
     yr = add_sat32(add_sat32(f[k], dbl(hm(P.PSC_QR, f[k], P.PSC_QI, f[k + 1]))), dbl(hm(P.PSC_GR, dr, P.PSC_GI, di)))
@@ -707,7 +707,8 @@ def ctrl_step(s: State, inp: Input, out: Output):
     s.u1 = i32(u1)
     s.theta = bam_add(theta, mulc(s.u1, P.DTH))
     if P.ADAPTIVE:
-        s.obs_phase = 0 if s.obs_phase >= P.OBS_N - 1 else s.obs_phase + 1   # any stored value: a phase
+        # any stored value is a phase (unsigned: a negative one is past the end)
+        s.obs_phase = 0 if u32(s.obs_phase) >= u32(P.OBS_N - 1) else s.obs_phase + 1
 
     fault |= slow_checks(s, inp, y, v_sq, e, f_hat, vg_hat, vdc)
     state_machine(s, fault, inp.flags, e, f_hat, vg_hat, v_sq)

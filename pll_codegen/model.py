@@ -106,7 +106,7 @@ class Psc(NamedTuple):
     g: complex       #: gain: unit gain, zero phase at +w0
     tau: float       #: group delay at w0 [s] (the frequency estimate's lag it adds)
     c1: float        #: 1/|H(w)| = 1 + c1 (w - w0) + c2 (w - w0)^2 + ...: the amplitude estimate's
-    c2: float        #: correction (the zero's gain grows with the frequency: c1 ~ 1/(2 w0))
+    c2: float        #: correction (the zero's gain grows with the frequency: c1 ~ -1/(2 w0))
 
 
 #: time constant of the low-pass whose difference from theta_hat[0] gives its slope (the
@@ -690,7 +690,7 @@ class FloatController:
             sg["th"] = tuple(th)
             sg["x"] = (x1, x2)
         # the DC-rejecting stage's phase lead at the estimated frequency, compensated
-        # (ATAN: at the estimated frequency; SRF: at the nominal one)
+        # at the estimated frequency (both detectors)
         phi = self.phi_ref + self.d0 + self.d1 * (th[0] - self.w0)
         if self.atan:
             e = wrap_pi(phi - math.atan2(x2, x1))

@@ -211,7 +211,11 @@ class FixedParams:
         psc = psc_constants(cfg)
         self.i("PSC", float(psc is not None), int(psc is not None), "1: the observer's inputs pass the "
                "positive-sequence filter")
-        i31 = lambda name, v, doc: self.i(name, v, max(-I32_MAX, min(I32_MAX, round(v * 2 ** 31))), doc + " (Q31)")
+        def i31(name, v, doc):
+            if not -1.0 <= v < 1.0:
+                raise ValueError(f"constant {name} = {v}: not a Q31 coefficient (|.| < 1; ls.psc_rad_s too large "
+                                 f"for the observer's rate)")
+            self.i(name, v, min(I32_MAX, round(v * 2 ** 31)), doc + " (Q31)")
         if psc is None:       # off: its constants exist all the same (zero), as every switch's do
             psc, fm, k_flp = Psc(1.0 + 0j, 0j, 0j, 0.0, 0.0, 0.0), 0.0, 0.0
         else:

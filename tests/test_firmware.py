@@ -185,6 +185,10 @@ def test_control_isr_and_callees_have_no_fp_instructions(img, report):
     assert g.unknown == []                                               # no indirect call
     assert report["isr_fp_instructions"] == []
     assert report["break_fp_instructions"] == []
+    # the observer task, which the control ISR preempts: no FPU either (its frame stays basic)
+    assert "ctrl_observe" in img.call_graph("PendSV_Handler").functions
+    assert report["observer_fp_instructions"] == []
+    assert 0 < report["stack_bytes_observer"] < report["stack_bytes_total"]
 
 
 def test_no_software_double_in_the_default_build(img, report):

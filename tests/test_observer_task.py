@@ -220,3 +220,18 @@ def test_the_firmware_runs_the_task_in_pendsv(cfg, params):
     assert c["observer_runs"] > 300 and c["observer_deadline_met"]
     tel = pil.firmware_telemetry()
     assert 0 < tel["obs_cycles_max"] < 5600 and tel["isr_overruns"] == 0
+
+
+def test_any_stored_phase_is_a_phase(params):
+    """A corrupted obs_phase (negative, or beyond N) is past the end: the next period is
+    due, so the observer cannot fall silent with its last estimates held."""
+    ctl = FixedController(params)
+    k0 = _to_sync(ctl)
+    for bad in (-(1 << 31), -1, 7, (1 << 31) - 1):
+        ctl.s.obs_phase = bad
+        asked = []
+        for k in range(k0, k0 + 3):
+            ctl.step(*_codes(k), FLAG_ENABLE)
+            asked.append(ctl._out.observe)
+        k0 += 3
+        assert asked[1] == 1, (bad, asked)

@@ -999,10 +999,13 @@ class PilStep:
         return out
 
     def _task_summary(self, isr: dict) -> dict:
-        """The observer task's costs, and the load and deadline with it: over the N periods
-        between its requests the CPU runs N control ISRs and one task, so the worst load is
-        (N ISR_max + task_max) / (N period) and the task meets its deadline when that is
-        below 100 %."""
+        """The observer task's costs, and the load and deadline with it.
+
+        Over the N periods between its requests the CPU runs N control ISRs and one task,
+        so the worst load is (N ISR_max + task_max) / (N period), and the task meets its
+        deadline when that is below 100 %. The ``cpu_load_*`` keys become these (the
+        ``isr_cycles_*`` keys stay per ISR); the mean is the run's total over its periods.
+        """
         t = self._tseries
         m = len(t[0])
         if m == 0:
@@ -1012,29 +1015,26 @@ class PilStep:
         cyc = [b + P * k for b, k in zip(t[1], t[2])]
         out = {"observer_runs": m, "observer_instructions_max": max(t[0]),
                "observer_instructions_mean": sum(t[0]) / m, "observer_cycles_est_max": max(cyc)}
+        n = self.obs_n
+        if not n:
+            return out
+        budget = F_CPU_HZ / self.f_pwm_hz
+        load = lambda isr_max, task_max: 100.0 * (n * isr_max + task_max) / (n * budget)
+        out["observer_decimation"] = n
+        out["cpu_load_est_zero_ws_pct"] = load(isr["isr_cycles_est_max"], max(cyc))
+        out["cpu_load_est_pct"] = out["cpu_load_est_zero_ws_pct"]      # the realistic model below replaces it
+        isr_total = isr["isr_cycles_est_mean"] * isr["invocations"]
+        out["cpu_load_est_mean_pct"] = 100.0 * (isr_total + sum(cyc)) / (isr["invocations"] * budget)
         if self.native is not None:
             dm = t[9] if self.flash_stats else [0] * m
+            pf = max(c + ws * (j + d) for c, j, d in zip(cyc, t[8], dm))
+            npf = max(c + ws * (i + d) for c, i, d in zip(cyc, t[7], dm))
             prf = True if not self.boot else bool(self.boot["flash_acr"] & FLASH_ACR_PRFTEN)
-            real = [c + ws * ((j if prf else i) + d) for c, j, i, d in zip(cyc, t[8], t[7], dm)]
-            out["observer_cycles_realistic_max"] = max(real)
-        n = self.obs_n
-        if n:
-            budget = F_CPU_HZ / self.f_pwm_hz
-            isr_zero = isr["isr_cycles_est_max"]
-            out["observer_decimation"] = n
-            out["cpu_load_est_zero_ws_pct"] = 100.0 * (n * isr_zero + max(cyc)) / (n * budget)
-            out["cpu_load_est_mean_pct"] = 100.0 * (isr["isr_cycles_est_mean"] + sum(cyc) / m / n) / budget
-            if "observer_cycles_realistic_max" in out:
-                real_isr = isr["isr_cycles_realistic_max"]
-                out["cpu_load_est_pct"] = 100.0 * (n * real_isr + out["observer_cycles_realistic_max"]) / (n * budget)
-                npf_isr = isr["isr_cycles_art_noprefetch_max"]
-                dm = t[9] if self.flash_stats else [0] * m
-                npf = max(c + ws * (i + d) for c, i, d in zip(cyc, t[7], dm))
-                out["cpu_load_art_noprefetch_pct"] = 100.0 * (n * npf_isr + npf) / (n * budget)
-                pf_isr = isr["isr_cycles_art_prefetch_max"]
-                pf = max(c + ws * (j + d) for c, j, d in zip(cyc, t[8], dm))
-                out["cpu_load_art_prefetch_pct"] = 100.0 * (n * pf_isr + pf) / (n * budget)
-            out["observer_deadline_met"] = out["cpu_load_est_pct"] < 100.0
+            out["observer_cycles_realistic_max"] = pf if prf else npf
+            out["cpu_load_art_prefetch_pct"] = load(isr["isr_cycles_art_prefetch_max"], pf)
+            out["cpu_load_art_noprefetch_pct"] = load(isr["isr_cycles_art_noprefetch_max"], npf)
+            out["cpu_load_est_pct"] = out["cpu_load_art_prefetch_pct" if prf else "cpu_load_art_noprefetch_pct"]
+        out["observer_deadline_met"] = out["cpu_load_est_pct"] < 100.0
         return out
 
     def profile(self) -> dict:
