@@ -15,9 +15,9 @@ from pll_codegen.bench import budget_checks, budget_text, format_bench
 from pll_codegen.config import ConfigError, config_to_toml, load_config, with_overrides
 
 #: a bench result as the default configuration gives it (README, "What the ISR costs")
-MEASURED = {"scenario": "paper_vg_step", "scenario_duration_s": 2.5, "isr_instructions_max": 667,
-            "isr_instructions_mean": 621.0, "isr_instructions_max_all": 698, "cpu_load_est_pct": 27.5,
-            "cpu_load_est_pct_all": 28.4, "flash_bytes": 18972, "ram_bytes": 5200, "isr_instructions_bound": 846}
+MEASURED = {"scenario": "paper_vg_step", "scenario_duration_s": 2.5, "isr_instructions_max": 655,
+            "isr_instructions_mean": 612.0, "isr_instructions_max_all": 685, "cpu_load_est_pct": 27.7,
+            "cpu_load_est_pct_all": 28.6, "flash_bytes": 19100, "ram_bytes": 5200, "isr_instructions_bound": 833}
 
 
 def judged(cfg) -> dict:
@@ -88,13 +88,13 @@ def test_default_budget_is_met_by_the_measured_figures(cfg):
     assert set(by) == {f"budget.{n}" for n in res["budget"]}
     isr = by["budget.isr_instructions_max"]
     # the worst case over both bench runs, the one with the voltage limit acting included
-    assert (isr["figure"], isr["measured"], isr["met"], isr["excess"]) == ("isr_instructions_max_all", 698, True, 0)
+    assert (isr["figure"], isr["measured"], isr["met"], isr["excess"]) == ("isr_instructions_max_all", 685, True, 0)
     aim = by["budget.isr_instructions_aim"]
     assert (aim["kind"], aim["met"], aim["excess"]) == ("aim", True, 0)
-    assert budget_text(isr) == ("worst-case ISR 698 instructions (isr_instructions_max_all): within the "
+    assert budget_text(isr) == ("worst-case ISR 685 instructions (isr_instructions_max_all): within the "
                                 "configured budget ([budget] isr_instructions_max = 1300)")
     bound = by["budget.isr_instructions_bound_max"]
-    assert (bound["figure"], bound["measured"], bound["budget"], bound["met"]) == ("isr_instructions_bound", 846,
+    assert (bound["figure"], bound["measured"], bound["budget"], bound["met"]) == ("isr_instructions_bound", 833,
                                                                                    1000, True)
 
 
@@ -104,14 +104,14 @@ def test_a_tighter_budget_makes_bench_report_the_excess(cfg):
     res = judged(tight)
     assert res["budget_met"] is False
     text = format_bench(res)
-    assert ("budget: worst-case ISR 698 instructions (isr_instructions_max_all): EXCEEDS the configured "
-            "budget ([budget] isr_instructions_max = 600) by 98 instructions") in text
-    assert "EXCEEDS the configured budget ([budget] cpu_load_max_pct = 20.0) by 8.4 %" in text
+    assert ("budget: worst-case ISR 685 instructions (isr_instructions_max_all): EXCEEDS the configured "
+            "budget ([budget] isr_instructions_max = 600) by 85 instructions") in text
+    assert "EXCEEDS the configured budget ([budget] cpu_load_max_pct = 20.0) by 8.6 %" in text
     assert "EXCEEDS the configured budget ([budget] ram_bytes_max = 4096) by 1104 B" in text
     assert "within the configured budget ([budget] flash_bytes_max = 1048576)" in text
     # the aim is reported, never a failure
     short = judged(with_overrides(cfg, budget={"isr_instructions_aim": 600}))
-    assert short["budget_met"] is True and "is not reached (98 instructions over)" in format_bench(short)
+    assert short["budget_met"] is True and "is not reached (85 instructions over)" in format_bench(short)
 
 
 def test_without_the_figure_the_budget_is_not_judged(cfg):
@@ -127,12 +127,12 @@ def test_without_the_figure_the_budget_is_not_judged(cfg):
 def test_report_judges_against_the_configured_budget(cfg):
     from pll_codegen.report import _budget_paragraph
     ok = _budget_paragraph(judged(cfg))
-    assert ok.startswith("Against the configured budget: met. Worst-case ISR 698 instructions")
+    assert ok.startswith("Against the configured budget: met. Worst-case ISR 685 instructions")
     assert "within the configured budget ([budget] isr_instructions_max = 1300)" in ok
     bad = _budget_paragraph(judged(with_overrides(cfg, budget={"isr_instructions_max": 650,
                                                                "isr_instructions_aim": 650})))
     assert bad.startswith("Against the configured budget: NOT met.")
-    assert "EXCEEDS the configured budget ([budget] isr_instructions_max = 650) by 48 instructions." in bad
+    assert "EXCEEDS the configured budget ([budget] isr_instructions_max = 650) by 35 instructions." in bad
     assert "issue" not in ok + bad
 
 
