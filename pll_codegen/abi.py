@@ -202,6 +202,11 @@ STATE = (
           "window after RUN's entry, set outside RUN and STOP)"),
     Field("f_sum", "int32_t", 1, "Hz", "Q(16 - ROCOF_SH)", "the ROCOF window's sum of f_hat - F_NOM so far"),
     Field("f_prev", "int32_t", 1, "Hz", "Q(16 - ROCOF_SH)", "the previous ROCOF window's sum of f_hat - F_NOM"),
+    # the baselines' detectors (pll_codegen.detectors)
+    Field("ds", "int32_t", 4, "V", "Q(F_V)", "DDSRF: the low-passed decoupled positive (re, im) and negative "
+          "(re, im) frames' voltages", (0,) * 4, _O),
+    Field("sg", "int32_t", 4, "V", "Q(F_V)", "DSOGI: the SOGIs' in-phase and quadrature outputs, alpha then beta",
+          (0,) * 4, _O),
 )
 #: number of int32 words in the flattened state
 STATE_SIZE = sum(f.n for f in STATE)

@@ -56,6 +56,7 @@ from . import abi
 from .config import BudgetConfig, Config
 
 __all__ = ["run_bench", "format_bench", "BENCH_KEYS", "LIMIT_SCENARIO", "CLASSES_SCENARIO", "isr_classes",
+           "kind_costs", "KIND_COSTS",
            "BUDGET_FIGURES", "budget_checks",
            "budget_text"]
 
@@ -188,6 +189,51 @@ def _pil_in_runner(made: list):
         runner.make_controller = orig
 
 
+#: the PLL kinds whose ISR cost the bench measures beside the configuration's own
+KIND_COSTS = ("conventional_atan", "srf", "ddsrf", "dsogi")
+
+
+def kind_costs(cfg: Config, say: Callable[[str], None] = lambda _m: None) -> dict:
+    """``{kind: {...}}``: the ISR's cost with each PLL kind of :data:`KIND_COSTS` (the baselines
+    at the battery's common bandwidth, :func:`pll_codegen.stability.common_bandwidth_hz`): its
+    firmware built, the worst ISR over :data:`LIMIT_SCENARIO` in PIL, the static bound, the
+    observer task's when there is one, and the flash."""
+    from host_sim.pil import pil_cost_summary
+    from host_sim.pil import load_image
+    from host_sim.pil.bound import isr_bound
+    from host_sim.pil.common import PilError
+    from host_sim.runner import run_scenario
+
+    from .config import BASELINE_KINDS, with_overrides
+    from .elfcheck import firmware_report
+    from .firmware_build import build_firmware
+    from .scenario import parse_scenario
+    from .stability import common_bandwidth_hz
+    b = common_bandwidth_hz(cfg)
+    out = {}
+    for kind in KIND_COSTS:
+        c = with_overrides(cfg, pll={"kind": kind, **({"bandwidth_hz": b} if kind in BASELINE_KINDS else {})})
+        say(f"bench: the ISR with pll.kind = {kind} (firmware, PIL over {LIMIT_SCENARIO['name']}, bound)...")
+        build = build_firmware(c)
+        made: list = []
+        with _pil_in_runner(made):
+            r = run_scenario(c, parse_scenario(LIMIT_SCENARIO), "pil-isr")
+        cost = pil_cost_summary(made[-1].impl)
+        row = {"bandwidth_hz": c.pll.bandwidth_hz, "isr_instructions_max": cost["isr_instructions_max"],
+               "isr_instructions_mean": round(cost["isr_instructions_mean"], 1),
+               "isr_cycles_realistic_max": cost.get("isr_cycles_realistic_max"),
+               "cpu_load_est_pct": cost.get("cpu_load_est_pct"), "tripped": r.tripped,
+               "flash_bytes": firmware_report(build).get("flash_bytes")}
+        try:
+            bd = isr_bound(load_image(build.elf))
+            row["isr_instructions_bound"], row["isr_cycles_bound"] = bd.instructions, bd.cycles
+        except PilError as e:
+            row["isr_instructions_bound"] = row["isr_cycles_bound"] = None
+            row["isr_bound_error"] = str(e)
+        out[kind] = row
+    return out
+
+
 def _prefix(scn, seconds: float | None):
     if seconds is None or seconds >= scn.duration:
         return scn
@@ -198,7 +244,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
               fixed_seconds: float | None = None, pil_seconds: float | None = None,
               controllers: tuple[str, ...] = ("float", "fixed", "sil", "pil"),
               echo: Callable[[str], None] | None = print,
-              progress: Callable[[str], None] | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, kinds: bool = False) -> dict:
     """Measure the real-time factors and the ISR cost; print a table, write JSON to ``out``.
 
     Parameters
@@ -217,6 +263,9 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         Where the table goes (default ``print``; None: silent).
     progress : callable or None
         Called with a line before each stage (the CLI passes one that writes on a terminal only).
+    kinds : bool
+        Also measure the ISR with every other PLL kind (:func:`kind_costs`, with the PIL):
+        ``isr_by_kind``.
 
     Returns
     -------
@@ -368,6 +417,17 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         if obs:
             res["observer_instructions_max_all"] = max(obs)
             res["observer_deadline_met_all"] = all(c.get("observer_deadline_met", True) for c in (res, lim, cls))
+        if kinds:
+            res["isr_by_kind"] = {cfg.pll.kind: {
+                "bandwidth_hz": cfg.pll.bandwidth_hz, "isr_instructions_max": lim["isr_instructions_max"],
+                "isr_instructions_mean": round(lim["isr_instructions_mean"], 1),
+                "isr_cycles_realistic_max": lim.get("isr_cycles_realistic_max"),
+                "cpu_load_est_pct": lim.get("cpu_load_est_pct"), "tripped": False,
+                "flash_bytes": res.get("flash_bytes"), "isr_instructions_bound": res.get("isr_instructions_bound"),
+                "isr_cycles_bound": res.get("isr_cycles_bound"),
+                "observer_instructions_max": lim.get("observer_instructions_max"),
+                "observer_instructions_bound": res.get("observer_instructions_bound")}}
+            res["isr_by_kind"].update({k: v for k, v in kind_costs(cfg, say).items() if k != cfg.pll.kind})
 
     _judge(res, cfg)
 
@@ -418,6 +478,12 @@ def format_bench(res: dict) -> str:
          f" instructions max, {f(g('observer_cycles_realistic_max'))} cycles (realistic); bound "
          f"{f(g('observer_instructions_bound'))} instructions / {f(g('observer_cycles_bound'))} cycles; "
          f"deadline {'met' if g('observer_deadline_met_all', g('observer_deadline_met')) else 'MISSED'}"),
+        *((f"ISR with pll.kind = {k}" + (f" ({v['bandwidth_hz']:g} Hz)" if v["bandwidth_hz"] else ""),
+           f"{f(v['isr_instructions_max'])} instructions max over {LIMIT_SCENARIO['name']}, mean "
+           f"{f(v['isr_instructions_mean'], '{:.0f}')}; bound {f(v['isr_instructions_bound'])}; flash "
+           f"{f(v['flash_bytes'])} B" + (f"; observer task {v['observer_instructions_max']}"
+                                         if v.get("observer_instructions_max") else ""))
+          for k, v in (g("isr_by_kind") or {}).items()),
         ("stack_bytes_isr (static / measured)", f"{f(g('stack_bytes_isr'))} / {f(g('stack_bytes_isr_measured'))}"),
         ("flash_bytes", f(res["flash_bytes"])),
         ("ram_bytes", f(res["ram_bytes"])),

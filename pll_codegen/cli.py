@@ -19,7 +19,7 @@ from .config import ConfigError, config_to_toml, load_config, with_overrides
 
 __all__ = ["main", "build_parser"]
 
-PLL_FAMILIES = ("adaptive", "conventional")
+PLL_FAMILIES = ("adaptive", "conventional", "srf", "ddsrf", "dsogi")
 
 DESCRIPTION = ("Code generator for an adaptive PLL on a grid-following converter: a TOML configuration -> "
                "float64 model -> fixed-point model -> C for the STM32F407, with software- and "
@@ -33,8 +33,10 @@ def _cfg(args, build: bool = False) -> "Config":  # noqa: F821
     sensors, operating point, stability of the sampled loops), all before any work."""
     cfg = load_config(args.config)
     if getattr(args, "pll", None):
-        detector = cfg.pll.kind.split("_", 1)[1]
-        cfg = with_overrides(cfg, pll={"kind": f"{args.pll}_{detector}"})
+        from .config import BASELINE_KINDS
+        from .detectors import detector_of
+        kind = args.pll if args.pll in BASELINE_KINDS else f"{args.pll}_{detector_of(cfg.pll.kind)}"
+        cfg = with_overrides(cfg, pll={"kind": kind})
     scale = getattr(args, "pll_gain_scale", None)
     if scale is not None:
         if not (math.isfinite(scale) and scale > 0):
@@ -134,7 +136,8 @@ def _unique(named: list) -> list:
 
 def _variants(cfg) -> list:
     """``[(name, cfg)]``: the configuration and those its commands derive from it (the
-    envelope's grid strengths, the battery's cases that change the configuration)."""
+    envelope's grid strengths, the battery's cases that change the configuration and its adaptive PLL at
+    the common bandwidth)."""
     from .battery import derived_configs as battery_configs
     from .envelope import derived_configs as envelope_configs
     from .range_file import BASE_NAME
@@ -400,7 +403,7 @@ def cmd_firmware(args) -> int:
 
 
 def cmd_battery(args) -> int:
-    from .battery import CASES, battery_markdown, case_configs, run_battery, write_battery
+    from .battery import CASES, battery_markdown, battery_plls, case_configs, run_battery, write_battery
     cfg = _cfg(args, build=True)
     _writable_dir(args.out, "--out")
     cases = CASES if not args.case else tuple(c for c in CASES if c.name in args.case)
@@ -409,7 +412,8 @@ def cmd_battery(args) -> int:
         raise ConfigError("--case", sorted(unknown)[0], "unknown case (expected one of "
                           + ", ".join(c.name for c in CASES) + ")")
     tty = _tty()
-    total = 2 * len(cases)
+    plls = battery_plls(cfg)
+    total = len(plls) * len(cases)
     done = []
     if args.controller in ("fixed", "sil"):
         _designs(args, [cfg, *case_configs(cfg, cases)])
@@ -418,9 +422,9 @@ def cmd_battery(args) -> int:
     def progress(row):
         done.append(row)
         if tty:
-            sys.stderr.write(f"\r[{len(done):2d}/{total}] {row['case']:32s} {row['pll']:18s}")
+            sys.stderr.write(f"\r[{len(done):3d}/{total}] {row['case']:32s} {row['label']:26s}")
             sys.stderr.flush()
-    rows = run_battery(cfg, args.controller, cases=cases, progress=progress)
+    rows = run_battery(cfg, args.controller, kinds=plls, cases=cases, progress=progress)
     if tty:
         sys.stderr.write("\n")
     md, js = write_battery(rows, Path(args.out))
@@ -437,7 +441,7 @@ def cmd_bench(args) -> int:
         return _bench_protection(args, cfg, out)
     _need_pil("bench", "pil")
     _design(args, cfg)
-    run_bench(cfg, out, progress=_note)
+    run_bench(cfg, out, progress=_note, kinds=not args.no_kinds)
     return 0
 
 
@@ -484,7 +488,7 @@ def _report_configs(cfg, battery: bool, envelope: bool) -> list:
     """The configurations a report runs an integer controller on (its own first)."""
     from .battery import case_configs
     from .envelope import strength_configs
-    return [cfg, *(case_configs(cfg, kinds=("adaptive_atan", "conventional_atan")) if battery else ()),
+    return [cfg, *(case_configs(cfg) if battery else ()),
             *(strength_configs(cfg) if envelope else ())]
 
 
@@ -709,7 +713,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add_pll(sp):
         sp.add_argument("--pll", choices=PLL_FAMILIES, default=None,
-                        help="PLL family; the detector (ATAN or SRF) stays the config's (default: pll.kind)")
+                        help="PLL family: adaptive or conventional (the detector, ATAN or SRF, stays the config's), or a "
+                             "baseline on the PCC voltage, srf, ddsrf or dsogi, which takes its gains from "
+                             "pll.bandwidth_hz (default: pll.kind)")
         sp.add_argument("--pll-gain-scale", type=float, metavar="X", default=None,
                         help="multiply pll.kp and pll.ki by X > 0 (default: the configured gains)")
 
@@ -776,8 +782,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="build folder; letters, digits and . _ - + / only, as make takes it literally "
                          "(default: a cache folder per configuration under ~/.cache/pll-codegen/firmware)")
 
-    b = cmd("battery", "robustness battery: disturbances, faults, sensor errors, adaptive against "
-            "conventional PLL", cmd_battery)
+    b = cmd("battery", "robustness battery: disturbances, faults, sensor errors; the adaptive PLL against "
+            "the SRF, DDSRF and DSOGI baselines at one bandwidth (pll.bandwidth_hz, or the largest the "
+            "stability check allows them over a margin of 1.5) and the paper's conventional PLL", cmd_battery)
     add_config(b)
     add_ranges(b)
     b.add_argument("--controller", default="sil", choices=("float", "fixed", "sil"),
@@ -790,6 +797,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_config(be)
     add_ranges(be)
     be.add_argument("--out", metavar="FILE", default=None, help="also write the figures as JSON to FILE")
+    be.add_argument("--no-kinds", action="store_true",
+                    help="leave out the ISR's cost with every other PLL kind (conventional, SRF, DDSRF, DSOGI: "
+                         "one firmware build and a 0.3 s PIL run each, about a minute)")
     be.add_argument("--protection", action="store_true",
                     help="instead: the measured trip time of every grid-code stage and ROCOF, for the "
                          "configured values and each preset (SIL on a synthetic grid)")

@@ -53,6 +53,9 @@ __all__ = [
     "BoardConfig",
     "BudgetConfig",
     "PLL_KINDS",
+    "BASELINE_KINDS",
+    "pi_from_bandwidth",
+    "pll_bandwidth_hz",
     "default_config_text",
     "load_config",
     "config_from_dict",
@@ -61,7 +64,28 @@ __all__ = [
     "read_toml",
 ]
 
-PLL_KINDS = ("adaptive_atan", "adaptive_srf", "conventional_atan", "conventional_srf")
+PLL_KINDS = ("adaptive_atan", "adaptive_srf", "conventional_atan", "conventional_srf", "srf", "ddsrf", "dsogi")
+#: the industry's PLLs on the PCC voltage (the baselines): an SRF detector on the voltage, on its
+#: positive sequence from the decoupled double frame (DDSRF) or from two second-order generalised
+#: integrators (DSOGI); their PI comes from ``pll.bandwidth_hz`` (``Config.pll_gains``)
+BASELINE_KINDS = ("srf", "ddsrf", "dsogi")
+
+
+def pi_from_bandwidth(bandwidth_hz: float, zeta: float) -> tuple[float, float]:
+    """(Kp, Ki) of the PLL's PI for a closed-loop -3 dB bandwidth [Hz] and damping ratio
+    (the loop's linear model: phase in, phase out, (s Kp + Ki) / (s^2 + s Kp + Ki))."""
+    a = 1.0 + 2.0 * zeta * zeta
+    wn = 2.0 * math.pi * bandwidth_hz / math.sqrt(a + math.sqrt(a * a + 1.0))
+    return 2.0 * zeta * wn, wn * wn
+
+
+def pll_bandwidth_hz(kp: float, ki: float) -> float:
+    """The closed-loop -3 dB bandwidth [Hz] of the PLL's PI (Kp, Ki): the inverse of
+    :func:`pi_from_bandwidth`."""
+    wn = math.sqrt(ki)
+    zeta = kp / (2.0 * wn)
+    a = 1.0 + 2.0 * zeta * zeta
+    return wn * math.sqrt(a + math.sqrt(a * a + 1.0)) / (2.0 * math.pi)
 
 
 class ConfigError(ValueError):
@@ -169,11 +193,17 @@ class ReferenceConfig:
 @dataclass(frozen=True)
 class PllConfig:
     """PLL kind and PI gains (paper: Kp = 200, Ki = 5000)."""
-    kind: str = _f("adaptive_atan", "", "adaptive_atan, adaptive_srf, conventional_atan or conventional_srf",
-                   choices=PLL_KINDS)
+    kind: str = _f("adaptive_atan", "", "adaptive_atan, adaptive_srf (the paper's adaptive PLL, ATAN or SRF "
+                   "detector), conventional_atan, conventional_srf (the paper's PLL on the PCC voltage), or the "
+                   "industry's baselines on the PCC voltage: srf, ddsrf, dsogi", choices=PLL_KINDS)
     kp: float = _f(200.0, "rad/s per rad", "proportional gain", gt=0.0, ge=1e-3, le=1e6)  # bounds: below 1e-3 it never locks; above, the loop check refuses
     ki: float = _f(5000.0, "rad/s^2 per rad", "integral gain", gt=0.0, ge=1e-3, le=1e9)  # bounds: as kp
     feedforward: bool = _f(True, "", "add the nominal grid frequency to u1 (cuts cold-start lock ~165 -> ~16 ms)")
+    bandwidth_hz: float = _f(0.0, "Hz", "closed-loop -3 dB bandwidth of the PLL's PI (Kp = 2 zeta wn, Ki = wn^2); "
+                             "0: use kp and ki as given. With a bandwidth, every kind takes its gains from it "
+                             "(the baselines srf, ddsrf, dsogi are refused without one when kp, ki are unstable "
+                             "in the weak grid)", ge=0.0, le=500.0)  # bounds: 500 Hz is fs/60, far beyond any stable PLL
+    damping: float = _f(0.7071, "", "damping ratio zeta of the PI designed from bandwidth_hz", ge=0.3, le=3.0)
 
 
 @dataclass(frozen=True)
@@ -461,6 +491,17 @@ class Config:
     def omega_nom(self) -> float:
         """Nominal grid angular frequency [rad/s]."""
         return 2.0 * math.pi * self.grid.f_hz
+
+    @property
+    def pll_gains(self) -> tuple[float, float]:
+        """The PLL's (Kp [rad/s per rad], Ki [rad/s^2 per rad]): ``pll.kp, pll.ki``, or with
+        ``pll.bandwidth_hz`` the PI whose closed loop (s Kp + Ki) / (s^2 + s Kp + Ki) has that -3 dB
+        bandwidth at the damping ``pll.damping``: wn = 2 pi B / sqrt(1 + 2 z^2 + sqrt((1 + 2 z^2)^2 + 1)),
+        Kp = 2 z wn, Ki = wn^2."""
+        pl = self.pll
+        if pl.bandwidth_hz <= 0.0:
+            return pl.kp, pl.ki
+        return pi_from_bandwidth(pl.bandwidth_hz, pl.damping)
 
     @property
     def v_ref_peak_v(self) -> float:

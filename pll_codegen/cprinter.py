@@ -34,7 +34,7 @@ from . import fixedpoint as fxp
 __all__ = ["StepSyntaxError", "load_step", "print_c", "step_source", "SWITCHES", "ParamSpace"]
 
 #: configuration switches (PLLC_<name> is 0 or 1): ``if P.<name>:`` is compiled with #if
-SWITCHES = frozenset({"ADAPTIVE", "ATAN", "CALIBRATE", "DC_BLOCK", "MINMAX", "PSC"})
+SWITCHES = frozenset({"ADAPTIVE", "ATAN", "CALIBRATE", "DC_BLOCK", "DDSRF", "DSOGI", "MINMAX", "PSC"})
 
 
 class StepSyntaxError(ValueError):

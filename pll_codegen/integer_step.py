@@ -41,6 +41,9 @@ static_assert(P.N_SLOW == 16, "one slow check per sample (16: a mask): ctrl_stat
 static_assert(not P.ADAPTIVE or (P.F_G - (P.F_U1 + P.F_I - 32) <= 30 and P.F_ERR - (P.F_OM + P.F_TH - 32) <= 30
                                  and P.F_X - (P.F_W + P.F_TH - 32) <= 30 and P.F_X - (P.F_TH - 1) <= 30),
               "the observer's left shifts after high-word products are within PLLC_SHL_SSAT's 30")
+static_assert(not (P.DDSRF and P.DSOGI) and not ((P.ADAPTIVE or P.ATAN) and (P.DDSRF or P.DSOGI)),
+              "one detector input: the DDSRF's or the DSOGI's positive sequence, into the SRF detector of a "
+              "PLL on the PCC voltage")
 
 
 class Rot31(NamedTuple):
@@ -324,6 +327,63 @@ def ctrl_observe(s: State):
         y[0], y[1] = park(rot, vg[2], vg[3])
         y[2], y[3] = park(rot, vg[0], vg[1])
         s.res[0], s.res[1], s.res[2] = observer(s, s.in_sc[0], s.in_sc[1], rot, y, vg[0], vg[1], vg[2], vg[3])
+
+
+@when("DDSRF")
+@inline
+def ddsrf(s: State, r: Rot31, v_al: i32, v_be: i32, vd: i32, vq: i32) -> i32:
+    """The DDSRF's decoupled positive sequence's q (pll_codegen.detectors): P = e^(-j theta) v
+    is (-q, -d) of the frame's (vd, vq); N = e^(j theta) v; P* = P - e^(-j 2 theta) LPF(N*),
+    N* = N - e^(j 2 theta) LPF(P*), the low-passed values s.ds = (P re, im, N re, im) of the last
+    sample. cos 2theta = c^2 - s^2 and sin 2theta = 2 s c in Q31 from the frame's (Q31, doubled
+    high-word products; +1.0 saturates)."""
+    c2 = dbl(hm(r.c, r.c, r.s, r.s))
+    s2 = dbl(dbl(mulhr(r.s, r.c)))
+    pr = neg_sat32(vq)
+    pi = neg_sat32(vd)
+    nr = dbl(hm(r.c, v_al, r.s, v_be))
+    ni = dbl(hp(r.c, v_be, r.s, v_al))
+    psr = sub_sat32(pr, dbl(hp(c2, s.ds[2], s2, s.ds[3])))
+    psi = sub_sat32(pi, dbl(hm(c2, s.ds[3], s2, s.ds[2])))
+    nsr = sub_sat32(nr, dbl(hm(c2, s.ds[0], s2, s.ds[1])))
+    nsi = sub_sat32(ni, dbl(hp(c2, s.ds[1], s2, s.ds[0])))
+    s.ds[0] = add_sat32(s.ds[0], mulhr(sub_sat32(psr, s.ds[0]), P.K_DDSRF_KF))
+    s.ds[1] = add_sat32(s.ds[1], mulhr(sub_sat32(psi, s.ds[1]), P.K_DDSRF_KF))
+    s.ds[2] = add_sat32(s.ds[2], mulhr(sub_sat32(nsr, s.ds[2]), P.K_DDSRF_KF))
+    s.ds[3] = add_sat32(s.ds[3], mulhr(sub_sat32(nsi, s.ds[3]), P.K_DDSRF_KF))
+    return neg_sat32(psr)
+
+
+@when("DSOGI")
+@inline
+def sogi(g: Arr[i32, 4], k: int, x: i32, a: i32, b: i32) -> tuple[i32, i32]:
+    """One SOGI step on one axis, g[k], g[k + 1] = (d, q): d+ = d + a (x - d) - b q,
+    q+ = q + b d+ (a = k w' Ts, b = w' Ts in Q32); returns d+ and the mean of q and q+
+    (floor of the exact sum's half: the halves are below 2^30)."""
+    d = g[k]
+    q = g[k + 1]
+    d1 = sub_sat32(add_sat32(d, mulhr(sub_sat32(x, d), a)), mulhr(q, b))
+    q1 = add_sat32(q, mulhr(d1, b))
+    g[k] = d1
+    g[k + 1] = q1
+    return d1, (q >> 1) + (q1 >> 1) + (q & q1 & 1)
+
+
+@when("DSOGI")
+@inline
+def dsogi(s: State, r: Rot31, v_al: i32, v_be: i32) -> i32:
+    """The DSOGI's positive sequence's q (pll_codegen.detectors): the SOGIs at the PLL's
+    frequency of the last period, v+ = e^(-j w0 Ts) (d + j q) / 2 (SOGI_G in Q31, doubled
+    high-word products), in the frame: q = -c v+_al - s v+_be (park's)."""
+    b = mulc(s.u1, P.SOGI_TS)
+    a = mulc(s.u1, P.SOGI_KTS)
+    da, qa = sogi(s.sg, 0, v_al, a, b)
+    db, qb = sogi(s.sg, 2, v_be, a, b)
+    ur = sub_sat32(da, qb)
+    ui = add_sat32(db, qa)
+    pa = dbl(hm(P.SOGI_GR, ur, P.SOGI_GI, ui))
+    pb = dbl(hp(P.SOGI_GR, ui, P.SOGI_GI, ur))
+    return dbl(hm(r.nc, pa, r.s, pb))
 
 
 @inline
@@ -691,7 +751,12 @@ def ctrl_step(s: State, inp: Input, out: Output):
             if P.ATAN:
                 e = bam_to_s32(u32(0 - atan2_bam32(y[3], y[2])))
             else:
-                e = mulc(neg_sat32(y[3]), P.SRF_V)
+                vq = y[3]
+                if P.DDSRF:
+                    vq = ddsrf(s, rot, v_al, v_be, y[2], y[3])   # the baselines' positive sequences
+                if P.DSOGI:
+                    vq = dsogi(s, rot, v_al, v_be)
+                e = mulc(neg_sat32(vq), P.SRF_V)
             f_hat = mulc(add_sat32(P.U1_FF, s.xi_pll), P.FHAT_U1)   # the PLL's frequency
             vg_hat = conv_q(sat32_u(isqrt64(v_sq)), P.F_V, 16)
 

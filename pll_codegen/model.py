@@ -46,6 +46,7 @@ from typing import NamedTuple
 
 from . import abi
 from .config import Config, grid_code_values
+from .detectors import detector_constants, detector_of
 from .facts import Facts, facts_for
 from .frames import SQRT3, clarke, inv_clarke, park, inv_park, wrap_pi
 from .powerflow import OperatingPoint
@@ -309,7 +310,10 @@ class FloatController:
         self.arr = self.facts.arr                    # TIM1 auto-reload [counts]
         self.kind = cfg.pll.kind
         self.adaptive = self.kind.startswith("adaptive")
-        self.atan = self.kind.endswith("atan")
+        self.atan = detector_of(self.kind) == "atan"
+        self.kp, self.ki = cfg.pll_gains
+        #: the baselines' detectors (pll_codegen.detectors)
+        self.det = detector_constants(cfg)
         pl = cfg.plant
         self.inv_lg = 1.0 / pl.lg_h
         self.rg_lg = pl.rg_ohm / pl.lg_h
@@ -430,6 +434,8 @@ class FloatController:
         self.obs_restart = True     # the next run resets the observer's state first
         self.obs_hold = (0.0, cfg.grid.f_hz, 0.0)   # (e, f_hat, vg_hat) in use
         self.cal_sum = [0.0] * 3
+        self.ds_p = self.ds_n = 0j  # DDSRF: the low-passed decoupled P*, N*
+        self.sg_d = self.sg_q = 0j  # DSOGI: in-phase and quadrature outputs (alpha + j beta)
 
     def _reset_task(self) -> None:
         """The observer's own state (dynamic extension, filters, least squares) at its
@@ -545,10 +551,15 @@ class FloatController:
                     self.obs_res = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta, self.u1)
             e, f_hat, vg_hat = self.obs_hold
         else:
+            vd, vq = y3, y4
+            if self.kind == "ddsrf":
+                vd, vq = self._ddsrf(va, vb, theta)
+            elif self.kind == "dsogi":
+                vd, vq = self._dsogi(va, vb, theta)
             if self.atan:
-                e = wrap_pi(-math.atan2(y4, y3))
+                e = wrap_pi(-math.atan2(vq, vd))
             else:
-                e = -y4 / self.v_norm
+                e = -vq / self.v_norm
             # the PLL's frequency: its integrator (u1 also holds Kp e, a phase correction)
             f_hat = ((self.w0 if cfg.pll.feedforward else 0.0) + self.xi_pll) / TWO_PI
             vg_hat = v_amp
@@ -557,8 +568,8 @@ class FloatController:
         # --- PLL ---
         ff = self.w0 if cfg.pll.feedforward else 0.0
         # integrator state in [rad/s]; conditional integration keeps 0 <= u1 <= 2 w0
-        up = cfg.pll.kp * e
-        xi_new = self.xi_pll + cfg.pll.ki * ts * e
+        up = self.kp * e
+        xi_new = self.xi_pll + self.ki * ts * e
         u1 = ff + up + xi_new
         u1_max = 2.0 * self.w0
         if 0.0 <= u1 <= u1_max:
@@ -606,6 +617,33 @@ class FloatController:
         return StepOutput(ccr=ccr, enable=enable, state=self.state, fault=self.fault,
                           theta=theta, e_phi=e, f_hat_hz=f_hat, vg_hat_v=vg_hat,
                           i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat, sync_tries=self.sync_tries)
+
+    def _ddsrf(self, va, vb, theta):
+        """DDSRF: the decoupled positive sequence's (d, q) (pll_codegen.detectors)."""
+        x = complex(va, vb)
+        r = complex(math.cos(theta), -math.sin(theta))     # e^{-j theta}
+        p, n = r * x, r.conjugate() * x
+        r2 = r * r
+        ps = p - r2 * self.ds_n
+        ns = n - r2.conjugate() * self.ds_p
+        kf = self.det.kf
+        self.ds_p += kf * (ps - self.ds_p)
+        self.ds_n += kf * (ns - self.ds_n)
+        # P = e^{-j theta} x = -q - j d in the paper's dq transform
+        return -ps.imag, -ps.real
+
+    def _dsogi(self, va, vb, theta):
+        """DSOGI: the positive sequence's (d, q), the SOGIs tuned to the PLL's frequency
+        (that of the last period, u1)."""
+        x = complex(va, vb)
+        b = self.u1 * self.ts
+        a = self.det.sogi_k * b
+        d, q = self.sg_d, self.sg_q
+        d1 = d + a * (x - d) - b * q
+        q1 = q + b * d1
+        self.sg_d, self.sg_q = d1, q1
+        vp = self.det.g * (d1 + 1j * 0.5 * (q + q1))
+        return park(vp.real, vp.imag, theta)
 
     def _observer(self, y1, y2, y3, y4, va, vb, iga, igb, theta, u1):
         """GPEBO + least squares on one sample (every ``n_obs`` periods; ``u1``: the PLL's

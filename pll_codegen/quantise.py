@@ -16,6 +16,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 from .config import Config, grid_code_values
+from .detectors import detector_constants, detector_of
 from .facts import Facts, facts_for
 from .model import (FLP_S, N_SLOW, Psc, dc_block_constants, estimate_bounds, modulator_reach, psc_constants,
                     stage_ticks)
@@ -241,8 +242,9 @@ class FixedParams:
         self.i("PHIREF", phi_ref, round(phi_ref * bam) & U32, "phi_ref [binary angle]")
         self.c("SRF_X", bam * pl.lg_h / cfg.grid.vg_v, F["x"], 0, "SRF: 1/(Vg/Lg) to binary angle")
         self.c("SRF_V", bam / cfg.v_ref_peak_v, F["v"], 0, "SRF: 1/V_ref to binary angle")
-        self.c("KP", cfg.pll.kp / bam, 0, F["u1"], "PLL Kp [rad/s per rad]")
-        self.c("KI_TS", cfg.pll.ki * ts / bam, 0, F["u1"], "PLL Ki Ts [rad/s per rad]")
+        kp, ki = cfg.pll_gains
+        self.c("KP", kp / bam, 0, F["u1"], "PLL Kp [rad/s per rad]")
+        self.c("KI_TS", ki * ts / bam, 0, F["u1"], "PLL Ki Ts [rad/s per rad]")
         self.i("U1_FF", w0 if cfg.pll.feedforward else 0.0,
                round((w0 if cfg.pll.feedforward else 0.0) * 2 ** F["u1"]), "u1 feed-forward [rad/s]")
         self.i("U1_MAX", 2 * w0, round(2 * w0 * 2 ** F["u1"]), "u1 upper clamp [rad/s]")
@@ -326,8 +328,20 @@ class FixedParams:
         self.i("MINMAX", 1.0 if cfg.converter.modulation == "minmax" else 0.0,
                1 if cfg.converter.modulation == "minmax" else 0, "min-max zero-sequence injection")
         self.i("ADAPTIVE", float(adaptive), int(adaptive), "1: adaptive PLL, 0: conventional")
-        self.i("ATAN", float(cfg.pll.kind.endswith("atan")), int(cfg.pll.kind.endswith("atan")),
-               "1: ATAN detector, 0: SRF")
+        atan = detector_of(cfg.pll.kind) == "atan"
+        self.i("ATAN", float(atan), int(atan), "1: ATAN detector, 0: SRF")
+        # the baselines' detectors (pll_codegen.detectors)
+        kind = cfg.pll.kind
+        self.i("DDSRF", float(kind == "ddsrf"), int(kind == "ddsrf"), "1: the DDSRF's decoupled positive sequence "
+               "into the detector")
+        self.i("DSOGI", float(kind == "dsogi"), int(kind == "dsogi"), "1: the DSOGI's positive sequence into the "
+               "detector")
+        det = detector_constants(cfg)
+        self.q32("DDSRF_KF", det.kf, "DDSRF: the decoupling low-pass's factor 1 - exp(-w0 Ts / sqrt 2)")
+        self.c("SOGI_TS", ts, F["u1"], 32, "DSOGI: w' Ts, w' = u1 [rad/s] into a Q32 factor")
+        self.c("SOGI_KTS", det.sogi_k * ts, F["u1"], 32, "DSOGI: k w' Ts into a Q32 factor")
+        self.i("SOGI_GR", det.g.real, round(det.g.real * 2 ** 31), "DSOGI: e^(-j w0 Ts) / 2, real part (Q31)")
+        self.i("SOGI_GI", det.g.imag, round(det.g.imag * 2 ** 31), "DSOGI: e^(-j w0 Ts) / 2, imaginary part (Q31)")
 
     def targets(self, op: OperatingPoint) -> tuple[int, int, int]:
         """Integer references for an operating point: (id, iq [F_i], phi_ref [bam]); the

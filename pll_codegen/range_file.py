@@ -260,8 +260,8 @@ def render_range_file(base: Config, designs: Sequence[tuple[str, Config, Mapping
         "[sources]",
     ]
     lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in sources.items()]
-    lines += ["", "# the configuration fields the formats depend on (pll.kind: the adaptive PLL of the configured",
-              "# detector, analysed whatever PLL runs; the fields left out: pll_codegen.ranges.IRRELEVANT_FIELDS)",
+    lines += ["", "# the configuration fields the formats depend on (pll: a PLL on the PCC voltage is analysed as the",
+              "# adaptive ATAN-PLL at the configured kp, ki; the fields left out: pll_codegen.ranges.IRRELEVANT_FIELDS)",
               "[config]"]
     lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in config.items()]
     lines += ["", "# one entry per analysed configuration: this one and those its commands derive from it",

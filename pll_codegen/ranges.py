@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .config import Config, with_overrides
+from .config import Config, PllConfig, with_overrides
 from .model import modulator_reach
 from .provenance import write_text_atomic
 from .grid_envelope import range_scenarios as envelope_share
@@ -124,16 +124,23 @@ _NO_TRIPS = {"preset": "custom", **{f"{st}_s": 600.0 for st in ("ov1", "ov2", "u
 
 
 def analysed_config(cfg: Config) -> Config:
-    """The configuration the analysis runs: the adaptive PLL of the configured detector
-    (the observer's formats are needed whatever PLL runs), without the grid code's trips
-    (:data:`_NO_TRIPS`)."""
-    adaptive = "adaptive_" + cfg.pll.kind.split("_", 1)[1]
-    return with_overrides(cfg, pll={"kind": adaptive}, protection=_NO_TRIPS)
+    """The configuration the analysis runs, without the grid code's trips (:data:`_NO_TRIPS`):
+    an adaptive PLL as configured; any PLL on the PCC voltage (the conventional kinds, the
+    baselines) as the adaptive ATAN-PLL at the configured ``kp``, ``ki``. The observer's formats
+    are needed whatever PLL runs, while a PLL on the PCC voltage moves none by its own gains or
+    detector (u1 is clamped to [0, 2 w0], its error is an angle, the baselines' detector states
+    are voltages in the derived F_V). Without a bandwidth the damping is unused."""
+    pll: dict = {}
+    if not cfg.pll.kind.startswith("adaptive"):
+        pll.update(kind="adaptive_atan", bandwidth_hz=0.0)
+    if cfg.pll.bandwidth_hz == 0.0 or "bandwidth_hz" in pll:
+        pll["damping"] = PllConfig().damping
+    return with_overrides(cfg, pll=pll, protection=_NO_TRIPS)
 
 
 def simulate_ranges(cfg: Config) -> dict[str, float]:
     """Largest |x| of every signal group over :func:`range_scenarios`, with the
-    float64 reference (adaptive PLL of the configured detector) in closed loop."""
+    float64 reference (the PLL of analysed_config) in closed loop."""
     from host_sim.closed_loop import run_closed_loop
     from .facts import facts_for
     from .model import FloatController
@@ -187,7 +194,8 @@ def choose_formats(cfg: Config, seen: dict[str, float]) -> dict[str, SignalRange
 #: the modules the analysis executes (the closure of this module's imports, less the
 #: packages' __init__; ``tests/test_layers.py`` holds the list to it)
 ANALYSIS_MODULES = (
-    "pll_codegen.abi", "pll_codegen.board", "pll_codegen.config", "pll_codegen.facts", "pll_codegen.frames",
+    "pll_codegen.abi", "pll_codegen.board", "pll_codegen.config", "pll_codegen.detectors", "pll_codegen.facts",
+    "pll_codegen.frames",
     "pll_codegen.grid_envelope", "pll_codegen.model", "pll_codegen.powerflow", "pll_codegen.ranges",
     "pll_codegen.provenance", "pll_codegen.scenario", "pll_codegen.sensors", "host_sim.closed_loop",
     "host_sim.plant",

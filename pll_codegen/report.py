@@ -334,10 +334,12 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
                           tuple(c for c in CASES if c.name in battery_cases))
         (out / "runs").mkdir(parents=True, exist_ok=True)
         (out / "runs" / "battery.json").write_text(json.dumps(bat, indent=2) + "\n")
-        lines = battery_markdown(bat).splitlines()
-        doc.p(lines[0])
-        head = [c.strip() for c in lines[2].strip("|").split("|")]
-        doc.table(head, [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[4:] if ln.startswith("|")])
+        from .battery import battery_summary_markdown
+        for text in (battery_summary_markdown(bat), battery_markdown(bat)):
+            lines = text.splitlines()
+            doc.p(lines[0])
+            head = [c.strip() for c in lines[2].strip("|").split("|")]
+            doc.table(head, [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[4:] if ln.startswith("|")])
     else:
         doc.p("Not run (--no-battery).")
 

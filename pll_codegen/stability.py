@@ -28,11 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from .config import Config, ConfigError, with_overrides
+from .config import BASELINE_KINDS, Config, ConfigError, with_overrides
 
 __all__ = ["LoopReport", "current_loop_matrix", "current_loop_radius", "current_stable_range",
            "propose_current_gains", "propose_pll_gains", "pll_loop_radius", "check_gains", "stability_report",
-           "conventional_pll_radius"]
+           "conventional_pll_radius", "stable_bandwidth_hz", "check_baseline", "common_bandwidth_hz",
+           "BANDWIDTH_MARGIN"]
 
 
 @dataclass(frozen=True)
@@ -142,8 +143,8 @@ def pll_loop_radius(cfg: Config, kp: float | None = None, ki: float | None = Non
     held for N periods. That loop is periodic; its radius is that of the map over N
     periods (the monodromy matrix), to the power 1/N.
     """
-    kp = cfg.pll.kp if kp is None else kp
-    ki = cfg.pll.ki if ki is None else ki
+    kp = cfg.pll_gains[0] if kp is None else kp
+    ki = cfg.pll_gains[1] if ki is None else ki
     ts = cfg.ts_s
     if not cfg.pll.kind.startswith("adaptive"):
         # state [phi_k, xc_{k-1}], e = -phi (small signal):
@@ -168,22 +169,33 @@ def pll_loop_radius(cfg: Config, kp: float | None = None, ki: float | None = Non
 
 
 def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: float = 1.0) -> float:
-    """Spectral radius of the conventional ATAN-PLL on the PCC voltage, coupled
-    with the current loop and the weak grid, linearised numerically around the
-    operating point (grid amplitude ``vg_scale`` x nominal, references fixed).
+    """Spectral radius of a PLL on the PCC voltage (the conventional kinds and the
+    baselines, with their detector: ATAN, SRF, DDSRF or DSOGI), coupled with the current
+    loop and the weak grid, linearised numerically around the operating point (grid
+    amplitude ``vg_scale`` x nominal, references fixed, gains ``gain_scale`` x
+    ``Config.pll_gains``).
 
     The one-step map of the sampled closed loop is written in a frame turning
     with the grid at the nominal frequency; its fixed point is found by Newton
     iteration from the nominal power flow, and its Jacobian by central
-    differences.
+    differences. The detectors' states are carried in the same frame: the DSOGI's
+    (stationary in the controller) rotate back by ``w Ts`` each period; the DDSRF's
+    negative-frame low-pass, written in the positive frame (``e^{-j 2 theta} N``),
+    turns by ``-2 Ts u1`` with the PLL's own angle.
     """
+    from .detectors import detector_constants, detector_of
     from .powerflow import operating_point
     ts = cfg.ts_s
     w = cfg.omega_nom
     ad, bd = _plant_discrete(cfg)
     p = cfg.plant
     kp_i, ki_i = cfg.current.kp_v_per_a, cfg.current.ki_v_per_as
-    kp, ki = cfg.pll.kp * gain_scale, cfg.pll.ki * gain_scale
+    kp0, ki0 = cfg.pll_gains
+    kp, ki = kp0 * gain_scale, ki0 * gain_scale
+    kind = cfg.pll.kind
+    atan = detector_of(kind) == "atan"
+    v_norm = cfg.v_ref_peak_v
+    det = detector_constants(cfg)
     op = operating_point(cfg, cfg.reference.p_ref_w)
     # this function works in rotation frames (x_dq = e^{-j angle} x): the
     # conjugates of the paper's reflected dq quantities
@@ -203,20 +215,40 @@ def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: floa
     a3, bu, bg = e[:3, :3], e[:3, 3], e[:3, 4]
     rot = np.exp(-1j * w * ts)
     adv = 1.5 * w * ts if cfg.converter.delay_comp else 0.0
+    u1_ff = w if cfg.pll.feedforward else 0.0
 
     def f(x):
-        # x = [Re s (3), Im s (3), U, q (complex each), delta, xc]; delta: the
-        # controller frame's angle relative to the grid frame
+        # x = [Re s (3), Im s (3), U, q (complex each), delta, xc, u1 of the last period,
+        # the detector's two complex states]; delta: the controller frame's angle
+        # relative to the grid frame
         s = x[0:3] + 1j * x[3:6]
         u = x[6] + 1j * x[7]
         q = x[8] + 1j * x[9]
-        delta, xc = x[10], x[11]
+        delta, xc, u1_last = x[10], x[11], x[12]
+        z1, z2 = x[13] + 1j * x[14], x[15] + 1j * x[16]
         s_new = rot * (a3 @ s + bu * u + bg * vg)
         r = np.exp(-1j * delta)
         i_c, v_c = s[0] * r, s[1] * r
-        eph = math.atan2(v_c.imag, v_c.real)         # PCC voltage onto the d axis
+        v_det = v_c
+        if kind == "ddsrf":
+            # z1 = LPF(P*), z2 = e^{-j 2 theta} LPF(N*), both in the controller's frame
+            ps, ns = v_c - z2, v_c - z1
+        elif kind == "dsogi":
+            # z1, z2: the SOGIs' d and q, in the grid frame; the output in the controller's
+            b = u1_last * ts
+            d1 = z1 + det.sogi_k * b * (s[1] - z1) - b * z2
+            q1 = z2 + b * d1
+            v_det = det.g.conjugate() * (d1 + 1j * 0.5 * (z2 + q1)) * r
+        eph = math.atan2(v_det.imag, v_det.real) if atan else v_det.imag / v_norm
         xc_new = xc + ts * eph
-        u1 = w + kp * eph + ki * xc_new
+        u1 = u1_ff + kp * eph + ki * xc_new
+        if kind == "ddsrf":
+            z1_new = z1 + det.kf * (ps - z1)
+            z2_new = np.exp(-2j * ts * u1) * (z2 + det.kf * (ns - z2))
+        elif kind == "dsogi":
+            z1_new, z2_new = rot * d1, rot * q1
+        else:
+            z1_new = z2_new = 0j
         err = iref - i_c
         q_new = q + ki_i * ts * err
         # decoupling and output-angle advance at the nominal w, as in the controller
@@ -224,14 +256,22 @@ def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: floa
         u_new = c * np.exp(1j * (delta + adv)) * rot  # into the grid frame at k+1
         delta_new = delta + ts * (u1 - w)
         return np.concatenate([s_new.real, s_new.imag,
-                               [u_new.real, u_new.imag, q_new.real, q_new.imag, delta_new, xc_new]])
+                               [u_new.real, u_new.imag, q_new.real, q_new.imag, delta_new, xc_new, u1,
+                                z1_new.real, z1_new.imag, z2_new.real, z2_new.imag]])
 
     # initial guess: the nominal power flow, PCC voltage on the controller's d axis
     d0 = op.phi_ref_rad
     to_grid = np.exp(1j * d0)
     s0 = np.conj(np.array([complex(*op.i_ref), complex(*op.v_dq), complex(*op.ig_ref)])) * to_grid
     u0 = np.conj(complex(*op.u_dq)) * to_grid
-    x = np.concatenate([s0.real, s0.imag, [u0.real, u0.imag, 0.0, 0.0, d0, 0.0]])
+    z0 = [0.0] * 4
+    if kind == "ddsrf":
+        vc0 = s0[1] * np.exp(-1j * d0)
+        z0 = [vc0.real, vc0.imag, 0.0, 0.0]
+    elif kind == "dsogi":
+        # the SOGI's steady state: d = x, q = -j x (a quarter period behind)
+        z0 = [s0[1].real, s0[1].imag, (-1j * s0[1]).real, (-1j * s0[1]).imag]
+    x = np.concatenate([s0.real, s0.imag, [u0.real, u0.imag, 0.0, 0.0, d0, 0.0, w], z0])
     n = len(x)
     for _ in range(30):
         r = f(x) - x
@@ -242,7 +282,26 @@ def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: floa
         x = x + dx
         if np.max(np.abs(dx)) < 1e-10:
             break
-    return float(np.max(np.abs(np.linalg.eigvals(_jacobian(f, x)))))
+    jac = _jacobian(f, x)
+    if kind not in ("ddsrf", "dsogi"):
+        jac = jac[:13, :13]         # no detector state: its rows and columns are zero
+    return float(np.max(np.abs(np.linalg.eigvals(jac))))
+
+
+def stable_bandwidth_hz(cfg: Config, lo: float = 1.0, hi: float = 200.0, tol: float = 0.1) -> float | None:
+    """The largest ``pll.bandwidth_hz`` (at ``pll.damping``) at which the PLL of ``cfg``'s
+    kind on the PCC voltage is stable in the weak grid (:func:`conventional_pll_radius`
+    below 1), to ``tol`` Hz; None when it is unstable already at ``lo``."""
+    def stable(b):
+        return conventional_pll_radius(with_overrides(cfg, pll={"bandwidth_hz": b})) < 1.0
+    if not stable(lo):
+        return None
+    if stable(hi):
+        return hi
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
 
 
 def _jacobian(f, x, h=1e-6):
@@ -262,10 +321,11 @@ def stability_report(cfg: Config) -> list[LoopReport]:
                       {"kp_v_per_a": cfg.current.kp_v_per_a, "ki_v_per_as": cfg.current.ki_v_per_as})]
     what = (f"PLL loop (exact phase detector; the observer's every {cfg.ls.decimation} periods, held)"
             if cfg.pll.kind.startswith("adaptive") else "PLL loop (exact phase detector)")
-    out.append(LoopReport(what, pll_loop_radius(cfg), {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))
-    if cfg.pll.kind.startswith("conventional"):
-        out.append(LoopReport("conventional PLL on the PCC voltage, weak grid, nominal",
-                              conventional_pll_radius(cfg), {"kp": cfg.pll.kp, "ki": cfg.pll.ki}))
+    kp, ki = cfg.pll_gains
+    out.append(LoopReport(what, pll_loop_radius(cfg), {"kp": kp, "ki": ki}))
+    if not cfg.pll.kind.startswith("adaptive"):
+        out.append(LoopReport(f"{cfg.pll.kind} PLL on the PCC voltage, weak grid, nominal",
+                              conventional_pll_radius(cfg), {"kp": kp, "ki": ki}))
     return out
 
 
@@ -273,7 +333,8 @@ def check_gains(cfg: Config) -> None:
     """Refuse gains whose sampled loop is unstable, proposing stable ones.
 
     The conventional PLL's weak-grid instability is the paper's subject, so it
-    is reported (``stability_report``), not refused.
+    is reported (``stability_report``), not refused; a baseline's is refused
+    (:func:`check_baseline`).
 
     Raises
     ------
@@ -291,11 +352,66 @@ def check_gains(cfg: Config) -> None:
                           f"(spectral radius {rho:.3f}); stable for Kp in [{rng[0]:.3g}, {rng[1]:.3g}] V/A "
                           f"with Ki = 40 Kp; try kp_v_per_a = {pkp:g}, ki_v_per_as = {pki:g}")
     rho = pll_loop_radius(cfg)
+    if rho >= 1.0 and cfg.pll.bandwidth_hz > 0.0:
+        raise ConfigError("pll.bandwidth_hz", cfg.pll.bandwidth_hz, f"the sampled PLL loop with Kp, Ki = "
+                          f"{cfg.pll_gains[0]:.4g}, {cfg.pll_gains[1]:.4g} is unstable (spectral radius {rho:.4f})")
     if rho >= 1.0:
         pkp, pki = propose_pll_gains(cfg)
         raise ConfigError("pll.kp", cfg.pll.kp, f"with pll.ki = {cfg.pll.ki:g} the sampled PLL loop is "
                           f"unstable (spectral radius {rho:.4f}); try kp = {pkp:g}, ki = {pki:g} "
                           "(the same ratio, scaled down to a stable loop)")
+    check_baseline(cfg)
+
+
+#: the bandwidth's margin: the common bandwidth of the comparisons (the battery, the bench) is
+#: the smallest stability limit of the baselines in the weak grid divided by this (1 Hz steps)
+BANDWIDTH_MARGIN = 1.5
+
+
+def common_bandwidth_hz(cfg: Config) -> float:
+    """The bandwidth at which the adaptive PLL and the baselines are compared: ``pll.bandwidth_hz``
+    when set, else the smallest of the baselines' stability limits on the PCC voltage of the
+    configured weak grid (:func:`stable_bandwidth_hz`) over :data:`BANDWIDTH_MARGIN`, rounded
+    down to 1 Hz.
+
+    Raises
+    ------
+    ConfigError
+        When a baseline is unstable at any bandwidth (then the configuration must state one).
+    """
+    if cfg.pll.bandwidth_hz > 0.0:
+        return cfg.pll.bandwidth_hz
+    limits = [stable_bandwidth_hz(with_overrides(cfg, pll={"kind": k, "bandwidth_hz": 10.0})) for k in BASELINE_KINDS]
+    if any(b is None for b in limits):
+        raise ConfigError("pll.bandwidth_hz", cfg.pll.bandwidth_hz, "a baseline PLL is unstable in this weak grid "
+                          "at any bandwidth from 1 Hz: state the comparison's bandwidth here")
+    return float(max(1, math.floor(min(limits) / BANDWIDTH_MARGIN)))
+
+
+def check_baseline(cfg: Config) -> None:
+    """Refuse a baseline PLL (``pll.kind`` srf, ddsrf, dsogi) whose loop on the PCC voltage of
+    the weak grid is unstable (:func:`conventional_pll_radius` at nominal), naming the largest
+    stable bandwidth. The baselines stand for what industry ships, tuned to be stable; the
+    paper's conventional kinds keep their weak-grid instability (it is the paper's subject).
+
+    Raises
+    ------
+    ConfigError
+        Naming ``pll.bandwidth_hz`` (or ``pll.kp`` without one), the radius and the limit.
+    """
+    if cfg.pll.kind not in BASELINE_KINDS:
+        return
+    rho = conventional_pll_radius(cfg)
+    if rho < 1.0:
+        return
+    bmax = stable_bandwidth_hz(cfg)
+    limit = (f"stable up to pll.bandwidth_hz = {bmax:.1f} at pll.damping = {cfg.pll.damping:g}" if bmax
+             else "unstable at any bandwidth from 1 Hz")
+    kp, ki = cfg.pll_gains
+    name, value = (("pll.bandwidth_hz", cfg.pll.bandwidth_hz) if cfg.pll.bandwidth_hz > 0.0
+                   else ("pll.kp", cfg.pll.kp))
+    raise ConfigError(name, value, f"the {cfg.pll.kind} PLL with Kp, Ki = {kp:.4g}, {ki:.4g} is unstable on the "
+                      f"PCC voltage of this weak grid (spectral radius {rho:.5f} at nominal); {limit}")
 
 
 def propose_pll_gains(cfg: Config) -> tuple[float, float]:

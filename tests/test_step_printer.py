@@ -79,16 +79,29 @@ def test_printed_c_compiles_under_every_switch_combination(params, tmp_path):
         (tmp_path / name).write_text(text)
     base = files["pllc_params.h"]
     switches = sorted(cprinter.SWITCHES)
-    for values in itertools.product((0, 1), repeat=len(switches)):
+
+    def compile_with(sw_values):
         text = base
-        for sw, v in zip(switches, values):
+        for sw, v in sw_values.items():
             text, n = re.subn(rf"(#define PLLC_{sw}\s+)\d+", rf"\g<1>{v}", text)
             assert n == 1, sw
         (tmp_path / "pllc_params.h").write_text(text)
-        r = subprocess.run(["gcc", "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-I", str(tmp_path),
-                            "-I", str(runtime_dir()), "-c", str(tmp_path / "pllc_controller.c"), "-o",
-                            str(tmp_path / "x.o")], capture_output=True, text=True)
-        assert r.returncode == 0, (dict(zip(switches, values)), r.stderr[-1500:])
+        return subprocess.run(["gcc", "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-I", str(tmp_path),
+                               "-I", str(runtime_dir()), "-c", str(tmp_path / "pllc_controller.c"), "-o",
+                               str(tmp_path / "x.o")], capture_output=True, text=True)
+    n = 0
+    for values in itertools.product((0, 1), repeat=len(switches)):
+        sw = dict(zip(switches, values))
+        # the baselines' detector inputs: one at most, into the SRF detector of a PLL on the PCC
+        # voltage (the step's static_assert refuses any other combination)
+        if (sw["DDSRF"] and sw["DSOGI"]) or ((sw["ADAPTIVE"] or sw["ATAN"]) and (sw["DDSRF"] or sw["DSOGI"])):
+            continue
+        r = compile_with(sw)
+        assert r.returncode == 0, (sw, r.stderr[-1500:])
+        n += 1
+    assert n == 96
+    r = compile_with({**dict.fromkeys(switches, 0), "ADAPTIVE": 1, "DSOGI": 1})
+    assert r.returncode != 0 and "(PLLC_DDSRF || PLLC_DSOGI)" in r.stderr      # the static_assert
 
 
 def test_checked_golden_model_equals_fast_along_a_trajectory(params):
