@@ -170,14 +170,16 @@ def case_configs(cfg: Config, cases=CASES, kinds=None) -> list[Config]:
 
 
 def derived_configs(cfg: Config) -> list[tuple[str, Config]]:
-    """``[(name, cfg)]``: the configurations the battery runs other than ``cfg`` with another
-    PLL (each that the range analysis tells apart needs its own analysis and its own C): the
-    cases that change the configuration, and the adaptive PLL at the common bandwidth."""
-    out = [(f"battery {case.name}", with_overrides(cfg, **case.config)) for case in CASES if case.config]
-    b = battery_bandwidth_hz(cfg)
-    if b != cfg.pll.bandwidth_hz or not cfg.pll.kind.startswith("adaptive"):
-        out.append((f"battery adaptive {b:g} Hz", with_overrides(cfg, pll={"kind": "adaptive_atan",
-                                                                              "bandwidth_hz": b})))
+    """``[(name, cfg)]``: the configurations the battery runs other than ``cfg`` (each that the
+    range analysis tells apart needs its own analysis and its own C): the cases that change the
+    configuration, then every other PLL of :func:`battery_plls` on the configuration and on those
+    cases (the baselines and the conventional PLL are analysed as the first, so only the adaptive
+    PLL at the common bandwidth adds entries)."""
+    with_config = [case for case in CASES if case.config]
+    out = [(f"battery {case.name}", with_overrides(cfg, **case.config)) for case in with_config]
+    for label, pll in battery_plls(cfg)[1:]:
+        out.append((f"battery {label}", with_overrides(cfg, pll=pll)))
+        out += [(f"battery {case.name}, {label}", case_config(cfg, case, pll)) for case in with_config]
     return out
 
 

@@ -40,7 +40,12 @@ worst-case ISR over both runs, the worst load, flash and RAM), ``budget_met`` sa
 whether every limit holds (None when a figure was not measured); the table ends with
 one line per field (:func:`budget_text`). The aim is reported, never a failure.
 
-CLI: ``pll-codegen bench [--out FILE]`` calls ``run_bench(cfg, out=FILE)``.
+With ``kinds=True`` (the CLI's default; ``--no-kinds`` leaves it out), ``isr_by_kind`` holds
+the ISR's cost with every other PLL kind (:func:`kind_costs`: the conventional ATAN-PLL and the
+SRF, DDSRF and DSOGI baselines at the common bandwidth, each built and run in PIL over
+:data:`LIMIT_SCENARIO`, with its static bound), beside the configuration's own over the same run.
+
+CLI: ``pll-codegen bench [--out FILE] [--no-kinds]`` calls ``run_bench(cfg, out=FILE, kinds=...)``.
 """
 from __future__ import annotations
 

@@ -758,7 +758,10 @@ def ctrl_step(s: State, inp: Input, out: Output):
                     vq = dsogi(s, rot, v_al, v_be)
                 e = mulc(neg_sat32(vq), P.SRF_V)
             f_hat = mulc(add_sat32(P.U1_FF, s.xi_pll), P.FHAT_U1)   # the PLL's frequency
-            vg_hat = conv_q(sat32_u(isqrt64(v_sq)), P.F_V, 16)
+            # |v| after the DC-rejecting stage (the estimate is offset-free, like the observer's),
+            # by the loop-free table magnitude (relative error below 2e-6; isqrt64's correction
+            # loops left the ISR without a static bound)
+            vg_hat = conv_q(sat32_u(mag32(v_be, v_al)), P.F_V, 16)
 
     # PLL: u1 = w_ff + Kp e + integrator, conditional integration keeps 0 <= u1 <= U1_MAX
     up = mulc(e, P.KP)

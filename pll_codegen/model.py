@@ -562,7 +562,7 @@ class FloatController:
                 e = -vq / self.v_norm
             # the PLL's frequency: its integrator (u1 also holds Kp e, a phase correction)
             f_hat = ((self.w0 if cfg.pll.feedforward else 0.0) + self.xi_pll) / TWO_PI
-            vg_hat = v_amp
+            vg_hat = math.hypot(va, vb)     # after the DC-rejecting stage: offset-free
         self.e_phi = e
 
         # --- PLL ---

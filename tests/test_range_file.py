@@ -69,8 +69,9 @@ def test_the_shipped_range_file_is_fresh(capsys):
     derive, and the analysis's sources; when this fails: `pll-codegen ranges --write`."""
     rc = cli.main(["ranges", "--check"])
     assert rc == 0, capsys.readouterr().out
-    # itself, two grid strengths, two battery cases, the battery's adaptive PLL at the common bandwidth
-    assert "fresh (6 configurations)" in capsys.readouterr().out
+    # itself, two grid strengths, two battery cases, the battery's adaptive PLL at the common
+    # bandwidth on the configuration and on those two cases
+    assert "fresh (8 configurations)" in capsys.readouterr().out
 
 
 def test_the_shipped_range_file_is_readable_toml():
@@ -168,12 +169,14 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
     rf = RangeFile.load(tmp_path / "my.ranges.toml")
     assert [e.name for e in rf.entries] == ["configuration", "envelope strength x0.5", "envelope strength x1.5",
                                             "battery offset_1V_va_uncalibrated", "battery offset_1V_va_no_dc_block",
-                                            "battery adaptive 21 Hz"]
+                                            "battery adaptive 21 Hz",
+                                            "battery offset_1V_va_uncalibrated, adaptive 21 Hz",
+                                            "battery offset_1V_va_no_dc_block, adaptive 21 Hz"]
     assert rf.entries[1].overrides == {"plant.lg_h": 0.141, "plant.rg_ohm": 6.4}
     assert rf.entries[3].overrides == {"startup.calibrate": False}
     assert rf.config["pll.kp"] == 150.0
     assert rf.entries[5].overrides == {"pll.bandwidth_hz": 21.0}
-    assert len(no_simulation) == 6
+    assert len(no_simulation) == 8
     assert cli.main(["ranges", "--config", str(c), "--check"]) == 0
     capsys.readouterr()
     # the file serves the command itself and the configurations it derives
@@ -182,7 +185,7 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
     assert cli.main(["ranges", "--config", str(c), "--check"]) == 1
     assert "pll.kp = 160.0 (the file: 150.0)" in capsys.readouterr().out
     assert rf.entries[5].overrides == {"pll.bandwidth_hz": 21.0}
-    assert len(no_simulation) == 6
+    assert len(no_simulation) == 8
 
 
 def test_ranges_prints_the_file_without_simulating(no_simulation, capsys):

@@ -998,7 +998,10 @@ void ctrl_step(ctrl_state_t *s, const ctrl_input_t *in, ctrl_output_t *out)
         e = PLLC_MULC(pllc_neg_sat32(vq), SRF_V);
 #endif /* PLLC_ATAN */
         f_hat = PLLC_MULC(pllc_add_sat32(PLLC_U1_FF, s->xi_pll), FHAT_U1);  /* the PLL's frequency */
-        vg_hat = pllc_conv_q(pllc_sat32_u(pllc_isqrt64(v_sq)), PLLC_F_V, 16);
+        /* |v| after the DC-rejecting stage (the estimate is offset-free, like the observer's),
+         * by the loop-free table magnitude (relative error below 2e-6; isqrt64's correction
+         * loops left the ISR without a static bound) */
+        vg_hat = pllc_conv_q(pllc_sat32_u(pllc_mag32(v_be, v_al)), PLLC_F_V, 16);
 #endif /* PLLC_ADAPTIVE */
     }
     /* PLL: u1 = w_ff + Kp e + integrator, conditional integration keeps 0 <= u1 <= U1_MAX */

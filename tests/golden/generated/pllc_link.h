@@ -19,7 +19,7 @@
 /* what info reports */
 #define PLLC_LINK_FW_VERSION 0x000100u     /* pll-codegen's version: major << 16 | minor << 8 | patch */
 #define PLLC_LINK_CONFIG_DIGEST 0x18176E6Eu  /* the configuration's SHA-256, first 32 bits */
-#define PLLC_LINK_BUILD 0xCD06C2A8u          /* the SHA-256 of the controller's generated sources, first 32 bits */
+#define PLLC_LINK_BUILD 0xD1B93C0Du          /* the SHA-256 of the controller's generated sources, first 32 bits */
 #define PLLC_LINK_F_PWM_HZ 30000u          /* control (PWM) frequency [Hz] */
 
 /* message codes */
