@@ -125,19 +125,27 @@ def _scenario(case: Case, cfg: Config) -> dict:
     return d
 
 
-#: the PLL kinds of :func:`battery_plls` (the adaptive one twice: its gains, and the bandwidth's)
-KINDS = ("adaptive_atan", "adaptive_atan", "srf", "ddsrf", "dsogi", "conventional_atan")
+#: the PLL kinds the battery runs (:func:`battery_plls` gives their settings and labels; the
+#: rows of battery.json are told apart by ``label``: the adaptive kind runs three times)
+KINDS = ("adaptive_atan", "srf", "ddsrf", "dsogi", "conventional_atan")
+
+#: the positive-sequence filter's bandwidth of the battery's "adaptive + PSC" [rad/s]
+PSC_RAD_S = 200.0
 
 
 def battery_plls(cfg: Config, bandwidth_hz: float | None = None) -> tuple[tuple[str, dict], ...]:
-    """``((label, pll overrides), ...)``: the PLLs every case runs with. The adaptive
-    ATAN-PLL and the paper's conventional one at the configured gains (``pll.kp, pll.ki``),
-    and at the common bandwidth (:func:`battery_bandwidth_hz`) the adaptive ATAN-PLL and the
-    baselines."""
+    """``((label, overrides), ...)``: the PLLs every case runs with (``overrides``: the pll
+    section's, or sections' tables). The adaptive ATAN-PLL and the paper's conventional one at
+    the configured gains (``pll.kp, pll.ki``), the adaptive one also with the positive-sequence
+    filter (``ls.psc_rad_s`` = :data:`PSC_RAD_S`, off by default), and at the common bandwidth
+    (:func:`battery_bandwidth_hz`) the adaptive ATAN-PLL and the baselines. A stated
+    ``pll.bandwidth_hz`` is used as it is: a baseline unstable there runs, and shows it."""
     b = battery_bandwidth_hz(cfg) if bandwidth_hz is None else bandwidth_hz
     gains = f"Kp {cfg.pll.kp:g}, Ki {cfg.pll.ki:g}"
     at = f"{b:g} Hz"
     return ((f"adaptive ({gains})", {"kind": "adaptive_atan", "bandwidth_hz": 0.0}),
+            (f"adaptive + PSC ({gains})", {"pll": {"kind": "adaptive_atan", "bandwidth_hz": 0.0},
+                                           "ls": {"psc_rad_s": PSC_RAD_S}}),
             (f"adaptive {at}", {"kind": "adaptive_atan", "bandwidth_hz": b}),
             (f"SRF {at}", {"kind": "srf", "bandwidth_hz": b}),
             (f"DDSRF {at}", {"kind": "ddsrf", "bandwidth_hz": b}),
@@ -145,15 +153,21 @@ def battery_plls(cfg: Config, bandwidth_hz: float | None = None) -> tuple[tuple[
             (f"conventional ({gains})", {"kind": "conventional_atan", "bandwidth_hz": 0.0}))
 
 
-def _pll(kind) -> dict:
-    """A PLL of the battery: a kind's name (the configured gains) or ``battery_plls``' overrides."""
-    return dict(kind) if isinstance(kind, dict) else {"kind": kind}
+def _sections(kind) -> dict:
+    """A PLL of the battery as sections' overrides: a kind's name (the configured gains), a pll
+    table, or tables per section (``battery_plls``)."""
+    if not isinstance(kind, dict):
+        return {"pll": {"kind": kind}}
+    return {k: dict(v) for k, v in kind.items()} if "pll" in kind else {"pll": dict(kind)}
 
 
 def case_config(cfg: Config, case: Case, kind) -> Config:
-    """The configuration a case runs with the PLL ``kind`` (a kind's name, or the pll overrides
-    of :func:`battery_plls`)."""
-    return with_overrides(cfg, pll=_pll(kind), **case.config)
+    """The configuration a case runs with the PLL ``kind`` (a kind's name, or the overrides of
+    :func:`battery_plls`), the case's own overrides on top."""
+    over = _sections(kind)
+    for sec, table in case.config.items():
+        over[sec] = {**over.get(sec, {}), **table}
+    return with_overrides(cfg, **over)
 
 
 def case_configs(cfg: Config, cases=CASES, kinds=None) -> list[Config]:
@@ -178,7 +192,7 @@ def derived_configs(cfg: Config) -> list[tuple[str, Config]]:
     with_config = [case for case in CASES if case.config]
     out = [(f"battery {case.name}", with_overrides(cfg, **case.config)) for case in with_config]
     for label, pll in battery_plls(cfg)[1:]:
-        out.append((f"battery {label}", with_overrides(cfg, pll=pll)))
+        out.append((f"battery {label}", with_overrides(cfg, **_sections(pll))))
         out += [(f"battery {case.name}, {label}", case_config(cfg, case, pll)) for case in with_config]
     return out
 
@@ -204,6 +218,7 @@ def run_case(cfg: Config, case: Case, kind, controller: str, label: str | None =
     return {
         "case": case.name, "what": case.what, "pll": c.pll.kind, "label": label or c.pll.kind,
         "kp": round(c.pll_gains[0], 4), "ki": round(c.pll_gains[1], 2), "bandwidth_hz": c.pll.bandwidth_hz,
+        "psc_rad_s": c.ls.psc_rad_s,
         "controller": controller, "t_event_s": t_ev,
         "relock_s": None if relock is None else round(relock, 5),
         "i_peak_a": m["i_peak_a"], "tripped": m["tripped"], "faults": m["faults"], "trip_t_s": m["trip_t_s"],
@@ -253,7 +268,7 @@ def battery_markdown(rows: list[dict]) -> str:
 def _cell(r: dict) -> str:
     """One case with one PLL, in a few characters: the relock [s], the ripple [deg p-p], a trip."""
     out = f"{_f(r['relock_s'])} / {_f(r['ripple_pp_deg'], 2)}"
-    if abs(r["phi_err_deg"]) >= 1.0:
+    if abs(r["phi_err_deg"]) >= 1.0 and not r["tripped"]:      # after a trip: no power flow
         out += f" / bias {r['phi_err_deg']:.1f}"
     if r["tripped"]:
         out += f" / {', '.join(r['faults'])}"
@@ -274,7 +289,8 @@ def battery_summary_markdown(rows: list[dict]) -> str:
             cases.append(r["case"])
         cell[r["case"], lab] = _cell(r)
     lines = [f"Each cell: relock [s] (never: not within {RELOCK_TOL_DEG:g} deg to the end) / ripple p-p over the "
-             "last 200 ms [deg]; then the final phase error when 1 deg or more (bias [deg]) and the trip.", "",
+             "last 200 ms [deg]; then the final phase error when 1 deg or more and no trip (bias [deg]), or "
+             "the trip.", "",
              "| case | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for c in cases:
         lines.append(f"| {c} | " + " | ".join(cell.get((c, lab), "-") for lab in labels) + " |")

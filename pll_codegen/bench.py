@@ -396,6 +396,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
         with _pil_in_runner(made):
             r = run_scenario(cfg, parse_scenario(LIMIT_SCENARIO), "pil-isr")
         lim = pil_cost_summary(made[-1].impl)
+        lim_tripped = r.tripped
         res["isr_instructions_max_limit"] = lim["isr_instructions_max"]
         res["isr_cycles_est_max_limit"] = lim["isr_cycles_est_max"]
         res["isr_cycles_realistic_max_limit"] = lim.get("isr_cycles_realistic_max")
@@ -427,7 +428,7 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
                 "bandwidth_hz": cfg.pll.bandwidth_hz, "isr_instructions_max": lim["isr_instructions_max"],
                 "isr_instructions_mean": round(lim["isr_instructions_mean"], 1),
                 "isr_cycles_realistic_max": lim.get("isr_cycles_realistic_max"),
-                "cpu_load_est_pct": lim.get("cpu_load_est_pct"), "tripped": False,
+                "cpu_load_est_pct": lim.get("cpu_load_est_pct"), "tripped": lim_tripped,
                 "flash_bytes": res.get("flash_bytes"), "isr_instructions_bound": res.get("isr_instructions_bound"),
                 "isr_cycles_bound": res.get("isr_cycles_bound"),
                 "observer_instructions_max": lim.get("observer_instructions_max"),

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .config import ConfigError, config_to_toml, load_config, with_overrides
+from .config import ConfigError, config_to_toml, load_config, scaled_gains, with_overrides
 
 __all__ = ["main", "build_parser"]
 
@@ -37,12 +37,18 @@ def _cfg(args, build: bool = False) -> "Config":  # noqa: F821
         from .detectors import detector_of
         kind = args.pll if args.pll in BASELINE_KINDS else f"{args.pll}_{detector_of(cfg.pll.kind)}"
         cfg = with_overrides(cfg, pll={"kind": kind})
+    bw = getattr(args, "pll_bandwidth", None)
+    if bw is not None:
+        try:
+            cfg = with_overrides(cfg, pll={"bandwidth_hz": bw})
+        except ConfigError as exc:
+            raise ConfigError("--pll-bandwidth", bw, f"refused: {exc}") from None
     scale = getattr(args, "pll_gain_scale", None)
     if scale is not None:
         if not (math.isfinite(scale) and scale > 0):
             raise ConfigError("--pll-gain-scale", scale, "must be a finite number > 0")
         try:
-            cfg = with_overrides(cfg, pll={"kp": cfg.pll.kp * scale, "ki": cfg.pll.ki * scale})
+            cfg = with_overrides(cfg, pll=scaled_gains(cfg, scale))
         except ConfigError as exc:
             raise ConfigError("--pll-gain-scale", scale, f"scaled gains refused: {exc}") from None
     if build:
@@ -532,8 +538,8 @@ def cmd_demo(args) -> int:
     from .firmware_build import build_firmware, toolchain_missing
     base = _cfg(args, build=True)
     out = _writable_dir(args.out, "--out")
-    runs = [with_overrides(base, pll={"kind": run["kind"], "kp": base.pll.kp * run["gain_scale"],
-                                      "ki": base.pll.ki * run["gain_scale"]}) for run in DEMO_RUNS]
+    runs = [with_overrides(base, pll={"kind": run["kind"], **scaled_gains(base, run["gain_scale"])})
+            for run in DEMO_RUNS]
     _designs(args, [base, *(c for c, run in zip(runs, DEMO_RUNS) if run["controller"] != "float"),
                     *(_report_configs(base, True, True)[1:] if not args.no_report else ())])
     out.mkdir(parents=True, exist_ok=True)
@@ -717,7 +723,11 @@ def build_parser() -> argparse.ArgumentParser:
                              "baseline on the PCC voltage, srf, ddsrf or dsogi, which takes its gains from "
                              "pll.bandwidth_hz (default: pll.kind)")
         sp.add_argument("--pll-gain-scale", type=float, metavar="X", default=None,
-                        help="multiply pll.kp and pll.ki by X > 0 (default: the configured gains)")
+                        help="multiply the PLL's gains (pll.kp and pll.ki, or those of pll.bandwidth_hz) by X > 0 "
+                             "(default: the configured gains)")
+        sp.add_argument("--pll-bandwidth", type=float, metavar="HZ", default=None,
+                        help="set pll.bandwidth_hz: the PI of every kind from this closed-loop bandwidth (the "
+                             "baselines srf, ddsrf, dsogi need one; `stability` names the largest stable)")
 
     c = sub.add_parser("config", help="configuration commands (config show)",
                        description="configuration commands", formatter_class=fmt)

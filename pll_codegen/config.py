@@ -56,6 +56,7 @@ __all__ = [
     "BASELINE_KINDS",
     "pi_from_bandwidth",
     "pll_bandwidth_hz",
+    "scaled_gains",
     "default_config_text",
     "load_config",
     "config_from_dict",
@@ -77,6 +78,13 @@ def pi_from_bandwidth(bandwidth_hz: float, zeta: float) -> tuple[float, float]:
     a = 1.0 + 2.0 * zeta * zeta
     wn = 2.0 * math.pi * bandwidth_hz / math.sqrt(a + math.sqrt(a * a + 1.0))
     return 2.0 * zeta * wn, wn * wn
+
+
+def scaled_gains(cfg: "Config", scale: float) -> dict:
+    """The pll overrides that multiply the PLL's gains (``Config.pll_gains``) by ``scale``: Kp and
+    Ki as numbers, the bandwidth cleared (a scaled PI is no longer the bandwidth's design)."""
+    kp, ki = cfg.pll_gains
+    return {"kp": kp * scale, "ki": ki * scale, "bandwidth_hz": 0.0}
 
 
 def pll_bandwidth_hz(kp: float, ki: float) -> float:
@@ -687,6 +695,17 @@ def _check_cross(cfg: Config) -> None:
             raise ConfigError("ls.psc_rad_s", cfg.ls.psc_rad_s,
                               f"gives the positive-sequence filter a gain of {g:.3g} (it must stay below 0.99, a Q31 "
                               f"coefficient): at most about {1.9 * cfg.omega_nom:.0f} rad/s at this grid frequency")
+    if cfg.pll.kind == "dsogi":
+        # the SOGIs are tuned to the PLL's frequency u1, which starts at the feed-forward
+        if not cfg.pll.feedforward:
+            raise ConfigError("pll.feedforward", False, "pll.kind = dsogi needs it: its SOGIs are tuned to the "
+                              "PLL's frequency u1, which without the feed-forward starts at 0 and stays there "
+                              "(a SOGI at 0 rad/s passes nothing)")
+        # k w' Ts at the clamp u1 = 2 w0 is a Q32 factor below 1/2 (integer_step.dsogi)
+        if math.sqrt(2.0) * 2.0 * cfg.omega_nom * cfg.ts_s >= 0.5:
+            raise ConfigError("converter.f_pwm_hz", cfg.converter.f_pwm_hz,
+                              f"pll.kind = dsogi needs more than {4 * math.sqrt(2) * cfg.omega_nom:.0f} Hz "
+                              "(the SOGI's gain k w' Ts at 2 w0 must stay below 1/2, a Q32 factor)")
     nyq = 0.5 / cfg.ts_obs_s
     if cfg.ls.lambda_rad_s / (2 * math.pi) >= nyq / 2:
         raise ConfigError("ls.lambda_rad_s", cfg.ls.lambda_rad_s,

@@ -261,7 +261,7 @@ def render_range_file(base: Config, designs: Sequence[tuple[str, Config, Mapping
     ]
     lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in sources.items()]
     lines += ["", "# the configuration fields the formats depend on (pll: a PLL on the PCC voltage is analysed as the",
-              "# adaptive ATAN-PLL at the configured kp, ki; the fields left out: pll_codegen.ranges.IRRELEVANT_FIELDS)",
+              "# default adaptive ATAN-PLL; the fields left out: pll_codegen.ranges.IRRELEVANT_FIELDS)",
               "[config]"]
     lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in config.items()]
     lines += ["", "# one entry per analysed configuration: this one and those its commands derive from it",

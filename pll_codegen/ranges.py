@@ -126,15 +126,16 @@ _NO_TRIPS = {"preset": "custom", **{f"{st}_s": 600.0 for st in ("ov1", "ov2", "u
 def analysed_config(cfg: Config) -> Config:
     """The configuration the analysis runs, without the grid code's trips (:data:`_NO_TRIPS`):
     an adaptive PLL as configured; any PLL on the PCC voltage (the conventional kinds, the
-    baselines) as the adaptive ATAN-PLL at the configured ``kp``, ``ki``. The observer's formats
+    baselines) as the default adaptive ATAN-PLL (the paper's gains). The observer's formats
     are needed whatever PLL runs, while a PLL on the PCC voltage moves none by its own gains or
     detector (u1 is clamped to [0, 2 w0], its error is an angle, the baselines' detector states
     are voltages in the derived F_V). Without a bandwidth the damping is unused."""
     pll: dict = {}
+    d = PllConfig()
     if not cfg.pll.kind.startswith("adaptive"):
-        pll.update(kind="adaptive_atan", bandwidth_hz=0.0)
+        pll.update(kind="adaptive_atan", kp=d.kp, ki=d.ki, bandwidth_hz=0.0)
     if cfg.pll.bandwidth_hz == 0.0 or "bandwidth_hz" in pll:
-        pll["damping"] = PllConfig().damping
+        pll["damping"] = d.damping
     return with_overrides(cfg, pll=pll, protection=_NO_TRIPS)
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config, ConfigError, with_overrides
+from .config import Config, ConfigError, scaled_gains, with_overrides
 from .emit import comment_safe_name
 from .provenance import config_digest
 
@@ -190,7 +190,7 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
         ["L, r", f"{pl.l_h * 1e3:g} mH, {pl.r_ohm:g} ohm"], ["C", f"{pl.c_f * 1e6:g} uF"],
         ["Lg, rg (known to the observer)", f"{pl.lg_h * 1e3:g} mH, {pl.rg_ohm:g} ohm"],
         ["grid", f"{g.vg_v:g} V phase peak, {g.f_hz:g} Hz"], ["Vdc", f"{cfg.converter.vdc_v:g} V"],
-        ["PLL", f"{cfg.pll.kind}, Kp {cfg.pll.kp:g}, Ki {cfg.pll.ki:g}"],
+        ["PLL", f"{cfg.pll.kind}, Kp {cfg.pll_gains[0]:.4g}, Ki {cfg.pll_gains[1]:.4g}"],
         ["least squares", f"lambda {cfg.ls.lambda_rad_s:g} rad/s, alpha {cfg.ls.alpha:g}, beta {cfg.ls.beta:g}, "
                           f"M {cfg.ls.m:g}, f0 {cfg.ls.f0:g}"],
         ["current PI", f"Kp {cfg.current.kp_v_per_a:g} V/A, Ki {cfg.current.ki_v_per_as:g} V/(A s)"]])
@@ -212,7 +212,8 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
              f"{current_loop_radius(cfg, cfg.current.kp_v_per_a, cfg.current.ki_v_per_as):.6f}"],
             ["current loop, the paper's continuous-time gains", "Kp 1250, Ki 50000",
              f"{current_loop_radius(cfg, 1250.0, 50000.0):.4f}"],
-            ["PLL, exact detector", f"Kp {cfg.pll.kp:g}, Ki {cfg.pll.ki:g}", f"{pll_loop_radius(cfg):.6f}"]]
+            ["PLL, exact detector", f"Kp {cfg.pll_gains[0]:.4g}, Ki {cfg.pll_gains[1]:.4g}",
+             f"{pll_loop_radius(cfg):.6f}"]]
     conv = with_overrides(cfg, pll={"kind": "conventional_atan"})
     for sc in (1.0, 0.55):
         rows.append([f"conventional ATAN-PLL, weak grid, x{sc:g} gains", "nominal / after -20 %",
@@ -306,7 +307,7 @@ def build_report(cfg: Config, out: Path, controllers=("float", "fixed", "sil", "
     cmp_runs = {"adaptive": runs.get(("paper_vg_step", "float"), (None,))[0]}
     rows = []
     for sc in (1.0, 0.55):
-        c = with_overrides(cfg, pll={"kind": "conventional_atan", "kp": cfg.pll.kp * sc, "ki": cfg.pll.ki * sc})
+        c = with_overrides(cfg, pll={"kind": "conventional_atan", **scaled_gains(cfg, sc)})
         say(f"report: paper_vg_step conventional x{sc:g}")
         res, m = _run(c, "paper_vg_step", "float", out / "runs" / f"paper_vg_step_conventional_x{sc:g}")
         cmp_runs[f"conventional x{sc:g}"] = res

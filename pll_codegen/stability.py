@@ -233,12 +233,13 @@ def conventional_pll_radius(cfg: Config, gain_scale: float = 1.0, vg_scale: floa
         if kind == "ddsrf":
             # z1 = LPF(P*), z2 = e^{-j 2 theta} LPF(N*), both in the controller's frame
             ps, ns = v_c - z2, v_c - z1
+            v_det = ps
         elif kind == "dsogi":
             # z1, z2: the SOGIs' d and q, in the grid frame; the output in the controller's
             b = u1_last * ts
             d1 = z1 + det.sogi_k * b * (s[1] - z1) - b * z2
             q1 = z2 + b * d1
-            v_det = det.g.conjugate() * (d1 + 1j * 0.5 * (z2 + q1)) * r
+            v_det = det.g * (d1 + 1j * 0.5 * (z2 + q1)) * r
         eph = math.atan2(v_det.imag, v_det.real) if atan else v_det.imag / v_norm
         xc_new = xc + ts * eph
         u1 = u1_ff + kp * eph + ki * xc_new

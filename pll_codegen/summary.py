@@ -70,7 +70,7 @@ def write_summary(cfg: Config, results: list[tuple[dict, dict]], out: Path, firm
     lines.append(f"- current loop, Kp = {cfg.current.kp_v_per_a:g} V/A, Ki = {cfg.current.ki_v_per_as:g} V/(A s): "
                  f"{current_loop_radius(cfg, cfg.current.kp_v_per_a, cfg.current.ki_v_per_as):.5f}; "
                  f"the paper's Kp = 1250, Ki = 50000: {current_loop_radius(cfg, 1250.0, 50000.0):.3f}")
-    lines.append(f"- PLL loop with an exact detector, Kp = {cfg.pll.kp:g}, Ki = {cfg.pll.ki:g}: "
+    lines.append(f"- PLL loop with an exact detector, Kp = {cfg.pll_gains[0]:.4g}, Ki = {cfg.pll_gains[1]:.4g}: "
                  f"{pll_loop_radius(cfg):.6f}")
     conv = with_overrides(cfg, pll={"kind": "conventional_atan"})
     for scale in (1.0, 0.55):

@@ -78,16 +78,24 @@ def test_an_unstable_baseline_is_refused_with_its_limit():
         check_gains(with_overrides(load_config(), pll={"kind": "ddsrf"}))
     assert ei.value.field == "pll.kp" and "unstable on the PCC voltage" in str(ei.value)
     check_gains(_cfg("dsogi", 21.0))
+    # the DSOGI's own conditions: the feed-forward (its SOGIs are tuned to u1) and a PWM rate
+    # at which k w' Ts stays a Q32 factor
+    with pytest.raises(ConfigError, match="pll.feedforward"):
+        with_overrides(load_config(), pll={"kind": "dsogi", "bandwidth_hz": 20.0, "feedforward": False})
+    with pytest.raises(ConfigError, match="converter.f_pwm_hz"):
+        with_overrides(load_config(), pll={"kind": "dsogi", "bandwidth_hz": 20.0}, converter={"f_pwm_hz": 1500.0})
     # the paper's conventional PLL keeps its instability (the paper's subject): reported, not refused
     conv = with_overrides(load_config(), pll={"kind": "conventional_atan"})
     assert conventional_pll_radius(conv) > 1.0
     check_gains(conv)
 
 
-@pytest.mark.parametrize("kind, stable_bw, unstable_bw", [("srf", 25.0, 38.0), ("dsogi", 40.0, 50.0)])
+@pytest.mark.parametrize("kind, stable_bw, unstable_bw", [("srf", 25.0, 38.0), ("ddsrf", 22.0, 36.0),
+                                                         ("dsogi", 40.0, 50.0)])
 def test_the_radius_predicts_the_simulated_loop(kind, stable_bw, unstable_bw):
-    """Either side of the computed limit (about 32 Hz for SRF, 45 Hz for DSOGI) the float model
-    in closed loop with the weak grid settles after a 10 deg phase jump, or keeps ringing."""
+    """Either side of the computed limit (about 32 Hz for SRF, 31 Hz for DDSRF, 45 Hz for DSOGI)
+    the float model in closed loop with the weak grid settles after a 10 deg phase jump, or keeps
+    ringing."""
     limit = stable_bandwidth_hz(_cfg(kind))
     assert stable_bw < limit < unstable_bw
     for bw, ok in ((stable_bw, True), (unstable_bw, False)):
@@ -95,6 +103,18 @@ def test_the_radius_predicts_the_simulated_loop(kind, stable_bw, unstable_bw):
         m, ripple, _ = _run(_cfg(kind, bw), [{"t": 0.5, "grid_phase_jump": 10.0}])
         print(f"\n{kind} {bw:g} Hz: ripple {ripple:.3f} deg p-p over the last 200 ms, {m['final_state']}")
         assert (ripple < 1.0) == ok, (kind, bw, ripple)
+
+
+def test_the_cli_sets_a_bandwidth_and_scales_its_gains(capsys):
+    from pll_codegen import cli
+    assert cli.main(["stability", "--pll", "dsogi", "--pll-bandwidth", "20"]) == 0
+    kp, ki = pi_from_bandwidth(20.0, 0.7071)
+    out = capsys.readouterr().out
+    assert f"kp = {kp:g}" in out and "dsogi PLL on the PCC voltage" in out and "(stable" in out
+    assert cli.main(["stability", "--pll", "dsogi", "--pll-bandwidth", "20", "--pll-gain-scale", "0.5"]) == 0
+    assert f"kp = {0.5 * kp:g}, ki = {0.5 * ki:g}" in capsys.readouterr().out
+    assert cli.main(["stability", "--pll-bandwidth", "-3"]) == 2
+    assert "--pll-bandwidth" in capsys.readouterr().err
 
 
 def test_the_battery_bandwidth_leaves_every_baseline_a_margin():

@@ -69,9 +69,10 @@ def test_the_shipped_range_file_is_fresh(capsys):
     derive, and the analysis's sources; when this fails: `pll-codegen ranges --write`."""
     rc = cli.main(["ranges", "--check"])
     assert rc == 0, capsys.readouterr().out
-    # itself, two grid strengths, two battery cases, the battery's adaptive PLL at the common
-    # bandwidth on the configuration and on those two cases
-    assert "fresh (8 configurations)" in capsys.readouterr().out
+    # itself, two grid strengths, two battery cases, the battery's adaptive PLL with the
+    # positive-sequence filter and at the common bandwidth, each on the configuration and on
+    # those two cases
+    assert "fresh (11 configurations)" in capsys.readouterr().out
 
 
 def test_the_shipped_range_file_is_readable_toml():
@@ -169,14 +170,22 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
     rf = RangeFile.load(tmp_path / "my.ranges.toml")
     assert [e.name for e in rf.entries] == ["configuration", "envelope strength x0.5", "envelope strength x1.5",
                                             "battery offset_1V_va_uncalibrated", "battery offset_1V_va_no_dc_block",
-                                            "battery adaptive 21 Hz",
-                                            "battery offset_1V_va_uncalibrated, adaptive 21 Hz",
-                                            "battery offset_1V_va_no_dc_block, adaptive 21 Hz"]
+                                            "battery adaptive + PSC (Kp 150, Ki 5000)",
+                                            "battery offset_1V_va_uncalibrated, adaptive + PSC (Kp 150, Ki 5000)",
+                                            "battery offset_1V_va_no_dc_block, adaptive + PSC (Kp 150, Ki 5000)",
+                                            "battery adaptive 20 Hz",
+                                            "battery offset_1V_va_uncalibrated, adaptive 20 Hz",
+                                            "battery offset_1V_va_no_dc_block, adaptive 20 Hz",
+                                            # the baselines, analysed as the default adaptive PLL (kp 200)
+                                            "battery SRF 20 Hz", "battery offset_1V_va_uncalibrated, SRF 20 Hz",
+                                            "battery offset_1V_va_no_dc_block, SRF 20 Hz"]
     assert rf.entries[1].overrides == {"plant.lg_h": 0.141, "plant.rg_ohm": 6.4}
     assert rf.entries[3].overrides == {"startup.calibrate": False}
     assert rf.config["pll.kp"] == 150.0
-    assert rf.entries[5].overrides == {"pll.bandwidth_hz": 21.0}
-    assert len(no_simulation) == 8
+    assert rf.entries[5].overrides == {"ls.psc_rad_s": 200.0}
+    assert rf.entries[8].overrides == {"pll.bandwidth_hz": 20.0}     # stability.common_bandwidth_hz
+    assert rf.entries[11].overrides == {"pll.kp": 200.0}
+    assert len(no_simulation) == 14
     assert cli.main(["ranges", "--config", str(c), "--check"]) == 0
     capsys.readouterr()
     # the file serves the command itself and the configurations it derives
@@ -184,8 +193,10 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
     c.write_text("[pll]\nkp = 160.0\n")
     assert cli.main(["ranges", "--config", str(c), "--check"]) == 1
     assert "pll.kp = 160.0 (the file: 150.0)" in capsys.readouterr().out
-    assert rf.entries[5].overrides == {"pll.bandwidth_hz": 21.0}
-    assert len(no_simulation) == 8
+    assert rf.entries[5].overrides == {"ls.psc_rad_s": 200.0}
+    assert rf.entries[8].overrides == {"pll.bandwidth_hz": 20.0}     # stability.common_bandwidth_hz
+    assert rf.entries[11].overrides == {"pll.kp": 200.0}
+    assert len(no_simulation) == 14
 
 
 def test_ranges_prints_the_file_without_simulating(no_simulation, capsys):
