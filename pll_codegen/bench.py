@@ -223,12 +223,7 @@ def kind_costs(cfg: Config, say: Callable[[str], None] = lambda _m: None) -> dic
         made: list = []
         with _pil_in_runner(made):
             r = run_scenario(c, parse_scenario(LIMIT_SCENARIO), "pil-isr")
-        cost = pil_cost_summary(made[-1].impl)
-        row = {"bandwidth_hz": c.pll.bandwidth_hz, "isr_instructions_max": cost["isr_instructions_max"],
-               "isr_instructions_mean": round(cost["isr_instructions_mean"], 1),
-               "isr_cycles_realistic_max": cost.get("isr_cycles_realistic_max"),
-               "cpu_load_est_pct": cost.get("cpu_load_est_pct"), "tripped": r.tripped,
-               "flash_bytes": firmware_report(build).get("flash_bytes")}
+        row = _kind_row(c, pil_cost_summary(made[-1].impl), r.tripped, firmware_report(build).get("flash_bytes"))
         try:
             bd = isr_bound(load_image(build.elf))
             row["isr_instructions_bound"], row["isr_cycles_bound"] = bd.instructions, bd.cycles
@@ -237,6 +232,15 @@ def kind_costs(cfg: Config, say: Callable[[str], None] = lambda _m: None) -> dic
             row["isr_bound_error"] = str(e)
         out[kind] = row
     return out
+
+
+def _kind_row(cfg: Config, cost: dict, tripped: bool, flash_bytes) -> dict:
+    """One kind's entry of ``isr_by_kind`` from its PIL run's cost summary."""
+    return {"bandwidth_hz": cfg.pll.bandwidth_hz, "isr_instructions_max": cost["isr_instructions_max"],
+            "isr_instructions_mean": round(cost["isr_instructions_mean"], 1),
+            "isr_cycles_realistic_max": cost.get("isr_cycles_realistic_max"),
+            "cpu_load_est_pct": cost.get("cpu_load_est_pct"), "tripped": tripped, "flash_bytes": flash_bytes,
+            "observer_instructions_max": cost.get("observer_instructions_max")}
 
 
 def _prefix(scn, seconds: float | None):
@@ -424,15 +428,11 @@ def run_bench(cfg: Config, out: str | Path | None = None, *, scenario: str = "pa
             res["observer_instructions_max_all"] = max(obs)
             res["observer_deadline_met_all"] = all(c.get("observer_deadline_met", True) for c in (res, lim, cls))
         if kinds:
-            res["isr_by_kind"] = {cfg.pll.kind: {
-                "bandwidth_hz": cfg.pll.bandwidth_hz, "isr_instructions_max": lim["isr_instructions_max"],
-                "isr_instructions_mean": round(lim["isr_instructions_mean"], 1),
-                "isr_cycles_realistic_max": lim.get("isr_cycles_realistic_max"),
-                "cpu_load_est_pct": lim.get("cpu_load_est_pct"), "tripped": lim_tripped,
-                "flash_bytes": res.get("flash_bytes"), "isr_instructions_bound": res.get("isr_instructions_bound"),
-                "isr_cycles_bound": res.get("isr_cycles_bound"),
-                "observer_instructions_max": lim.get("observer_instructions_max"),
-                "observer_instructions_bound": res.get("observer_instructions_bound")}}
+            own = _kind_row(cfg, lim, lim_tripped, res.get("flash_bytes"))
+            own.update(isr_instructions_bound=res.get("isr_instructions_bound"),
+                       isr_cycles_bound=res.get("isr_cycles_bound"),
+                       observer_instructions_bound=res.get("observer_instructions_bound"))
+            res["isr_by_kind"] = {cfg.pll.kind: own}
             res["isr_by_kind"].update({k: v for k, v in kind_costs(cfg, say).items() if k != cfg.pll.kind})
 
     _judge(res, cfg)

@@ -121,12 +121,10 @@ def test_the_battery_bandwidth_leaves_every_baseline_a_margin():
     from pll_codegen.battery import BANDWIDTH_MARGIN, battery_bandwidth_hz
     cfg = load_config()
     b = battery_bandwidth_hz(cfg)
-    for kind in BASELINE_KINDS_:
+    for kind in BASELINES:
         assert stable_bandwidth_hz(_cfg(kind)) >= BANDWIDTH_MARGIN * b
     assert battery_bandwidth_hz(with_overrides(cfg, pll={"bandwidth_hz": 12.0})) == 12.0
 
-
-BASELINE_KINDS_ = BASELINES
 
 
 # --- the detectors ------------------------------------------------------------------------------
@@ -192,18 +190,25 @@ def _codes(k: int, rng, unbalance: float = 0.1) -> tuple:
     return tuple(tuple(int(np.clip(round(b + rng.normal(0, 3)), 0, 4095)) for b in base) for _ in range(3))
 
 
+def _lockstep(py, other, n: int, seed: int):
+    """Both controllers on the same noisy, unbalanced codes (the enable after 10 samples), their
+    outputs compared at every step; returns the golden model's last output."""
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        codes = _codes(k, rng)
+        flags = FLAG_ENABLE if k > 10 else 0
+        a, b = py.step(*codes, flags), other.step(*codes, flags)
+        assert (a.ccr, a.state, a.fault, a.telemetry) == (b.ccr, b.state, b.fault, b.telemetry), k
+    return a
+
+
 @pytest.mark.parametrize("kind", BASELINES)
 def test_c_step_equals_golden_model_on_an_unbalanced_trajectory(kind):
     from host_sim.sil import CStep
     cfg = _cfg(kind, 21.0)
     py, c = FixedController(params_for(cfg)), CStep(cfg)
     c.reset()
-    rng = np.random.default_rng(5)
-    for k in range(4000):
-        codes = _codes(k, rng)
-        flags = FLAG_ENABLE if k > 10 else 0
-        a, b = py.step(*codes, flags), c.step(*codes, flags)
-        assert (a.ccr, a.state, a.fault, a.telemetry) == (b.ccr, b.state, b.fault, b.telemetry), k
+    a = _lockstep(py, c, 4000, 5)
     assert py.state_tuple() == c.state_tuple()
     assert (a.state == State.RUN) == (kind != "srf")          # the SRF-PLL cannot lock at 10 %
 
@@ -244,10 +249,20 @@ def test_the_firmware_equals_the_golden_model(kind):
     from host_sim.pil import PilStep
     cfg = _cfg(kind, 21.0)
     pil, py = PilStep(cfg, "isr"), FixedController(params_for(cfg))
-    rng = np.random.default_rng(7)
-    for k in range(2400):
-        codes = _codes(k, rng)
-        flags = FLAG_ENABLE if k > 10 else 0
-        a, b = py.step(*codes, flags), pil.step(*codes, flags)
-        assert (a.ccr, a.state, a.fault, a.telemetry) == (b.ccr, b.state, b.fault, b.telemetry), k
+    a = _lockstep(py, pil, 2400, 7)
     assert a.state in (State.SYNC, State.RUN)
+
+
+def test_the_bench_measures_the_isr_of_a_kind(monkeypatch):
+    """bench's isr_by_kind (kind_costs): the kind's firmware built, its ISR run in PIL over
+    pil_limit and bounded statically; here the DSOGI alone."""
+    pytest.importorskip("unicorn")
+    from pll_codegen import bench
+    from pll_codegen.stability import common_bandwidth_hz
+    cfg = load_config()
+    monkeypatch.setattr(bench, "KIND_COSTS", ("dsogi",))
+    row = bench.kind_costs(cfg)["dsogi"]
+    assert row["bandwidth_hz"] == common_bandwidth_hz(cfg)
+    assert 0 < row["isr_instructions_mean"] < row["isr_instructions_max"] <= row["isr_instructions_bound"]
+    assert row["isr_instructions_bound"] <= cfg.budget.isr_instructions_bound_max
+    assert not row["tripped"] and row["observer_instructions_max"] is None and row["flash_bytes"] > 0
