@@ -175,6 +175,7 @@ STATE = (
     Field("fault", "int32_t", 1, "", "", "latched CTRL_FAULT_* bits"),
     Field("count", "int32_t", 1, "samples", "", "samples in this state"),
     Field("lock_count", "int32_t", 1, "samples", "", "SYNC: samples locked; RUN: samples out of lock"),
+    Field("lock_sum", "int32_t", 1, "rad", "binary angle >> LOCK_SHIFT", "SYNC: the lock window's sum of e"),
     Field("ref_id", "int32_t", 1, "A", "Q(F_I)", "d current reference", ("ID_REF",)),
     Field("ref_iq", "int32_t", 1, "A", "Q(F_I)", "q current reference", ("IQ_REF",)),
     Field("ref_phi", "pllc_bam32_t", 1, "rad", "binary angle", "grid-voltage angle reference", ("PHIREF",)),

@@ -252,7 +252,11 @@ class StartupConfig:
                        ge=0.0, le=1.0)
     calibrate: bool = _f(True, "", "in INIT (outputs off, so no converter current), measure the converter-"
                          "current channels' zero codes and subtract them afterwards")
-    lock_tol_deg: float = _f(1.0, "deg", "phase-error estimate that counts as locked", gt=0.0, le=180.0)  # bounds: a phase error cannot exceed 180 deg
+    lock_tol_deg: float = _f(1.0, "deg", "SYNC: the phase-error estimate's mean over lock_hold_s that counts as "
+                             "locked (a mean over one grid period: unbalance and harmonics ripple around it)",
+                             gt=0.0, le=180.0)  # bounds: a phase error cannot exceed 180 deg
+    lock_peak_deg: float = _f(10.0, "deg", "... with the estimate within this all the while (a PLL slipping "
+                              "cycles has a mean near zero too)", gt=0.0, le=180.0)
     lock_hold_s: float = _f(0.02, "s", "time the lock must hold before RUN", ge=0.0, le=10.0)  # bounds: 10 s, a sample counter of int32 at any f_pwm
     ramp_s: float = _f(0.05, "s", "current reference ramp after enable", ge=0.0, le=10.0)  # bounds: as lock_hold_s
     lost_lock_deg: float = _f(45.0, "deg", "RUN: a phase-error estimate beyond this (or an estimate out of its bounds) ...", gt=0.0, le=180.0)
@@ -677,6 +681,10 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError("startup.lost_lock_s", cfg.startup.lost_lock_s,
                           "must be >= 0.02 [s]: in SYNC it qualifies estimates out of bounds, which they are "
                           "for up to 12 ms after every start of the observer")
+    if cfg.startup.lock_tol_deg >= cfg.startup.lock_peak_deg:
+        raise ConfigError("startup.lock_tol_deg", cfg.startup.lock_tol_deg,
+                          f"must be < startup.lock_peak_deg = {cfg.startup.lock_peak_deg} [deg] (a mean within the "
+                          "peak)")
     if cfg.startup.sync_timeout_s <= cfg.startup.lock_hold_s:
         raise ConfigError("startup.sync_timeout_s", cfg.startup.sync_timeout_s,
                           f"must be > startup.lock_hold_s = {cfg.startup.lock_hold_s} [s] (a lock must fit)")

@@ -398,6 +398,7 @@ def enter(s: State, state: i32):
     s.state = state
     s.count = 0
     s.lock_count = 0
+    s.lock_sum = 0
     s.uv_count = 0
 
 
@@ -472,20 +473,29 @@ def state_machine(s: State, fault: u32, flags: u32, e: i32, f_hat: i32, vg_hat: 
             s.count += 1
         # estimates in bounds: the envelope widened by its margins (f_hat, vg_hat in Q16)
         in_bounds = estimates_in_bounds(f_hat, vg_hat)
-        if e > -P.LOCK_TOL and e < P.LOCK_TOL and in_bounds != 0:
+        # locked: the mean of e over the window (N_LOCK samples, one grid period: the ripple
+        # of unbalance and harmonics averages out) within LOCK_TOL, |e| within LOCK_PEAK all along
+        if e > -P.LOCK_PEAK and e < P.LOCK_PEAK and in_bounds != 0:
             if s.lock_count < INT32_MAX:
                 s.lock_count += 1
+            s.lock_sum = add_sat32(s.lock_sum, e >> P.LOCK_SHIFT)
             s.uv_count = 0
         else:
             s.lock_count = 0
+            s.lock_sum = 0
             # in SYNC, uv_count counts the samples with an estimate out of bounds
             if in_bounds != 0:
                 s.uv_count = 0
             elif s.uv_count < INT32_MAX:
                 s.uv_count += 1
         if s.lock_count >= P.N_LOCK:
-            enter(s, STATE_RUN)
-        elif (s.count >= P.N_SYNC and s.lock_count == 0) or s.uv_count >= P.N_LOST:
+            if s.lock_sum >= -P.LOCK_SUM_TOL and s.lock_sum <= P.LOCK_SUM_TOL:
+                enter(s, STATE_RUN)
+                return
+            # a window not locked: the next one
+            s.lock_count = 0
+            s.lock_sum = 0
+        if (s.count >= P.N_SYNC and s.lock_count == 0) or s.uv_count >= P.N_LOST:
             # time-out (sparing a lock in progress: at most N_LOCK samples late), or
             # estimates out of their bounds: start the observer again
             if s.sync_tries >= P.SYNC_TRIES:

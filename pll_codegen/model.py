@@ -404,6 +404,7 @@ class FloatController:
         self.fault = 0
         self.count = 0              # samples spent in the current state (saturating)
         self.lock_count = 0
+        self.lock_sum = 0.0         # SYNC: the sum of e over the lock window [rad]
         self.uv_count = 0           # samples under-voltage in RUN
         self.theta = 0.0
         self.offset = [0.0] * 3     # calibrated DC offsets of the converter current i (abc) [A]
@@ -855,16 +856,23 @@ class FloatController:
                 self.sync_tries += 1
                 self._enter(State.SYNC)
         elif self.state == State.SYNC:
-            if abs(e) < math.radians(st.lock_tol_deg) and in_bounds:
+            # locked: the mean of e over lock_hold_s within lock_tol_deg (one grid period: the
+            # ripple of unbalance and harmonics averages out), |e| within lock_peak_deg all along
+            if abs(e) < math.radians(st.lock_peak_deg) and in_bounds:
                 self.lock_count += 1
+                self.lock_sum += e
                 self.uv_count = 0
             else:
-                self.lock_count = 0
+                self.lock_count = self.lock_sum = 0
                 # in SYNC, uv_count counts the samples with an estimate out of bounds
                 self.uv_count = 0 if in_bounds else self.uv_count + 1
-            if self.lock_count >= round(st.lock_hold_s / ts):
-                self._enter(State.RUN)
-            elif (self.count >= self.n_sync and self.lock_count == 0) or self.uv_count >= self.n_lost:
+            n_lock = round(st.lock_hold_s / ts)
+            if self.lock_count >= n_lock:
+                if abs(self.lock_sum) <= math.radians(st.lock_tol_deg) * n_lock:
+                    self._enter(State.RUN)
+                    return
+                self.lock_count = self.lock_sum = 0      # a window not locked: the next one
+            if (self.count >= self.n_sync and self.lock_count == 0) or self.uv_count >= self.n_lost:
                 # (the time-out spares a lock in progress: it acts at most N_LOCK samples late)
                 # time-out, or estimates out of their bounds: start the observer again
                 if self.sync_tries >= st.sync_tries:
@@ -884,6 +892,7 @@ class FloatController:
         self.state = state
         self.count = 0
         self.lock_count = 0
+        self.lock_sum = 0.0
         self.uv_count = 0
 
     def _current_pi(self, ir, i1, i2, v1, v2):

@@ -264,8 +264,17 @@ class FixedParams:
         self.i("LOST_TOL", st.lost_lock_deg, round(math.radians(st.lost_lock_deg) * bam),
                "loss of lock beyond [binary angle]")
         self.i("N_LOCK", st.lock_hold_s, round(st.lock_hold_s / ts), "samples of lock before RUN")
-        self.i("LOCK_TOL", st.lock_tol_deg, round(math.radians(st.lock_tol_deg) * bam),
-               "lock tolerance [binary angle]")
+        n_lock = round(st.lock_hold_s / ts)
+        lock_peak = round(math.radians(st.lock_peak_deg) * bam)
+        # the window's sum of e >> LOCK_SHIFT stays within int32: N_LOCK x LOCK_PEAK < 2^(31 + shift)
+        lock_shift = max(0, (n_lock * lock_peak).bit_length() - 31)
+        self.i("LOCK_PEAK", st.lock_peak_deg, min(lock_peak, 2 ** 31 - 1),
+               "SYNC: |e| within this all along the lock window [binary angle]")
+        self.i("LOCK_SHIFT", float(lock_shift), lock_shift, "SYNC: the lock window sums e >> LOCK_SHIFT")
+        self.i("LOCK_SUM_TOL", st.lock_tol_deg * n_lock,
+               round(math.radians(st.lock_tol_deg) * bam * n_lock / 2 ** lock_shift),
+               "SYNC: locked when |the window's sum| <= this (the mean within lock_tol_deg) [binary angle / "
+               "2^LOCK_SHIFT]")
         self.i("F_NOM_Q16", cfg.grid.f_hz, round(cfg.grid.f_hz * 65536), "nominal frequency [Hz Q16]")
         f_lo, f_hi, v_lo, v_hi = estimate_bounds(cfg)
         self.i("F_LO_Q16", f_lo, round(f_lo * 65536), "estimates in bounds: f_hat above [Hz Q16]")

@@ -157,11 +157,12 @@ def test_the_positive_sequence_baselines_reject_unbalance(kind, controller):
     assert ripple <= 0.5 and abs(f_err) <= 0.01
 
 
-def test_the_srf_pll_cannot_start_on_an_unbalanced_grid():
+def test_the_srf_pll_starts_on_an_unbalanced_grid_and_passes_its_ripple():
     """The SRF-PLL sees the negative sequence as a 2 w ripple of its error (about 2 x 10 % rad
-    at 10 %): beyond SYNC's lock tolerance, so it never locks."""
+    at 10 %). SYNC's lock is the mean over a grid period, so it starts (before the lock was
+    |e| within 1 deg, and it never did), and the ripple stays in its angle."""
     m, ripple, _ = _run(_cfg("srf", 21.0), [{"t": 1e-4, "unbalance_pct": 10.0}], duration=0.8)
-    assert m["final_state"] == "FAULT" and "sync_failed" in m["faults"] and ripple > 1.0
+    assert m["final_state"] == "RUN" and not m["tripped"] and ripple > 1.0
 
 
 @pytest.mark.parametrize("kind", BASELINES)
@@ -210,7 +211,7 @@ def test_c_step_equals_golden_model_on_an_unbalanced_trajectory(kind):
     c.reset()
     a = _lockstep(py, c, 4000, 5)
     assert py.state_tuple() == c.state_tuple()
-    assert (a.state == State.RUN) == (kind != "srf")          # the SRF-PLL cannot lock at 10 %
+    assert a.state == State.RUN               # SYNC's lock is a mean over a grid period: the SRF-PLL locks too
 
 
 @pytest.mark.parametrize("kind", ["ddsrf", "dsogi"])

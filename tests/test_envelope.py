@@ -173,7 +173,43 @@ def test_sync_time_out(cfg, controller):
     c = with_overrides(cfg, startup={"lock_tol_deg": 1e-9, "sync_tries": 2, "sync_timeout_s": 0.1})
     m = compute_metrics(run_scenario(c, _scn(c, 50.0, duration=0.4), controller))
     assert m["faults"] == ["sync_failed"] and m["sync_tries"] == 2
-    assert m["trip_t_s"] == pytest.approx(c.startup.init_s + 2 * 0.1, abs=2 * c.ts_s)
+    # each time-out spares the lock window in progress: at most lock_hold_s late
+    t0 = c.startup.init_s + 2 * 0.1
+    assert t0 - 2 * c.ts_s <= m["trip_t_s"] <= t0 + 2 * c.startup.lock_hold_s + 2 * c.ts_s
+
+
+@pytest.mark.parametrize("controller", ["float", "sil"])
+@pytest.mark.parametrize("event", [{"unbalance_pct": 2.0}, {"unbalance_pct": 5.0},
+                                   {"harmonics": [[5, 6.0], [7, 5.0], [11, 3.5], [13, 3.0]]}],
+                         ids=["unbalance_2pct", "unbalance_5pct", "harmonics_en50160"])
+def test_sync_locks_on_a_grid_at_en50160s_limits(cfg, controller, event):
+    """The lock is the mean of e over one grid period: the ripple of unbalance and harmonics
+    (+-2 deg at 2 %) no longer keeps the paper's PLL in SYNC until sync_failed."""
+    res = run_scenario(cfg, _scn(cfg, 50.0, duration=0.3, events=[{"t": 1e-4, **event}]), controller)
+    m = compute_metrics(res)
+    assert m["final_state"] == "RUN" and not m["tripped"], m["faults"]
+    k = int(np.argmax(res.data["state"] == State.RUN))
+    assert 0 < k * cfg.ts_s < 0.15
+    # RUN is entered locked: the true phase error's mean over the next grid period within 2 deg
+    n = int(round(0.02 / cfg.ts_s))
+    assert abs(float(np.mean(res.data["phi_err_deg"][k:k + n]))) < 2.0
+
+
+@pytest.mark.parametrize("controller", ["float", "sil"])
+def test_sync_lock_peak_is_a_bound_of_its_own(cfg, controller):
+    """A mean within lock_tol_deg is not enough: |e| must stay within lock_peak_deg, which a
+    2 % unbalance (+-2 deg of ripple) exceeds at 1.5 deg."""
+    c = with_overrides(cfg, startup={"lock_peak_deg": 1.5, "sync_tries": 1, "sync_timeout_s": 0.1})
+    m = compute_metrics(run_scenario(c, _scn(c, 50.0, duration=0.25, events=[{"t": 1e-4, "unbalance_pct": 2.0}]),
+                                     controller))
+    assert m["faults"] == ["sync_failed"]
+    m = compute_metrics(run_scenario(c, _scn(c, 50.0, duration=0.25), controller))
+    assert m["final_state"] == "RUN"
+
+
+def test_lock_tolerance_beyond_its_peak_is_refused(cfg):
+    with pytest.raises(ConfigError, match=r"startup.lock_tol_deg.*lock_peak_deg"):
+        with_overrides(cfg, startup={"lock_tol_deg": 12.0})
 
 
 def test_reset_after_sync_failed_starts_again(cfg):

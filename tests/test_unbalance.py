@@ -71,12 +71,14 @@ def test_unbalance_at_the_envelopes_frequency_edges(f_hz):
     assert abs(m["final"]["vg_err_pct"]) < 0.1 and abs(m["final"]["phi_err_deg"]) < 0.1
 
 
-def test_without_the_filter_two_percent_unbalance_stops_the_start():
+@pytest.mark.parametrize("controller", ["float", "sil"])
+def test_without_the_filter_two_percent_unbalance_starts_and_ripples(controller):
     """The paper's observer (psc_rad_s = 0): the 2w ripple on the phase error (about 1.3 deg
-    p-p at 2 %) exceeds SYNC's lock tolerance of 1 deg, so it never locks."""
-    m, ripple, _ = _run(load_config(), 50.0, 2.0, "float")
+    p-p at 2 %) once kept SYNC from locking (its test was |e| < 1 deg); the lock is now the
+    mean over a grid period, so it starts, and the ripple stays (the filter removes it)."""
+    m, ripple, _ = _run(load_config(), 50.0, 2.0, controller)
     assert load_config().ls.psc_rad_s == 0.0
-    assert m["final_state"] == "FAULT" and "sync_failed" in m["faults"]
+    assert m["final_state"] == "RUN" and not m["tripped"]
     assert ripple > 1.0
 
 
