@@ -114,4 +114,5 @@ class IntegerAdapter:
                 "enable": np.array([o.enable for o in outs], dtype=float),
                 "fault": np.array([o.fault for o in outs], dtype=float),
                 "saturated": tel[:, 6].astype(float), "sync_tries": tel[:, 7].astype(float),
-                "vdc_hat": tel[:, 8] * q16}
+                "vdc_hat": tel[:, 8] * q16, "zg_state": tel[:, 11].astype(float), "rg_hat": tel[:, 12] * q16,
+                "lg_hat": tel[:, 13] / 2.0 ** 24}

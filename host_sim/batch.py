@@ -194,7 +194,7 @@ class BatchSil:
         rec = {name: np.zeros((n, K), dtype=dt) for name, dt in (
             ("phi_err_deg", np.float32), ("i_err", np.float32), ("state", np.uint8), ("fault", np.uint32),
             ("f_true_hz", np.float64), ("vg_true_v", np.float64))}
-        tel_cols = [_TEL[c] for c in ("f_hat", "vg_hat", "saturated", "sync_tries")]
+        tel_cols = [_TEL[c] for c in ("f_hat", "vg_hat", "saturated", "sync_tries", "zg_state", "rg_hat", "lg_hat")]
         tel_rec = np.zeros((len(tel_cols), n, K), dtype=np.int32)
         i_peak = np.zeros(K)
         i_rated = facts.i_rated_a
@@ -340,6 +340,9 @@ class BatchSil:
             d["vg_hat_v"] = tel_rec[1, :m, j] * q16
             d["saturated"] = tel_rec[2, :m, j].astype(float)
             d["sync_tries"] = tel_rec[3, :m, j].astype(float)
+            d["zg_state"] = tel_rec[4, :m, j].astype(float)
+            d["rg_hat_ohm"] = tel_rec[5, :m, j] * q16
+            d["lg_hat_h"] = tel_rec[6, :m, j] / 2.0 ** 24
             d["t_s"] = np.arange(m) * ts
             # compute_metrics reads the current error as |target - i| / i_rated: give it so
             d["id_target_a"] = d.pop("i_err") * i_rated

@@ -50,6 +50,9 @@ COLUMNS = {
     "sync_tries": "",          # synchronisation attempts since the cold start or the last reset
     "vdc_v": "V",              # the plant's DC-link voltage at the sample (true value)
     "enabled": "",             # the operator enable level given to the controller (0/1)
+    "zg_state": "",            # the grid-impedance identification's outcome (abi.ZG_STATES)
+    "rg_hat_ohm": "ohm",       # the grid resistance the observer uses (configured until identified)
+    "lg_hat_h": "H",           # the grid inductance the observer uses
 }
 
 
@@ -394,6 +397,7 @@ def _columns(ctrl, outs, truth, ts) -> dict[str, np.ndarray]:
         "sync_tries": o["sync_tries"],
         "vdc_v": tr[:, 9],
         "enabled": tr[:, 10],
+        "zg_state": o["zg_state"], "rg_hat_ohm": o["rg_hat"], "lg_hat_h": o["lg_hat"],
     }
     assert set(cols) == set(COLUMNS)
     return cols

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pll_codegen.model import FAULT_NAMES, State
+from pll_codegen.abi import ZG_STATES
+from pll_codegen.model import FAULT_NAMES, ZG_IDENTIFIED, State
 
 from .runner import COLUMNS, RunResult
 
@@ -34,7 +35,7 @@ FINAL_WINDOW_S = 0.05
 WAVEFORM_COLUMNS = ["t_s", "phi_err_deg", "id_a", "iq_a", "id_ref_a", "iq_ref_a", "f_hat_hz",
                     "vg_hat_v", "ccr1", "ccr2", "ccr3", "phi_deg", "phi_ref_deg", "id_target_a", "iq_target_a", "f_true_hz",
                     "vg_true_v", "e_phi_deg", "state", "enable", "fault", "saturated", "i_phase_peak_a",
-                    "sync_tries", "vdc_v", "enabled"]
+                    "sync_tries", "vdc_v", "enabled", "zg_state", "rg_hat_ohm", "lg_hat_h"]
 
 
 
@@ -106,7 +107,21 @@ def compute_metrics(res: RunResult) -> dict:
         "i_peak_a": _round(res.i_peak_a),
         "events": events,
         "final": final,
+        **_zg_metrics(d, ts),
     }
+
+
+def _zg_metrics(d: dict, ts: float) -> dict:
+    """The grid-impedance identification's outcome: its state's name at the end, the rg and Lg
+    in use at the end, and the time of the first accepted window (None: never)."""
+    n = len(d["t_s"])
+    if not n:
+        return {"zg_state": None, "zg_rg_ohm": None, "zg_lg_h": None, "zg_identified_t_s": None}
+    ident = np.nonzero(d["zg_state"] == ZG_IDENTIFIED)[0]
+    return {"zg_state": ZG_STATES[int(d["zg_state"][-1])][0],
+            "zg_rg_ohm": _round(float(d["rg_hat_ohm"][-1])),
+            "zg_lg_h": _round(float(d["lg_hat_h"][-1]), 9),
+            "zg_identified_t_s": _round(float(ident[0] * ts)) if len(ident) else None}
 
 
 def _round(x: float | None, nd: int = 6) -> float | None:
@@ -124,7 +139,7 @@ def write_waveforms(res: RunResult, path: Path, decimate: int = 1) -> None:
     """Write ``waveforms.csv``: one row per control period (every ``decimate``-th)."""
     d = res.data
     assert set(WAVEFORM_COLUMNS) == set(COLUMNS)
-    ints = {"ccr1", "ccr2", "ccr3", "state", "enable", "fault", "saturated", "sync_tries", "enabled"}
+    ints = {"ccr1", "ccr2", "ccr3", "state", "enable", "fault", "saturated", "sync_tries", "enabled", "zg_state"}
     n = len(d["t_s"])
     with path.open("w", newline="", encoding="utf-8") as fh:
         wr = csv.writer(fh)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ["STATES", "STATE_CODES", "FLAGS", "FLAG_BITS", "FAULTS", "FAULT_BITS", "FAULT_NAMES", "TELEMETRY",
+__all__ = ["STATES", "STATE_CODES", "ZG_STATES", "FLAGS", "FLAG_BITS", "FAULTS", "FAULT_BITS", "FAULT_NAMES", "TELEMETRY",
            "Field", "INPUT", "OUTPUT", "STATE", "STATE_SIZE", "cdef", "struct_format", "reset_source",
            "enum_constants", "C_TYPES"]
 
@@ -87,6 +87,19 @@ TELEMETRY = (
     (8, "vdc", "V, Q16 (the measured DC-link voltage)"),
     (9, "id", "A, Q16 (the converter current, d, in the controller's frame)"),
     (10, "iq", "A, Q16 (the converter current, q)"),
+    (11, "zg_state", "the grid-impedance identification's outcome, CTRL_ZG_*"),
+    (12, "rg_hat", "ohm, Q16 (the grid resistance in use: configured until identified)"),
+    (13, "lg_hat", "H, Q24 (the grid inductance in use)"),
+)
+
+#: the grid-impedance identification's outcome (zg_state): (name, meaning); the code is the index
+ZG_STATES = (
+    ("configured", "the configured rg and Lg in use: identification off, or no window has run yet"),
+    ("identifying", "a window is running (the values in use: the configured, or the last identified)"),
+    ("identified", "a window fitted: its rg and Lg correct the observer's estimate until the next start"),
+    ("unexcited", "the last window's current changed too little to tell the grid voltage from the impedance"),
+    ("misfit", "the last window's residual was too large (the grid was disturbed in it)"),
+    ("out_of_range", "the last window's fit lay beyond zg.max_ratio of the configured values"),
 )
 
 
@@ -111,7 +124,7 @@ class Field(NamedTuple):
 
 #: C type -> (struct module code, size in bytes); a C type's alignment is its size
 C_TYPES = {"uint8_t": ("B", 1), "uint16_t": ("H", 2), "int32_t": ("i", 4), "uint32_t": ("I", 4),
-           "pllc_bam32_t": ("I", 4)}
+           "pllc_bam32_t": ("I", 4), "int64_t": ("q", 8)}
 
 INPUT = (
     Field("i_abc", "uint16_t", 3, "ADC code", "", "converter current a, b, c"),
@@ -153,6 +166,22 @@ STATE = (
           "so reset by ctrl_init only", (0,) * 8),
     Field("th0_lp", "int32_t", 1, "1/s", "Q(F_TH)", "low-pass of theta_hat[0] (its slope, for the lag compensation "
           "of the positive-sequence filter)", ("TH0_W",), _T),
+    # the grid-impedance identification: the identified values (ctrl_init only), then its window (the task's)
+    Field("zg_state", "int32_t", 1, "", "", "CTRL_ZG_*: the identification's outcome"),
+    Field("zg_k", "int32_t", 2, "1/s", "Q(F_ZK)", "the correction: (rg - rg0) / Lg0, w_f (Lg - Lg0) / Lg0", (0, 0)),
+    Field("zg_rg", "int32_t", 1, "ohm", "Q16", "rg in use", ("ZG_RG_INIT",)),
+    Field("zg_lg", "int32_t", 1, "H", "Q24", "Lg in use", ("ZG_LG_INIT",)),
+    Field("zg_wf", "int32_t", 1, "rad/s", "Q(F_TH)", "the frame's frequency (theta_hat[0] low-passed)", ("TH0_W",), _T),
+    Field("zg_th", "pllc_bam32_t", 1, "rad", "binary angle", "the frame's angle", (0,), _T),
+    Field("zg_n", "int32_t", 1, "runs", "", "runs into the window; -1: not started, ZG_N + 1: identified",
+          (-1,), _T),
+    Field("zg_fv", "int32_t", 6, "V", "Q(F_V)", "v in the frame through the three lags (re, im of each)",
+          (0,) * 6, _T),
+    Field("zg_fi", "int32_t", 6, "A", "Q(F_I)", "ig in the frame through the three lags", (0,) * 6, _T),
+    Field("zg_a", "int64_t", 6, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sums A11 A12 A13 A22 A23 A33",
+          (0,) * 6, _T),
+    Field("zg_b", "int64_t", 3, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sums b1 b2 b3", (0,) * 3, _T),
+    Field("zg_yy", "int64_t", 1, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sum |y|^2", (0,), _T),
     Field("res", "int32_t", 3, "rad, Hz, V", "binary angle, Q16, Q16", "the task's result: e_phi, f_hat, vg_hat",
           (0, "F_NOM_Q16", 0)),
     # the request (ctrl_step writes it in a due period, when the task has finished; the task reads it)
@@ -162,6 +191,7 @@ STATE = (
     Field("in_u1", "int32_t", 1, "rad/s", "Q(F_U1)", "request: the PLL's frequency"),
     Field("in_ref", "pllc_bam32_t", 1, "rad", "binary angle", "request: the grid-voltage angle reference"),
     Field("in_restart", "int32_t", 1, "", "", "request: 1 = reset the task's state first"),
+    Field("in_run", "int32_t", 1, "", "", "request: 1 = the step is in RUN (the identification's windows)"),
     # ctrl_step's side of the hand-off
     Field("obs_phase", "int32_t", 1, "periods", "", "periods since the last due period (0: due)"),
     Field("obs_pending", "int32_t", 1, "", "", "1: a request is out; its result is read at the next due period",
@@ -237,6 +267,7 @@ def enum_constants() -> dict[str, int]:
     out.update({f"FAULT_{name.upper()}": bit for name, bit in FAULT_BITS.items()})
     out.update({f"IN_{name}": bit for name, bit in FLAG_BITS.items()})
     out.update({f"TEL_{name.upper()}": idx for idx, name, _ in TELEMETRY})
+    out.update({f"ZG_{name.upper()}": code for code, (name, _) in enumerate(ZG_STATES)})
     return out
 
 

@@ -225,6 +225,7 @@ def run_case(cfg: Config, case: Case, kind, controller: str, label: str | None =
         "phi_err_deg": f["phi_err_deg"], "f_err_hz": f["f_err_hz"], "vg_err_pct": f["vg_err_pct"],
         "i_err_pct": f["i_err_pct"], "ripple_pp_deg": round(float(np.ptp(tail)), 5),
         "limit_a": c.protection.i_trip_a, "hw_limit_a": c.protection.i_hw_trip_a,
+        "zg_state": m["zg_state"], "zg_rg_ohm": m["zg_rg_ohm"], "zg_lg_h": m["zg_lg_h"],
     }
 
 

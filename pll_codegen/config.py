@@ -43,6 +43,7 @@ __all__ = [
     "ReferenceConfig",
     "PllConfig",
     "LsConfig",
+    "ZgConfig",
     "CurrentConfig",
     "StartupConfig",
     "EnvelopeConfig",
@@ -231,6 +232,24 @@ class LsConfig:
     decimation: int = _f(2, "", "the observer and the least squares run every N-th PWM period (the adaptive PLLs), "
                          "in a task below the control interrupt (the firmware's PendSV); their result is "
                          "used N periods after its sample", ge=1, le=8)  # bounds: 8 keeps f_pwm/N above 3.75 kHz at 30 kHz, 75 samples per grid period
+
+
+@dataclass(frozen=True)
+class ZgConfig:
+    """The grid impedance identified on line (the adaptive PLLs): in windows after the entry into
+    RUN, until one fits; the identified rg and Lg then correct the observer's estimate, which
+    uses plant.rg_ohm and plant.lg_h (the configured, starting values)."""
+    estimate: bool = _f(False, "", "identify rg and Lg in RUN and correct the observer's estimate with them")
+    window_s: float = _f(0.3, "s", "one identification window (the first starts at the entry into RUN, with the "
+                         "current's ramp: its excitation)", ge=0.05, le=2.0)  # bounds: 2 s keeps the sums of the integer step within int64 with margin; below 50 ms the band-pass has not answered a step
+    band_hz: float = _f(10.0, "Hz", "corner of the band-pass through which the regression sees v and ig (it removes "
+                        "the grid voltage's constant in the frame)", ge=1.0, le=100.0)  # bounds: within the window's span and well below the grid frequency
+    min_step_a: float = _f(0.1, "A", "the least excitation that identifies: a window whose current changes less "
+                           "than a step of this size is 'unexcited' (the configured values stay)", gt=0.0, le=100.0)
+    max_misfit: float = _f(0.01, "", "a window whose residual exceeds this fraction of the band-passed voltage's "
+                           "energy is a 'misfit' (a disturbance of the grid in the window)", gt=0.0, lt=1.0)
+    max_ratio: float = _f(3.0, "", "an identified rg or Lg beyond this factor of the configured one is "
+                          "'out_of_range'", gt=1.0, le=10.0)
 
 
 @dataclass(frozen=True)
@@ -455,6 +474,7 @@ _SECTIONS: dict[str, type] = {
     "reference": ReferenceConfig,
     "pll": PllConfig,
     "ls": LsConfig,
+    "zg": ZgConfig,
     "current": CurrentConfig,
     "startup": StartupConfig,
     "envelope": EnvelopeConfig,
@@ -477,6 +497,7 @@ class Config:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     pll: PllConfig = field(default_factory=PllConfig)
     ls: LsConfig = field(default_factory=LsConfig)
+    zg: ZgConfig = field(default_factory=ZgConfig)
     current: CurrentConfig = field(default_factory=CurrentConfig)
     startup: StartupConfig = field(default_factory=StartupConfig)
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)

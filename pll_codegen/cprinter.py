@@ -34,7 +34,7 @@ from . import fixedpoint as fxp
 __all__ = ["StepSyntaxError", "load_step", "print_c", "step_source", "SWITCHES", "ParamSpace"]
 
 #: configuration switches (PLLC_<name> is 0 or 1): ``if P.<name>:`` is compiled with #if
-SWITCHES = frozenset({"ADAPTIVE", "ATAN", "CALIBRATE", "DC_BLOCK", "DDSRF", "DSOGI", "MINMAX", "PSC"})
+SWITCHES = frozenset({"ADAPTIVE", "ATAN", "CALIBRATE", "DC_BLOCK", "DDSRF", "DSOGI", "MINMAX", "PSC", "ZG"})
 
 
 class StepSyntaxError(ValueError):
@@ -67,7 +67,7 @@ SCALARS = {"i32": "int32_t", "u32": "uint32_t", "i64": "int64_t", "u64": "uint64
 S = {k: T("scalar", v) for k, v in SCALARS.items()}
 CINT = T("cint", "int")
 CONST = T("const")          # a quantised constant (a template parameter)
-_CTYPE_TO = {"int32_t": S["i32"], "uint32_t": S["u32"], "uint16_t": S["u16"], "uint8_t": S["u8"],
+_CTYPE_TO = {"int32_t": S["i32"], "int64_t": S["i64"], "uint32_t": S["u32"], "uint16_t": S["u16"], "uint8_t": S["u8"],
              "pllc_bam32_t": S["bam"]}
 
 

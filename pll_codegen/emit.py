@@ -87,6 +87,7 @@ def render_sources(cfg: Config, params: FixedParams) -> dict[str, str]:
     ctx = dict(formats=list(params.formats.values()), consts=list(params.consts.values()), ints=ints,
                fixed_version=FIXED_VERSION, arr=params.arr,
                states=[(code, name, doc) for code, (name, doc) in enumerate(abi.STATES)],
+               zg_states=[(code, name.upper(), doc) for code, (name, doc) in enumerate(abi.ZG_STATES)],
                faults=abi.FAULTS, flags=abi.FLAGS, telemetry=abi.TELEMETRY,
                input=abi.INPUT, output=abi.OUTPUT, state=abi.STATE, struct=c_struct, step_c=print_c())
     out = {}

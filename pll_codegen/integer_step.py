@@ -41,6 +41,7 @@ static_assert(P.N_SLOW == 16, "one slow check per sample (16: a mask): ctrl_stat
 static_assert(not P.ADAPTIVE or (P.F_G - (P.F_U1 + P.F_I - 32) <= 30 and P.F_ERR - (P.F_OM + P.F_TH - 32) <= 30
                                  and P.F_X - (P.F_W + P.F_TH - 32) <= 30 and P.F_X - (P.F_TH - 1) <= 30),
               "the observer's left shifts after high-word products are within PLLC_SHL_SSAT's 30")
+static_assert(not P.ZG or P.ADAPTIVE, "the grid-impedance identification corrects the adaptive observer's estimate")
 static_assert(not (P.DDSRF and P.DSOGI) and not ((P.ADAPTIVE or P.ATAN) and (P.DDSRF or P.DSOGI)),
               "one detector input: the DDSRF's or the DSOGI's positive sequence, into the SRF detector of a "
               "PLL on the PCC voltage")
@@ -240,6 +241,12 @@ def observer(st: State, s: i32, c: i32, rot: Rot31, y: ConstArr[i32, 4], v_al: i
     # x_hat = [w | Phi] theta_hat, Phi = [[c, -s], [s, c]] (Q31 sin/cos)
     x1h = add_sat32(conv_hi(mulhr(w1, th[0]), fwt, P.F_X), conv_hi(hm(rot.c, th[1], rot.s, th[2]), fpt, P.F_X))
     x2h = add_sat32(conv_hi(mulhr(w2, th[0]), fwt, P.F_X), conv_hi(hp(rot.s, th[1], rot.c, th[2]), fpt, P.F_X))
+    if P.ZG:
+        # the identified impedance's difference dZ from the configured one, taken out of the
+        # estimate: x_hat - (drg/Lg) ig - (w dLg/Lg) (-J ig), ig = y12 in the frame
+        fk: cint = P.F_ZK + P.F_I - 32
+        x1h = sub_sat32(x1h, conv_hi(hp(st.zg_k[0], y[0], st.zg_k[1], y[1]), fk, P.F_X))
+        x2h = sub_sat32(x2h, conv_hi(hm(st.zg_k[0], y[1], st.zg_k[1], y[0]), fk, P.F_X))
     # |x_hat| from the octant ratio of the arctangent (a table, not a 64-bit square root),
     # halved to Q(F_X - 1) so that it is an int32
     e: i32
@@ -302,6 +309,183 @@ def psc_step(f: Arr[i32, 8], k: int, xr: i32, xi: i32) -> tuple[i32, i32]:
     return yr, yi
 
 
+@when("ZG")
+@inline
+def zg_cascade(f: Arr[i32, 6], k: int, x: i32):
+    """Three first-order lags in cascade on one channel, f[k], f[k + 2], f[k + 4]:
+    f+ = f + K (u - f), K = 1 - exp(-lambda_z Ts_obs) (Q32)."""
+    f[k] = add_sat32(f[k], mulhr(sub_sat32(x, f[k]), P.K_ZG_K))
+    f[k + 2] = add_sat32(f[k + 2], mulhr(sub_sat32(f[k], f[k + 2]), P.K_ZG_K))
+    f[k + 4] = add_sat32(f[k + 4], mulhr(sub_sat32(f[k + 2], f[k + 4]), P.K_ZG_K))
+
+
+@when("ZG")
+@inline
+def zg_scaled(x: i64, n: i32) -> i32:
+    """x 2^-n (n may be negative: a left shift, exact for the normalised values it gets)."""
+    out: i32
+    if n > 0:
+        out = rshr_sat32(x, n)
+    else:
+        out = sat32(x * (i64(1) << (0 - n)))     # |x| < 2^(31 + n) by the normalisation: exact
+    return out
+
+
+@when("ZG")
+@inline
+def zg_exponent(a: i64) -> i32:
+    """k with a 2^-2k in [2^28, 2^30) for a positive int64 a."""
+    nbits = i32(64 - clz64(u64(a)))
+    return (nbits - 29) >> 1
+
+
+@when("ZG")
+def zg_solve(s: State):
+    """The end of the window: the least squares A u = b (3 x 3, symmetric) solved once, after a
+    diagonal scaling by powers of two (the scaled matrix has its diagonal in [2^28, 2^30)),
+    by one step of elimination and a 2 x 2 Cramer; the fit judged (excitation, misfit,
+    range), and when it passes, the correction and the estimates set."""
+    a = s.zg_a                      # A11 A12 A13 A22 A23 A33, sums of products >> ZG_SA
+    b = s.zg_b
+    if a[0] < (i64(P.ZG_EMIN) << P.ZG_EMIN_SH) or a[3] <= 0 or a[5] <= 0 or s.zg_yy <= 0:
+        s.zg_state = ZG_UNEXCITED
+        return
+    k1 = zg_exponent(a[0])
+    k2 = zg_exponent(a[3])
+    k3 = zg_exponent(a[5])
+    ky = zg_exponent(s.zg_yy)
+    p = zg_scaled(a[0], k1 + k1)
+    a12 = zg_scaled(a[1], k1 + k2)
+    a13 = zg_scaled(a[2], k1 + k3)
+    a22 = zg_scaled(a[3], k2 + k2)
+    a23 = zg_scaled(a[4], k2 + k3)
+    a33 = zg_scaled(a[5], k3 + k3)
+    b1 = zg_scaled(b[0], k1 + ky)
+    b2 = zg_scaled(b[1], k2 + ky)
+    b3 = zg_scaled(b[2], k3 + ky)
+    yy = zg_scaled(s.zg_yy, ky + ky)
+    # eliminate u1: l = a1j / p (Q29: |a1j| / p <= sqrt(a_jj / p) < 2)
+    rp, ep = recip(i64(p))
+    l2 = mul_recip32(a12, rp, ep, 29)
+    l3 = mul_recip32(a13, rp, ep, 29)
+    s22 = sub_sat32(a22, mul_q(l2, a12, 29))
+    s23 = sub_sat32(a23, mul_q(l2, a13, 29))
+    s33 = sub_sat32(a33, mul_q(l3, a13, 29))
+    c2 = sub_sat32(b2, mul_q(l2, b1, 29))
+    c3 = sub_sat32(b3, mul_q(l3, b1, 29))
+    # the 2 x 2 by Cramer: each product of two int32 below 2^62, each difference below 2^63
+    det = i64(s22) * s33 - i64(s23) * s23
+    if det <= 0:
+        s.zg_state = ZG_UNEXCITED
+        return
+    rd, ed = recip(det)
+    u2 = mul_recip(i64(s33) * c2 - i64(s23) * c3, rd, ed, 28)       # Q28
+    u3 = mul_recip(i64(s22) * c3 - i64(s23) * c2, rd, ed, 28)
+    # u1 = (b1 - a12 u2 - a13 u3) / p: the products below 2^61 each
+    n1 = i64(b1) - rshr64(i64(a12) * u2 + i64(a13) * u3, 28)
+    u1 = mul_recip(n1, rp, ep, 28)
+    # misfit: (yy - u . b) / yy, in Q28 (u Q28 below 2^31, b below 2^30: the sum below 2^63)
+    res = (i64(yy) << 28) - (i64(u1) * b1 + i64(u2) * b2 + i64(u3) * b3)
+    if res > i64(yy) * P.ZG_MISFIT:
+        s.zg_state = ZG_MISFIT
+        return
+    # back to the unknowns rg / Zb and w0 Lg / Zb, Q28
+    r28 = zg_scaled(i64(u1), k1 - ky)
+    l28 = zg_scaled(i64(u2), k2 - ky)
+    if r28 < P.ZG_R_LO or r28 > P.ZG_R_HI or l28 < P.ZG_L_LO or l28 > P.ZG_L_HI:
+        s.zg_state = ZG_OUT_OF_RANGE
+        return
+    # kr = (rg - rg0) / Lg0, kx = w_f (Lg - Lg0) / Lg0, both Q(F_ZK)
+    s.zg_k[0] = sub_sat32(mulc(r28, P.ZG_KR1), P.ZG_KR0)
+    s.zg_k[1] = mul_q(s.zg_wf, sub_sat32(mulc(l28, P.ZG_KX1), 1 << 28), P.F_TH + 28 - P.F_ZK)
+    s.zg_rg = mulc(r28, P.ZG_RG)
+    s.zg_lg = mulc(l28, P.ZG_LG)
+    s.zg_state = ZG_IDENTIFIED
+
+
+@when("ZG")
+def zg_step(s: State, vg: ConstArr[i32, 4]):
+    """The grid impedance identified in windows of ZG_N observer runs in RUN, from the first
+    (the entry into RUN, the current's ramp) until one fits: v - vg = rg ig + Lg dig/dt in a
+    frame turning at w_f (theta_hat[0] low-passed: fast outside RUN, slowly in it), where vg is
+    a constant that turns at the frame's error dw; the three regressors through a band-pass
+    (three lags in cascade at lambda_z) that removes vg's constant; the sums of their
+    products; at a window's end zg_solve."""
+    dwf = sub_sat32(s.th[0], s.zg_wf)
+    if s.in_run != 0:
+        dwf = mulhr(dwf, P.K_ZG_KF_RUN)
+    else:
+        dwf = mulhr(dwf, P.K_ZG_KF)
+    s.zg_wf = add_sat32(s.zg_wf, dwf)
+    s.zg_th = bam_add(s.zg_th, mulc(s.zg_wf, P.ZG_DTH))
+    if s.in_run == 0 or s.zg_n > P.ZG_N:
+        return
+    sn, cs = sincos_q30(s.zg_th)
+    r = rot31(sn, cs)
+    # e^(-j theta_f) x (not the paper's dq transform, which mirrors: the model's j w keeps its sign)
+    vr = dbl(hp(r.c, vg[0], r.s, vg[1]))
+    vi = dbl(hm(r.c, vg[1], r.s, vg[0]))
+    ir = dbl(hp(r.c, vg[2], r.s, vg[3]))
+    ii = dbl(hm(r.c, vg[3], r.s, vg[2]))
+    fv = s.zg_fv
+    fi = s.zg_fi
+    if s.zg_n < 0:
+        # the entry into RUN: the filters start at their inputs (steady state)
+        for k in range(3):
+            fv[2 * k] = vr
+            fv[2 * k + 1] = vi
+            fi[2 * k] = ir
+            fi[2 * k + 1] = ii
+        s.zg_n = 0
+    if s.zg_n == 0:
+        # a window starts: the sums at zero
+        for k in range(6):
+            s.zg_a[k] = 0
+        for k in range(3):
+            s.zg_b[k] = 0
+        s.zg_yy = 0
+        s.zg_state = ZG_IDENTIFYING
+    zg_cascade(fv, 0, vr)
+    zg_cascade(fv, 1, vi)
+    zg_cascade(fi, 0, ir)
+    zg_cascade(fi, 1, ii)
+    # y = p G[v] / lambda_z, phi1 = Zb p G[i] / lambda_z, phi2 = (Zb / w0) (p^2 G[i] + j w_f p G[i]) / lambda_z,
+    # phi3 = (w0 / lambda_z) j (G[v] - Z0 G[i]); in Q(F_ZG), each below 2^30 (sat_bits 31)
+    pr_r = sub_sat32(fi[2], fi[4])
+    pr_i = sub_sat32(fi[3], fi[5])
+    y_r = sat_bits(mulc(sub_sat32(fv[2], fv[4]), P.ZG_YV), 31)
+    y_i = sat_bits(mulc(sub_sat32(fv[3], fv[5]), P.ZG_YV), 31)
+    p1r = sat_bits(mulc(pr_r, P.ZG_ZB), 31)
+    p1i = sat_bits(mulc(pr_i, P.ZG_ZB), 31)
+    wr = mulc(s.zg_wf, P.ZG_INV_W0)                 # w_f / w0, Q30
+    dd_r = sub_sat32(add_sat32(fi[0], fi[4]), dbl(fi[2]))
+    dd_i = sub_sat32(add_sat32(fi[1], fi[5]), dbl(fi[3]))
+    p2r = sat_bits(sub_sat32(mulc(dd_r, P.ZG_ZBL), conv_hi(mulhr(p1i, wr), P.F_ZG - 2, P.F_ZG)), 31)
+    p2i = sat_bits(add_sat32(mulc(dd_i, P.ZG_ZBL), conv_hi(mulhr(p1r, wr), P.F_ZG - 2, P.F_ZG)), 31)
+    er = sub_sat32(fv[4], sub_sat32(mulc(fi[4], P.ZG_RG0), mulc(fi[5], P.ZG_XG0)))
+    ei = sub_sat32(fv[5], add_sat32(mulc(fi[5], P.ZG_RG0), mulc(fi[4], P.ZG_XG0)))
+    p3r = sat_bits(neg_sat32(mulc(ei, P.ZG_W3)), 31)
+    p3i = sat_bits(mulc(er, P.ZG_W3), 31)
+    # the sums: each pair of products below 2^61, shifted by ZG_SA so that ZG_N of them stay in int64
+    a = s.zg_a
+    a[0] = add_sat64(a[0], rshr64(i64(p1r) * p1r + i64(p1i) * p1i, P.ZG_SA))
+    a[1] = add_sat64(a[1], rshr64(i64(p1r) * p2r + i64(p1i) * p2i, P.ZG_SA))
+    a[2] = add_sat64(a[2], rshr64(i64(p1r) * p3r + i64(p1i) * p3i, P.ZG_SA))
+    a[3] = add_sat64(a[3], rshr64(i64(p2r) * p2r + i64(p2i) * p2i, P.ZG_SA))
+    a[4] = add_sat64(a[4], rshr64(i64(p2r) * p3r + i64(p2i) * p3i, P.ZG_SA))
+    a[5] = add_sat64(a[5], rshr64(i64(p3r) * p3r + i64(p3i) * p3i, P.ZG_SA))
+    b = s.zg_b
+    b[0] = add_sat64(b[0], rshr64(i64(p1r) * y_r + i64(p1i) * y_i, P.ZG_SA))
+    b[1] = add_sat64(b[1], rshr64(i64(p2r) * y_r + i64(p2i) * y_i, P.ZG_SA))
+    b[2] = add_sat64(b[2], rshr64(i64(p3r) * y_r + i64(p3i) * y_i, P.ZG_SA))
+    s.zg_yy = add_sat64(s.zg_yy, rshr64(i64(y_r) * y_r + i64(y_i) * y_i, P.ZG_SA))
+    s.zg_n += 1
+    if s.zg_n == P.ZG_N:
+        zg_solve(s)
+        # identified: done until the next start; else the next window (the filters run on)
+        s.zg_n = P.ZG_N + 1 if s.zg_state == ZG_IDENTIFIED else 0
+
+
 @public
 def ctrl_observe(s: State):
     """The observer task: one run of the observer and the least squares on the request
@@ -323,6 +507,8 @@ def ctrl_observe(s: State):
                 psc_start(f, 4, vg[2], vg[3])
             vg[0], vg[1] = psc_step(f, 0, vg[0], vg[1])
             vg[2], vg[3] = psc_step(f, 4, vg[2], vg[3])
+        if P.ZG:
+            zg_step(s, vg)
         y: Arr[i32, 4] = [0, 0, 0, 0]                  # ig and v in the frame
         y[0], y[1] = park(rot, vg[2], vg[3])
         y[2], y[3] = park(rot, vg[0], vg[1])
@@ -751,6 +937,7 @@ def ctrl_step(s: State, inp: Input, out: Output):
                     s.in_u1 = s.u1
                     s.in_ref = s.ref_phi
                     s.in_restart = s.obs_restart
+                    s.in_run = 1 if s.state == STATE_RUN else 0
                     s.obs_restart = 0
                     s.obs_pending = 1
                     out.observe = 1
@@ -824,3 +1011,6 @@ def ctrl_step(s: State, inp: Input, out: Output):
     out.telemetry[TEL_VDC] = vdc
     out.telemetry[TEL_ID] = conv_q(y[4], P.F_I, 16)
     out.telemetry[TEL_IQ] = conv_q(y[5], P.F_I, 16)
+    out.telemetry[TEL_ZG_STATE] = s.zg_state
+    out.telemetry[TEL_RG_HAT] = s.zg_rg
+    out.telemetry[TEL_LG_HAT] = s.zg_lg

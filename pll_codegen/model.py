@@ -168,6 +168,62 @@ def psc_constants(cfg: Config) -> Psc | None:
     return Psc(p, wz, g, tau, c1, c2)
 
 
+#: the grid-impedance identification's outcome: zg_state codes (abi.ZG_STATES names them)
+ZG_CONFIGURED, ZG_IDENTIFYING, ZG_IDENTIFIED, ZG_UNEXCITED, ZG_MISFIT, ZG_OUT_OF_RANGE = range(6)
+#: the frame frequency's low-pass of theta_hat[0]: fast outside RUN (the observer converges in
+#: SYNC, with no current, to the grid's frequency), slow in RUN (theta_hat[0] wanders by up to
+#: 2 rad/s for some 50 ms after a current step when the impedance is wrong)
+ZG_TAU_F_S = 0.003
+ZG_TAU_F_RUN_S = 1.0
+
+
+class Zg(NamedTuple):
+    """Constants of the grid-impedance identification (:func:`zg_constants`)."""
+    on: bool            #: identification on (zg.estimate, an adaptive kind)
+    n_win: int          #: observer runs per window
+    k_f: float          #: Ts_obs / ZG_TAU_F_S
+    k_f_run: float      #: Ts_obs / ZG_TAU_F_RUN_S
+    k_band: float       #: the band-pass's lags: 1 - exp(-lambda_z Ts_obs)
+    lam: float          #: lambda_z [rad/s]
+    zb: float           #: |Z0| = |rg0 + j w0 Lg0| [ohm]
+    rg0: float          #: configured rg [ohm]
+    lg0: float          #: configured Lg [H]
+    x0: float           #: w0 Lg0 [ohm]
+    w0: float           #: nominal angular frequency [rad/s]
+    e_min: float        #: the least sum of |phi1|^2 over a window [V^2]: a step of zg.min_step_a
+    misfit: float       #: zg.max_misfit
+    u1_lo: float        #: range of rg / |Z0|
+    u1_hi: float
+    u2_lo: float        #: range of w0 Lg / |Z0|
+    u2_hi: float
+
+
+def zg_constants(cfg: Config) -> Zg:
+    """The identification's constants from ``[zg]`` (the float model and the quantised
+    constants share them)."""
+    z = cfg.zg
+    tso = cfg.ts_obs_s
+    w0 = cfg.omega_nom
+    rg0, lg0 = cfg.plant.rg_ohm, cfg.plant.lg_h
+    x0 = w0 * lg0
+    zb = math.hypot(rg0, x0)
+    lam = TWO_PI * z.band_hz
+    k = 1.0 - math.exp(-lam * tso)
+    n_win = max(1, round(z.window_s / tso))
+    # a unit step through the cascade from rest: the sum of (f2 - f3)^2 over a window
+    f1 = f2 = f3 = 0.0
+    e_step = 0.0
+    for _ in range(n_win):
+        f1 += k * (1.0 - f1)
+        f2 += k * (f1 - f2)
+        f3 += k * (f2 - f3)
+        e_step += (f2 - f3) ** 2
+    r = z.max_ratio
+    return Zg(cfg.pll.kind.startswith("adaptive") and z.estimate, n_win, tso / ZG_TAU_F_S, tso / ZG_TAU_F_RUN_S,
+              k, lam, zb, rg0, lg0, x0, w0, (zb * z.min_step_a) ** 2 * e_step, z.max_misfit,
+              rg0 / r / zb, (rg0 * r + 0.1 * x0) / zb, x0 / r / zb, x0 * r / zb)
+
+
 def dc_block_constants(cfg: Config) -> DcBlock:
     """The observer's DC-rejecting stage and its phase compensation.
 
@@ -246,6 +302,9 @@ class StepOutput:
     u_dq: tuple[float, float]       #: voltage command [V]
     saturated: bool
     sync_tries: int = 0             #: synchronisation attempts since the last start
+    zg_state: int = 0               #: the grid-impedance identification's outcome (ZG_*)
+    rg_hat_ohm: float = 0.0         #: the grid resistance in use [ohm] (configured until identified)
+    lg_hat_h: float = 0.0           #: the grid inductance in use [H]
 
 
 @dataclass
@@ -382,6 +441,7 @@ class FloatController:
         self.k_flp = cfg.ts_obs_s / FLP_S
         #: the slope estimate's limit: the grid code's ROCOF limit (faster is a trip, or a step)
         self.flp_max = FLP_S * TWO_PI * grid_code_values(cfg)["rocof_hz_s"]
+        self.zg = zg_constants(cfg)
         self.x_norm = cfg.grid.vg_v * self.inv_lg     # SRF normalisation [V/H]
         self.v_norm = cfg.v_ref_peak_v
         self.set_power(cfg.reference.p_ref_w if p_ref_w is None else p_ref_w)
@@ -422,6 +482,11 @@ class FloatController:
         self.kv = 1.0               # the Vdc feed-forward VDC_NOM / max(Vdc, floor)
         self.obs_phase = 0          # periods since the observer's last due period
         self.obs_res = (0.0, cfg.grid.f_hz, 0.0)
+        self.obs_run = False        # the request: the step was in RUN
+        # the identified impedance: the configured one until a window fits (kept over restarts)
+        self.zg_state = ZG_CONFIGURED
+        self.zg_k = (0.0, 0.0)      # (drg / Lg0, w_f dLg / Lg0) [1/s]
+        self.zg_rg, self.zg_lg = cfg.plant.rg_ohm, cfg.plant.lg_h
         self._reset_observer()
         self._reset_task()
 
@@ -455,6 +520,14 @@ class FloatController:
         self.x_hat = (0.0, 0.0)
         self.psc_v = self.psc_g = None   # the filter's (y, x_prev) per input, set at the first run
         self.th0_lp = self.w0
+        # the identification's window: frame, filters (v then ig: three lags each), sums
+        self.zg_wf = self.w0
+        self.zg_th = 0.0
+        self.zg_n = -1              # -1: the filters not started (outside RUN since the restart)
+        self.zg_f = [0j] * 6
+        self.zg_a = [0.0] * 6       # A11 A12 A13 A22 A23 A33
+        self.zg_b = [0.0] * 3
+        self.zg_yy = 0.0
 
     def _dc_block(self, iga, igb, va, vb):
         """The observer's inputs without their DC (see :func:`dc_block_constants`)."""
@@ -482,7 +555,8 @@ class FloatController:
                 "id_ref": ir[:, 0], "iq_ref": ir[:, 1],
                 "ccr": np.array([o.ccr for o in outs], dtype=float).reshape(len(outs), 3),
                 "state": f("state"), "enable": f("enable"), "fault": f("fault"), "saturated": f("saturated"),
-                "sync_tries": f("sync_tries")}
+                "sync_tries": f("sync_tries"), "zg_state": f("zg_state"), "rg_hat": f("rg_hat_ohm"),
+                "lg_hat": f("lg_hat_h")}
 
     # -- the step ---------------------------------------------------------------------
     def latch(self, fault: int) -> None:
@@ -549,6 +623,7 @@ class FloatController:
                         self._reset_task()
                     self.obs_restart = False
                     self.obs_pending = True
+                    self.obs_run = self.state == State.RUN
                     self.obs_res = self._observer(y1, y2, y3, y4, va, vb, iga, igb, theta, self.u1)
             e, f_hat, vg_hat = self.obs_hold
         else:
@@ -617,7 +692,8 @@ class FloatController:
             enable = False
         return StepOutput(ccr=ccr, enable=enable, state=self.state, fault=self.fault,
                           theta=theta, e_phi=e, f_hat_hz=f_hat, vg_hat_v=vg_hat,
-                          i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat, sync_tries=self.sync_tries)
+                          i_dq=(y5, y6), i_ref=ir, u_dq=(ud, uq), saturated=sat, sync_tries=self.sync_tries,
+                          zg_state=self.zg_state, rg_hat_ohm=self.zg_rg, lg_hat_h=self.zg_lg)
 
     def _ddsrf(self, va, vb, theta):
         """DDSRF: the decoupled positive sequence's (d, q) (pll_codegen.detectors)."""
@@ -662,6 +738,8 @@ class FloatController:
             va, vb, iga, igb = yv.real, yv.imag, yg.real, yg.imag
             y1, y2 = park(iga, igb, theta)
             y3, y4 = park(va, vb, theta)
+        if self.zg.on:
+            self._zg_step(va, vb, iga, igb)
         # z in the stationary frame: dz_s/dt = -J f, f = (v - rg ig)/Lg
         fa = (va - cfg.plant.rg_ohm * iga) * self.inv_lg
         fb = (vb - cfg.plant.rg_ohm * igb) * self.inv_lg
@@ -713,6 +791,11 @@ class FloatController:
         # x_hat = [w | Phi] theta, Phi = [[c, -s], [s, c]]
         x1 = w1 * th[0] + c * th[1] - s * th[2]
         x2 = w2 * th[0] + s * th[1] + c * th[2]
+        if self.zg.on:
+            # the identified impedance's difference from the configured one taken out of the
+            # estimate: x - (drg/Lg0) ig - (w dLg/Lg0) (-J ig)
+            kr, kx = self.zg_k
+            x1, x2 = x1 - kr * y1 - kx * y2, x2 - kr * y2 + kx * y1
         self.x_hat = (x1, x2)
         if self.sig is not None:
             sg = self.sig
@@ -749,6 +832,76 @@ class FloatController:
             dw = th[0] - self.w0
             vg_hat *= 1.0 + dw * (psc.c1 + psc.c2 * dw)
         return e, w_hat / TWO_PI, vg_hat
+
+    def _zg_step(self, va, vb, iga, igb):
+        """The grid impedance identified in windows in RUN (integer_step.zg_step): the
+        regression v - vg = rg ig + Lg dig/dt in a frame at w_f, through a band-pass."""
+        z = self.zg
+        run = self.obs_run
+        self.zg_wf += (z.k_f_run if run else z.k_f) * (self.th[0] - self.zg_wf)
+        self.zg_th = (self.zg_th + self.zg_wf * self.cfg.ts_obs_s) % TWO_PI
+        if not run or self.zg_n > z.n_win:
+            return
+        rot = complex(math.cos(self.zg_th), -math.sin(self.zg_th))
+        v, i = rot * complex(va, vb), rot * complex(iga, igb)
+        f = self.zg_f
+        if self.zg_n < 0:
+            f[:] = [v, v, v, i, i, i]
+            self.zg_n = 0
+        if self.zg_n == 0:
+            self.zg_a = [0.0] * 6
+            self.zg_b = [0.0] * 3
+            self.zg_yy = 0.0
+            self.zg_state = ZG_IDENTIFYING
+        k = z.k_band
+        for j, x in ((0, v), (3, i)):
+            f[j] += k * (x - f[j])
+            f[j + 1] += k * (f[j] - f[j + 1])
+            f[j + 2] += k * (f[j + 1] - f[j + 2])
+        y = f[1] - f[2]
+        p1 = z.zb * (f[4] - f[5])
+        p2 = z.zb * z.lam / z.w0 * (f[3] - 2.0 * f[4] + f[5]) + 1j * self.zg_wf / z.w0 * p1
+        p3 = 1j * z.w0 / z.lam * (f[2] - complex(z.rg0, z.x0) * f[5])
+        ph = (p1, p2, p3)
+        dot = lambda a, b: a.real * b.real + a.imag * b.imag
+        a = self.zg_a
+        for n, (r_, c_) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+            a[n] += dot(ph[r_], ph[c_])
+        for n in range(3):
+            self.zg_b[n] += dot(ph[n], y)
+        self.zg_yy += dot(y, y)
+        self.zg_n += 1
+        if self.zg_n == z.n_win:
+            self._zg_solve()
+            self.zg_n = z.n_win + 1 if self.zg_state == ZG_IDENTIFIED else 0
+
+    def _zg_solve(self):
+        """The window's least squares (integer_step.zg_solve): judged, and applied when it passes."""
+        z = self.zg
+        a, b, yy = self.zg_a, self.zg_b, self.zg_yy
+        if a[0] < z.e_min or a[3] <= 0.0 or a[5] <= 0.0 or yy <= 0.0:
+            self.zg_state = ZG_UNEXCITED
+            return
+        # one step of elimination, then Cramer on the 2 x 2 (the integer step's order)
+        l2, l3 = a[1] / a[0], a[2] / a[0]
+        s22, s23, s33 = a[3] - l2 * a[1], a[4] - l2 * a[2], a[5] - l3 * a[2]
+        c2, c3 = b[1] - l2 * b[0], b[2] - l3 * b[0]
+        det = s22 * s33 - s23 * s23
+        if det <= 1e-12 * a[3] * a[5]:
+            self.zg_state = ZG_UNEXCITED
+            return
+        u2 = (s33 * c2 - s23 * c3) / det
+        u3 = (s22 * c3 - s23 * c2) / det
+        u1 = (b[0] - a[1] * u2 - a[2] * u3) / a[0]
+        if yy - (u1 * b[0] + u2 * b[1] + u3 * b[2]) > z.misfit * yy:
+            self.zg_state = ZG_MISFIT
+            return
+        if not (z.u1_lo <= u1 <= z.u1_hi and z.u2_lo <= u2 <= z.u2_hi):
+            self.zg_state = ZG_OUT_OF_RANGE
+            return
+        self.zg_rg, self.zg_lg = u1 * z.zb, u2 * z.zb / z.w0
+        self.zg_k = ((self.zg_rg - z.rg0) / z.lg0, self.zg_wf * (self.zg_lg / z.lg0 - 1.0))
+        self.zg_state = ZG_IDENTIFIED
 
     def _slow_checks(self, v_amp: float, e: float, f_hat: float, vg_hat: float, vdc: float, i_abc, ig_dq) -> int:
         """The checks run one per sample in turn, as in C (integer_step.slow_checks)."""

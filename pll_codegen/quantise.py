@@ -19,6 +19,7 @@ from .config import Config, grid_code_values
 from .detectors import detector_constants, detector_of
 from .facts import Facts, facts_for
 from .model import (FLP_S, N_SLOW, Psc, dc_block_constants, estimate_bounds, modulator_reach, psc_constants,
+                    zg_constants,
                     stage_ticks)
 from .powerflow import OperatingPoint
 from .range_file import formats_for
@@ -235,6 +236,48 @@ class FixedParams:
                "(the frequency estimate's lag compensation)")
         self.c("PSC_C1", psc.c1, F["th"], 31, "1/|H| = 1 + c1 dw + c2 dw^2: c1 [s/rad] into a Q31 fraction")
         self.c("PSC_C2", psc.c2, 2 * F["th"] - 32, 31, "c2 [s^2/rad^2] into a Q31 fraction")
+        # the grid-impedance identification (model.zg_constants); its constants exist whether on or not
+        zc = zg_constants(cfg)
+        self.i("ZG", float(zc.on), int(zc.on), "1: the grid impedance is identified in RUN and corrects the "
+               "observer's estimate")
+        fv_b, fi_b = formats["v"].bound, formats["i"].bound
+        phi_max = max(2.0 * fv_b, 2.0 * zc.zb * fi_b, zc.zb * (4.0 * zc.lam / zc.w0 + 2.4) * fi_b,
+                      zc.w0 / zc.lam * (2.0 * fv_b + 2.0 * zc.zb * fi_b))
+        f_zg = 30 - math.ceil(math.log2(phi_max))
+        self.i("F_ZG", f_zg, f_zg, "the identification's regressors [V, Q(F_ZG)]: their bound from the v and i "
+               "formats' below 2^30")
+        k_max = 1.2 * max(zc.u1_hi * zc.zb / zc.lg0, zc.w0 * (zc.u2_hi * zc.zb / zc.x0 - 1.0), zc.w0)
+        f_zk = 30 - math.ceil(math.log2(k_max))
+        self.i("F_ZK", f_zk, f_zk, "the correction's coefficients drg/Lg, w dLg/Lg [1/s, Q(F_ZK)]")
+        self.i("ZG_N", zc.n_win * cfg.ts_obs_s, zc.n_win, "observer runs per identification window")
+        self.q32("ZG_KF", zc.k_f, "the frame frequency's low-pass of theta_hat[0] outside RUN: Ts_obs / tau")
+        self.q32("ZG_KF_RUN", zc.k_f_run, "... in RUN: Ts_obs / tau")
+        self.c("ZG_DTH", cfg.ts_obs_s * bam, F["th"], 0, "Ts_obs in binary angle per rad/s")
+        self.q32("ZG_K", zc.k_band, "the band-pass's lags: 1 - exp(-lambda_z Ts_obs)")
+        self.c("ZG_YV", 1.0, F["v"], f_zg, "V into the regressors' format")
+        self.c("ZG_ZB", zc.zb, F["i"], f_zg, "|Z0| [ohm]: phi1 = |Z0| p G[i] / lambda_z")
+        self.c("ZG_ZBL", zc.zb * zc.lam / zc.w0, F["i"], f_zg, "|Z0| lambda_z / w0 [ohm]: phi2's p^2 G[i] part")
+        self.c("ZG_INV_W0", 1.0 / zc.w0, F["th"], 30, "1/w0 [s/rad] (w_f / w0, Q30)")
+        self.c("ZG_RG0", zc.rg0, F["i"], F["v"], "the configured rg [ohm]")
+        self.c("ZG_XG0", zc.x0, F["i"], F["v"], "the configured w0 Lg [ohm]")
+        self.c("ZG_W3", zc.w0 / zc.lam, F["v"], f_zg, "w0 / lambda_z: phi3 = (w0 / lambda_z) j (G[v] - Z0 G[i])")
+        sa = max(0, zc.n_win.bit_length() - 1)
+        self.i("ZG_SA", sa, sa, "the sums add products >> ZG_SA (ZG_N products below 2^61 stay below 2^62)")
+        emin = zc.e_min * 2.0 ** (2 * f_zg - sa)
+        emin_sh = max(0, math.ceil(emin).bit_length() - 31)
+        self.i("ZG_EMIN", zc.e_min, max(1, round(emin / 2 ** emin_sh)), "the least excitation: the sum of "
+               "|phi1|^2 of a step of zg.min_step_a [V^2] >> ZG_EMIN_SH")
+        self.i("ZG_EMIN_SH", emin_sh, emin_sh, "its shift")
+        self.i("ZG_MISFIT", zc.misfit, round(zc.misfit * 2 ** 28), "zg.max_misfit, Q28")
+        for name, v in (("ZG_R_LO", zc.u1_lo), ("ZG_R_HI", zc.u1_hi), ("ZG_L_LO", zc.u2_lo), ("ZG_L_HI", zc.u2_hi)):
+            self.i(name, v, min(I32_MAX, round(v * 2 ** 28)), "range of rg / |Z0| and w0 Lg / |Z0| (Q28)")
+        self.c("ZG_KR1", zc.zb / zc.lg0, 28, f_zk, "|Z0| / Lg0: kr = (u1 |Z0| - rg0) / Lg0")
+        self.i("ZG_KR0", zc.rg0 / zc.lg0, round(zc.rg0 / zc.lg0 * 2 ** f_zk), "rg0 / Lg0, Q(F_ZK)")
+        self.c("ZG_KX1", zc.zb / zc.x0, 28, 28, "|Z0| / (w0 Lg0): Lg / Lg0 = u2 |Z0| / (w0 Lg0)")
+        self.c("ZG_RG", zc.zb, 28, 16, "|Z0| [ohm]: rg = u1 |Z0|, Q16")
+        self.c("ZG_LG", zc.zb / zc.w0, 28, 24, "|Z0| / w0 [H]: Lg = u2 |Z0| / w0, Q24")
+        self.i("ZG_RG_INIT", zc.rg0, round(zc.rg0 * 2 ** 16), "the configured rg [ohm Q16]")
+        self.i("ZG_LG_INIT", zc.lg0, round(zc.lg0 * 2 ** 24), "the configured Lg [H Q24]")
         # PLL
         op = facts.op
         adaptive = cfg.pll.kind.startswith("adaptive")
