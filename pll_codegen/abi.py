@@ -95,7 +95,7 @@ TELEMETRY = (
 #: the grid-impedance identification's outcome (zg_state): (name, meaning); the code is the index
 ZG_STATES = (
     ("configured", "the configured rg and Lg in use: identification off, or no window has run yet"),
-    ("identifying", "a window is running (the values in use: the configured, or the last identified)"),
+    ("identifying", "the first window since the cold start is running (the configured values in use)"),
     ("identified", "a window fitted: its rg and Lg correct the observer's estimate until the next start"),
     ("unexcited", "the last window's current changed too little to tell the grid voltage from the impedance"),
     ("misfit", "the last window's residual was too large (the grid was disturbed in it)"),
@@ -175,13 +175,15 @@ STATE = (
     Field("zg_th", "pllc_bam32_t", 1, "rad", "binary angle", "the frame's angle", (0,), _T),
     Field("zg_n", "int32_t", 1, "runs", "", "runs into the window; -1: not started, ZG_N + 1: identified",
           (-1,), _T),
+    # the filters and the sums: set where a window starts (zg_n -1 and 0), so ctrl_init's reset
+    # alone (the task's would be a memset, a loop the static bound cannot bound)
     Field("zg_fv", "int32_t", 6, "V", "Q(F_V)", "v in the frame through the three lags (re, im of each)",
-          (0,) * 6, _T),
-    Field("zg_fi", "int32_t", 6, "A", "Q(F_I)", "ig in the frame through the three lags", (0,) * 6, _T),
+          (0,) * 6),
+    Field("zg_fi", "int32_t", 6, "A", "Q(F_I)", "ig in the frame through the three lags", (0,) * 6),
     Field("zg_a", "int64_t", 6, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sums A11 A12 A13 A22 A23 A33",
-          (0,) * 6, _T),
-    Field("zg_b", "int64_t", 3, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sums b1 b2 b3", (0,) * 3, _T),
-    Field("zg_yy", "int64_t", 1, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sum |y|^2", (0,), _T),
+          (0,) * 6),
+    Field("zg_b", "int64_t", 3, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sums b1 b2 b3", (0,) * 3),
+    Field("zg_yy", "int64_t", 1, "V^2", "Q(2 F_ZG - ZG_SA)", "the window's sum |y|^2", (0,)),
     Field("res", "int32_t", 3, "rad, Hz, V", "binary angle, Q16, Q16", "the task's result: e_phi, f_hat, vg_hat",
           (0, "F_NOM_Q16", 0)),
     # the request (ctrl_step writes it in a due period, when the task has finished; the task reads it)

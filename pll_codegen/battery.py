@@ -137,7 +137,8 @@ def battery_plls(cfg: Config, bandwidth_hz: float | None = None) -> tuple[tuple[
     """``((label, overrides), ...)``: the PLLs every case runs with (``overrides``: the pll
     section's, or sections' tables). The adaptive ATAN-PLL and the paper's conventional one at
     the configured gains (``pll.kp, pll.ki``), the adaptive one also with the positive-sequence
-    filter (``ls.psc_rad_s`` = :data:`PSC_RAD_S`, off by default), and at the common bandwidth
+    filter (``ls.psc_rad_s`` = :data:`PSC_RAD_S`, off by default) and with the grid impedance
+    identified on line (``zg.estimate``, off by default), and at the common bandwidth
     (:func:`battery_bandwidth_hz`) the adaptive ATAN-PLL and the baselines. A stated
     ``pll.bandwidth_hz`` is used as it is: a baseline unstable there runs, and shows it."""
     b = battery_bandwidth_hz(cfg) if bandwidth_hz is None else bandwidth_hz
@@ -146,6 +147,8 @@ def battery_plls(cfg: Config, bandwidth_hz: float | None = None) -> tuple[tuple[
     return ((f"adaptive ({gains})", {"kind": "adaptive_atan", "bandwidth_hz": 0.0}),
             (f"adaptive + PSC ({gains})", {"pll": {"kind": "adaptive_atan", "bandwidth_hz": 0.0},
                                            "ls": {"psc_rad_s": PSC_RAD_S}}),
+            (f"adaptive + Zg ({gains})", {"pll": {"kind": "adaptive_atan", "bandwidth_hz": 0.0},
+                                          "zg": {"estimate": True}}),
             (f"adaptive {at}", {"kind": "adaptive_atan", "bandwidth_hz": b}),
             (f"SRF {at}", {"kind": "srf", "bandwidth_hz": b}),
             (f"DDSRF {at}", {"kind": "ddsrf", "bandwidth_hz": b}),

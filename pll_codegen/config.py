@@ -724,6 +724,9 @@ def _check_cross(cfg: Config) -> None:
             raise ConfigError("ls.psc_rad_s", cfg.ls.psc_rad_s,
                               f"gives the positive-sequence filter a gain of {g:.3g} (it must stay below 0.99, a Q31 "
                               f"coefficient): at most about {1.9 * cfg.omega_nom:.0f} rad/s at this grid frequency")
+    if cfg.zg.estimate and not cfg.pll.kind.startswith("adaptive"):
+        raise ConfigError("zg.estimate", True, f"needs an adaptive pll.kind (here {cfg.pll.kind!r}): the "
+                          "identified impedance corrects the observer's estimate, which the other kinds do not have")
     if cfg.pll.kind == "dsogi":
         # the SOGIs are tuned to the PLL's frequency u1, which starts at the feed-forward
         if not cfg.pll.feedforward:

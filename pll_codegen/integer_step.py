@@ -438,13 +438,22 @@ def zg_step(s: State, vg: ConstArr[i32, 4]):
             fi[2 * k + 1] = ii
         s.zg_n = 0
     if s.zg_n == 0:
-        # a window starts: the sums at zero
-        for k in range(6):
-            s.zg_a[k] = 0
-        for k in range(3):
-            s.zg_b[k] = 0
+        # a window starts: the sums at zero (stores, not a loop: GCC makes a loop of them a
+        # memset, whose trip count the static bound cannot see)
+        za = s.zg_a
+        za[0] = 0
+        za[1] = 0
+        za[2] = 0
+        za[3] = 0
+        za[4] = 0
+        za[5] = 0
+        zb = s.zg_b
+        zb[0] = 0
+        zb[1] = 0
+        zb[2] = 0
         s.zg_yy = 0
-        s.zg_state = ZG_IDENTIFYING
+        if s.zg_state == ZG_CONFIGURED:
+            s.zg_state = ZG_IDENTIFYING     # later windows keep the last outcome's name
     zg_cascade(fv, 0, vr)
     zg_cascade(fv, 1, vi)
     zg_cascade(fi, 0, ir)

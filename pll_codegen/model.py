@@ -852,7 +852,8 @@ class FloatController:
             self.zg_a = [0.0] * 6
             self.zg_b = [0.0] * 3
             self.zg_yy = 0.0
-            self.zg_state = ZG_IDENTIFYING
+            if self.zg_state == ZG_CONFIGURED:
+                self.zg_state = ZG_IDENTIFYING   # later windows keep the last outcome's name
         k = z.k_band
         for j, x in ((0, v), (3, i)):
             f[j] += k * (x - f[j])

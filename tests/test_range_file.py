@@ -173,6 +173,9 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
                                             "battery adaptive + PSC (Kp 150, Ki 5000)",
                                             "battery offset_1V_va_uncalibrated, adaptive + PSC (Kp 150, Ki 5000)",
                                             "battery offset_1V_va_no_dc_block, adaptive + PSC (Kp 150, Ki 5000)",
+                                            "battery adaptive + Zg (Kp 150, Ki 5000)",
+                                            "battery offset_1V_va_uncalibrated, adaptive + Zg (Kp 150, Ki 5000)",
+                                            "battery offset_1V_va_no_dc_block, adaptive + Zg (Kp 150, Ki 5000)",
                                             "battery adaptive 20 Hz",
                                             "battery offset_1V_va_uncalibrated, adaptive 20 Hz",
                                             "battery offset_1V_va_no_dc_block, adaptive 20 Hz",
@@ -183,9 +186,10 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
     assert rf.entries[3].overrides == {"startup.calibrate": False}
     assert rf.config["pll.kp"] == 150.0
     assert rf.entries[5].overrides == {"ls.psc_rad_s": 200.0}
-    assert rf.entries[8].overrides == {"pll.bandwidth_hz": 20.0}     # stability.common_bandwidth_hz
-    assert rf.entries[11].overrides == {"pll.kp": 200.0}
-    assert len(no_simulation) == 14
+    assert rf.entries[8].overrides == {"zg.estimate": True}
+    assert rf.entries[11].overrides == {"pll.bandwidth_hz": 20.0}     # stability.common_bandwidth_hz
+    assert rf.entries[14].overrides == {"pll.kp": 200.0}
+    assert len(no_simulation) == 17
     assert cli.main(["ranges", "--config", str(c), "--check"]) == 0
     capsys.readouterr()
     # the file serves the command itself and the configurations it derives
@@ -194,9 +198,10 @@ def test_ranges_write_then_check(no_simulation, tmp_path, capsys):
     assert cli.main(["ranges", "--config", str(c), "--check"]) == 1
     assert "pll.kp = 160.0 (the file: 150.0)" in capsys.readouterr().out
     assert rf.entries[5].overrides == {"ls.psc_rad_s": 200.0}
-    assert rf.entries[8].overrides == {"pll.bandwidth_hz": 20.0}     # stability.common_bandwidth_hz
-    assert rf.entries[11].overrides == {"pll.kp": 200.0}
-    assert len(no_simulation) == 14
+    assert rf.entries[8].overrides == {"zg.estimate": True}
+    assert rf.entries[11].overrides == {"pll.bandwidth_hz": 20.0}     # stability.common_bandwidth_hz
+    assert rf.entries[14].overrides == {"pll.kp": 200.0}
+    assert len(no_simulation) == 17
 
 
 def test_ranges_prints_the_file_without_simulating(no_simulation, capsys):
