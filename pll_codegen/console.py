@@ -25,12 +25,13 @@ COMMANDS = {
     "disable": ("", "disable: RUN ramps the current down (STOP), then READY"),
     "set-power": ("W [--q VAR] [--ramp W/S]", "new P and Q set points (a step unless --ramp)"),
     "ack": ("", "fault acknowledge: FAULT -> READY when no fault is present"),
+    "impedance": ("", "the grid impedance in use (rg, Lg) and its identification's outcome ([zg])"),
     "stream": ("--seconds S --out FILE.csv [--decimation N]", "telemetry to FILE.csv and FILE.png"),
 }
 
 #: units of the replies' fields, for printing
 _UNITS = {"f_hat": "Hz", "vg_hat": "V", "e_phi": "deg", "id": "A", "iq": "A", "id_ref": "A", "iq_ref": "A",
-          "vdc": "V", "p_ref_w": "W", "q_ref_var": "var", "f_pwm_hz": "Hz"}
+          "vdc": "V", "rg_hat": "ohm", "lg_hat": "H", "p_ref_w": "W", "q_ref_var": "var", "f_pwm_hz": "Hz"}
 #: the stream's CSV columns: (column, sample key, unit)
 STREAM_COLUMNS = (("t_s", "t_s"), ("index", "index"), ("lost", "lost"), ("state", "state"), ("fault", "fault"),
                   ("f_hat_hz", "f_hat"), ("vg_hat_v", "vg_hat"), ("e_phi_deg", "e_phi"), ("id_a", "id"),
@@ -142,12 +143,14 @@ def run_command(link: Link, words: list[str], out=print) -> None:
     name, rest = words[0], words[1:]
     if name not in COMMANDS:
         raise ConfigError("command", name, "must be one of " + ", ".join(COMMANDS))
-    if name in ("info", "status", "enable", "disable", "ack") and rest:
+    if name in ("info", "status", "enable", "disable", "ack", "impedance") and rest:
         raise ConfigError(name, " ".join(rest), f"{name} takes no arguments")
     if name == "info":
         out(format_reply(link.info()))
     elif name == "status":
         out(format_reply(link.status()))
+    elif name == "impedance":
+        out(format_reply(link.impedance()))
     elif name == "enable":
         link.enable()
         out("enable: accepted")

@@ -122,9 +122,14 @@ def physical(d: Decoded) -> dict:
         v = d.values[f.name]
         if f.fmt == "Q16":
             v = v / 65536.0
+        elif f.fmt == "Q24":
+            v = v / 16777216.0
         elif f.fmt == "bam":
             v = v * 180.0 / 2.0 ** 31
         out[f.name] = v
+    if "zg_state" in out:
+        z = out["zg_state"]
+        out["zg_state"] = abi.ZG_STATES[z][0] if z < len(abi.ZG_STATES) else f"?{z}"
     if "state" in out:
         out["state"] = abi.STATES[out["state"]][0] if out["state"] < len(abi.STATES) else f"?{out['state']}"
     if "fault" in out:
@@ -197,6 +202,11 @@ class Link:
 
     def status(self) -> dict:
         return physical(self.command("status", "status_reply"))
+
+    def impedance(self) -> dict:
+        """The grid impedance in use (rg [ohm], Lg [H]) and the identification's outcome
+        (``zg_state`` by name: abi.ZG_STATES)."""
+        return physical(self.command("impedance", "impedance_reply"))
 
     def enable(self) -> None:
         self.command("enable")

@@ -99,6 +99,8 @@ MESSAGES = (
     Message("stream", 0x07, "cmd", (
         _F("decimation", "u16", "periods", "", "one sample every this many control periods; 0 stops"),
     ), "telemetry samples (reply: sample, until stopped)"),
+    Message("impedance", 0x08, "cmd", (), "the grid impedance in use and its identification's outcome (reply: "
+                                          "impedance_reply)"),
     Message("result", 0x80, "reply", (
         _F("command", "u8", "", "", "the code of the command answered"),
         _F("result", "u8", "", "", "RESULTS: 0 accepted, else the reason of the refusal"),
@@ -127,6 +129,11 @@ MESSAGES = (
         _F("fault", "u32", "", "", "fault word"),
         *_ESTIMATES,
     ), "one telemetry sample of the stream"),
+    Message("impedance_reply", 0x88, "reply", (
+        _F("zg_state", "u8", "", "", "abi.ZG_STATES code: the identification's outcome"),
+        _F("rg_hat", "i32", "ohm", "Q16", "grid resistance in use (the configured, or the identified)"),
+        _F("lg_hat", "i32", "H", "Q24", "grid inductance in use"),
+    ), "the answer to impedance"),
 )
 BY_NAME = {m.name: m for m in MESSAGES}
 BY_CODE = {m.code: m for m in MESSAGES}

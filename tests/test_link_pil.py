@@ -161,6 +161,40 @@ def test_status_and_ack_through_a_trip(cfg):
         emu.stop()
 
 
+def test_the_identified_impedance_over_the_link(cfg):
+    """With [zg] estimate on and the plant's Lg and rg 30 % above the configured ones: before
+    the enable the link answers the configured values, after the first window the identified
+    ones, which are the SIL's (the same integer step) and near the plant's."""
+    from pll_codegen.config import with_overrides
+    from pll_codegen.scenario import parse_scenario
+    from host_sim.runner import run_scenario
+    from host_sim.metrics import compute_metrics
+    zcfg = with_overrides(cfg, zg={"estimate": True})
+    scn = parse_scenario({"name": "zg_link", "duration": 0.6, "p_ref": 600.0,
+                          "grid": {"frequency": 50.0, "amplitude": 310.2687},
+                          "plant": {"lg_scale": 1.3, "rg_scale": 1.3}}, "<zg link>")
+    emu, link = _emulation(zcfg, scn)
+    try:
+        z0 = link.impedance()
+        assert z0["zg_state"] == "configured"
+        assert z0["rg_hat"] == pytest.approx(cfg.plant.rg_ohm, abs=1e-4)
+        assert z0["lg_hat"] == pytest.approx(cfg.plant.lg_h, abs=1e-6)
+        link.enable()
+        _wait_state(emu, link, "RUN", 0.2)
+        emu.wait_until(0.5)
+        z = link.impedance()
+    finally:
+        emu.stop()
+    m = compute_metrics(run_scenario(zcfg, scn, "sil"))
+    assert z["zg_state"] == "identified"
+    assert abs(z["rg_hat"] / (1.3 * cfg.plant.rg_ohm) - 1.0) < 0.1
+    assert abs(z["lg_hat"] / (1.3 * cfg.plant.lg_h) - 1.0) < 0.05
+    # the link's enable comes a few periods later than the SIL run's start: not the same run,
+    # the same identification within a fraction of a percent
+    assert z["rg_hat"] == pytest.approx(m["zg_rg_ohm"], rel=0.01)
+    assert z["lg_hat"] == pytest.approx(m["zg_lg_h"], rel=0.002)
+
+
 @pytest.fixture
 def idle_emulation(cfg):
     """A target left in READY for the frame tests (a long scenario, stopped after the test: a

@@ -168,6 +168,18 @@ static void status(uint8_t seq)
     send(f, pllc_link_encode_status_reply(seq, &m, f));
 }
 
+static void impedance(uint8_t seq)
+{
+    ctrl_output_t o;
+    pllc_link_impedance_reply_t m;
+    uint8_t f[PLLC_LINK_FRAME_MAX];
+    (void)snapshot(&o);
+    m.zg_state = (uint8_t)o.telemetry[CTRL_TEL_ZG_STATE];
+    m.rg_hat = o.telemetry[CTRL_TEL_RG_HAT];
+    m.lg_hat = o.telemetry[CTRL_TEL_LG_HAT];
+    send(f, pllc_link_encode_impedance_reply(seq, &m, f));
+}
+
 static void info(uint8_t seq)
 {
     uint8_t f[PLLC_LINK_FRAME_MAX];
@@ -182,6 +194,7 @@ static void command(const pllc_link_cmd_t *c, uint32_t count, uint8_t state)
     switch (c->code) {
     case PLLC_LINK_INFO:
     case PLLC_LINK_STATUS:
+    case PLLC_LINK_IMPEDANCE:
         break;
     case PLLC_LINK_ENABLE:
         if (state == CTRL_STATE_FAULT || fw_ctrl_out.state == CTRL_STATE_FAULT) {   /* also a trip since the pass began */
@@ -213,6 +226,8 @@ static void command(const pllc_link_cmd_t *c, uint32_t count, uint8_t state)
         info(c->seq);
     } else if (res == PLLC_LINK_RESULT_OK && c->code == PLLC_LINK_STATUS) {
         status(c->seq);
+    } else if (res == PLLC_LINK_RESULT_OK && c->code == PLLC_LINK_IMPEDANCE) {
+        impedance(c->seq);
     }
 }
 

@@ -159,6 +159,11 @@ static int take(pllc_link_rx_t *rx, const uint8_t *frame, size_t n, pllc_link_cm
         }
         cmd->u.stream.decimation = (uint16_t)rd(b + 0, 2);
         break;
+    case PLLC_LINK_IMPEDANCE:
+        if (nb != 0u) {
+            return drop(rx, PLLC_LINK_RESULT_BAD_LENGTH);
+        }
+        break;
     default:
         return drop(rx, PLLC_LINK_RESULT_UNKNOWN);
     }
@@ -268,5 +273,17 @@ size_t pllc_link_encode_sample(uint8_t seq, const pllc_link_sample_t *m, uint8_t
     p = wr(p, (uint32_t)m->id_ref, 4);
     p = wr(p, (uint32_t)m->iq_ref, 4);
     p = wr(p, (uint32_t)m->vdc, 4);
+    return finish(raw, (size_t)(p - raw), out);
+}
+size_t pllc_link_encode_impedance_reply(uint8_t seq, const pllc_link_impedance_reply_t *m, uint8_t *out)
+{
+    uint8_t raw[PLLC_LINK_RAW_MAX];
+    uint8_t *p = raw;
+    *p++ = PLLC_LINK_VERSION;
+    *p++ = seq;
+    *p++ = PLLC_LINK_IMPEDANCE_REPLY;
+    p = wr(p, (uint32_t)m->zg_state, 1);
+    p = wr(p, (uint32_t)m->rg_hat, 4);
+    p = wr(p, (uint32_t)m->lg_hat, 4);
     return finish(raw, (size_t)(p - raw), out);
 }

@@ -30,10 +30,12 @@
 #define PLLC_LINK_SET_POWER 0x05u  /* new power references, taken at a control period's boundary */
 #define PLLC_LINK_ACK 0x06u  /* fault acknowledge: FAULT -> READY when no fault is present */
 #define PLLC_LINK_STREAM 0x07u  /* telemetry samples (reply: sample, until stopped) */
+#define PLLC_LINK_IMPEDANCE 0x08u  /* the grid impedance in use and its identification's outcome (reply: impedance_reply) */
 #define PLLC_LINK_RESULT 0x80u  /* every command's answer */
 #define PLLC_LINK_INFO_REPLY 0x81u  /* the answer to info */
 #define PLLC_LINK_STATUS_REPLY 0x82u  /* the answer to status */
 #define PLLC_LINK_SAMPLE 0x87u  /* one telemetry sample of the stream */
+#define PLLC_LINK_IMPEDANCE_REPLY 0x88u  /* the answer to impedance */
 /* a frame too broken to answer (COBS, CRC, version): counted, no reply */
 #define PLLC_LINK_DROPPED 0xFFu
 /* a command's result (the result reply) */
@@ -99,6 +101,12 @@ typedef struct {
     int32_t iq_ref;  /* q current reference [A, Q16] */
     int32_t vdc;  /* DC-link voltage [V, Q16] */
 } pllc_link_sample_t;
+/* impedance_reply: the answer to impedance */
+typedef struct {
+    uint8_t zg_state;  /* abi.ZG_STATES code: the identification's outcome */
+    int32_t rg_hat;  /* grid resistance in use (the configured, or the identified) [ohm, Q16] */
+    int32_t lg_hat;  /* grid inductance in use [H, Q24] */
+} pllc_link_impedance_reply_t;
 /* a decoded command */
 typedef struct {
     uint8_t seq;
@@ -139,4 +147,5 @@ size_t pllc_link_encode_result(uint8_t seq, const pllc_link_result_t *m, uint8_t
 size_t pllc_link_encode_info_reply(uint8_t seq, const pllc_link_info_reply_t *m, uint8_t *out);
 size_t pllc_link_encode_status_reply(uint8_t seq, const pllc_link_status_reply_t *m, uint8_t *out);
 size_t pllc_link_encode_sample(uint8_t seq, const pllc_link_sample_t *m, uint8_t *out);
+size_t pllc_link_encode_impedance_reply(uint8_t seq, const pllc_link_impedance_reply_t *m, uint8_t *out);
 #endif /* PLLC_LINK_H */
