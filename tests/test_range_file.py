@@ -72,7 +72,7 @@ def test_the_shipped_range_file_is_fresh(capsys):
     # itself, two grid strengths, two battery cases, the battery's adaptive PLL with the
     # positive-sequence filter and at the common bandwidth, each on the configuration and on
     # those two cases
-    assert "fresh (11 configurations)" in capsys.readouterr().out
+    assert "fresh (14 configurations)" in capsys.readouterr().out
 
 
 def test_the_shipped_range_file_is_readable_toml():

@@ -227,13 +227,14 @@ def test_lost_lock_trips(cfg):
 def test_cli_battery_writes_tables(tmp_path, capsys):
     assert cli.main(["battery", "--case", "adc_noise_2lsb", "--out", str(tmp_path)]) == 0
     # the summary's row, then one row per PLL: the adaptive PLL (also with the positive-sequence
-    # filter) and the conventional PLL at the configured gains, and at the common bandwidth the
+    # filter, and with the grid impedance identified) and the conventional PLL at the configured
+    # gains, and at the common bandwidth the
     # adaptive PLL and the three baselines
-    assert (tmp_path / "battery.md").read_text().count("adc_noise_2lsb") == 1 + 7
+    assert (tmp_path / "battery.md").read_text().count("adc_noise_2lsb") == 1 + 8
     import json
     rows = json.loads((tmp_path / "battery.json").read_text())
     assert {r["pll"] for r in rows} == {"adaptive_atan", "conventional_atan", "srf", "ddsrf", "dsogi"}
-    assert len({r["label"] for r in rows}) == 7
+    assert len({r["label"] for r in rows}) == 8
     from pll_codegen.stability import common_bandwidth_hz
     b = common_bandwidth_hz(load_config())
     assert {r["bandwidth_hz"] for r in rows} == {0.0, b} and {r["psc_rad_s"] for r in rows} == {0.0, 200.0}

@@ -96,10 +96,13 @@ def test_printed_c_compiles_under_every_switch_combination(params, tmp_path):
         # voltage (the step's static_assert refuses any other combination)
         if (sw["DDSRF"] and sw["DSOGI"]) or ((sw["ADAPTIVE"] or sw["ATAN"]) and (sw["DDSRF"] or sw["DSOGI"])):
             continue
+        # the impedance identification corrects the adaptive observer's estimate (static_assert too)
+        if sw["ZG"] and not sw["ADAPTIVE"]:
+            continue
         r = compile_with(sw)
         assert r.returncode == 0, (sw, r.stderr[-1500:])
         n += 1
-    assert n == 96
+    assert n == 96 + 32          # ZG on: the 32 of the 96 with ADAPTIVE on
     r = compile_with({**dict.fromkeys(switches, 0), "ADAPTIVE": 1, "DSOGI": 1})
     assert r.returncode != 0 and "(PLLC_DDSRF || PLLC_DSOGI)" in r.stderr      # the static_assert
 
@@ -158,6 +161,6 @@ def test_struct_layouts_follow_the_table():
     # the layouts the DWARF of the firmware shows (tests/test_pil.py checks them there)
     vals_in = list(range(1, 11)) + [7]
     assert struct.pack(abi.struct_format(abi.INPUT), *vals_in) == struct.pack("<10HI", *vals_in)
-    vals_out = [1, 2, 3, 1, 2, 1, 9] + list(range(11))       # ccr, enable, state, observe, fault, telemetry
-    assert struct.pack(abi.struct_format(abi.OUTPUT), *vals_out) == struct.pack("<3HBBB3xI11i", *vals_out)
+    vals_out = [1, 2, 3, 1, 2, 1, 9] + list(range(14))       # ccr, enable, state, observe, fault, telemetry
+    assert struct.pack(abi.struct_format(abi.OUTPUT), *vals_out) == struct.pack("<3HBBB3xI14i", *vals_out)
     assert "uint16_t i_abc[3];" in abi.cdef() and "int32_t sync_tries;" in abi.cdef()
