@@ -164,21 +164,28 @@ def _trajectory_codes(k: int, rng):
     return out
 
 
+def _lockstep(py, other, n: int, seed: int) -> None:
+    """Both controllers on the same codes (the enable after 10 samples), their outputs compared
+    at every step; windows must have run and been judged (zg_state beyond configured and
+    identifying)."""
+    rng = np.random.default_rng(seed)
+    seen = set()
+    for k in range(n):
+        codes = _trajectory_codes(k, rng)
+        flags = FLAG_ENABLE if k > 10 else 0
+        a, b = py.step(*codes, flags), other.step(*codes, flags)
+        assert (a.ccr, a.state, a.fault, a.telemetry) == (b.ccr, b.state, b.fault, b.telemetry), k
+        seen.add(a.telemetry[11])
+    assert seen - {0, 1}, seen
+
+
 def test_c_step_equals_golden_model_through_a_window():
     from host_sim.sil import CStep
     cfg = _zg(window_s=0.05)
     py, c = FixedController(params_for(cfg)), CStep(cfg)
     c.reset()
-    rng = np.random.default_rng(3)
-    seen = set()
-    for k in range(9000):
-        codes = _trajectory_codes(k, rng)
-        flags = FLAG_ENABLE if k > 10 else 0
-        a, b = py.step(*codes, flags), c.step(*codes, flags)
-        assert (a.ccr, a.state, a.fault, a.telemetry) == (b.ccr, b.state, b.fault, b.telemetry), k
-        seen.add(a.telemetry[11])
+    _lockstep(py, c, 9000, 3)
     assert py.state_tuple() == c.state_tuple()
-    assert len(seen - {0}) >= 2, seen       # windows ran and were judged
 
 
 def _field_slices():
@@ -229,12 +236,4 @@ def test_the_firmware_equals_the_golden_model_through_a_window():
     from host_sim.pil import PilStep
     cfg = _zg(window_s=0.05)
     pil, py = PilStep(cfg, "isr"), FixedController(params_for(cfg))
-    rng = np.random.default_rng(4)
-    seen = set()
-    for k in range(7000):
-        codes = _trajectory_codes(k, rng)
-        flags = FLAG_ENABLE if k > 10 else 0
-        a, b = py.step(*codes, flags), pil.step(*codes, flags)
-        assert (a.ccr, a.state, a.fault, a.telemetry) == (b.ccr, b.state, b.fault, b.telemetry), k
-        seen.add(a.telemetry[11])
-    assert len(seen - {0}) >= 2, seen
+    _lockstep(py, pil, 7000, 4)
