@@ -64,6 +64,19 @@ def test_a_30pct_mismatch_is_identified_and_the_bias_falls_below_1deg_within_1s(
     assert not m["tripped"]
 
 
+@pytest.mark.parametrize("f_hz, v_pu", [(47.5, 0.9), (51.5, 1.1), (47.5, 1.1), (51.5, 0.9)])
+def test_the_envelopes_corners_identify_too(f_hz, v_pu):
+    """The frame follows the grid's frequency (w_f), so the envelope's corners identify as the
+    nominal grid does (measured bias -0.14 to -0.22 deg at +30 %)."""
+    cfg = _zg()
+    d = {"name": "zg_corner", "duration": 1.0, "p_ref": 600.0,
+         "grid": {"frequency": f_hz, "amplitude": 310.2687 * v_pu}, "plant": {"lg_scale": 1.3, "rg_scale": 1.3}}
+    m = compute_metrics(run_scenario(cfg, parse_scenario(d, "<zg corner>"), "sil"))
+    assert m["zg_state"] == "identified" and m["final_state"] == "RUN"
+    assert abs(m["final"]["phi_err_deg"]) < 0.5
+    assert abs(m["zg_lg_h"] / (1.3 * cfg.plant.lg_h) - 1.0) < 0.01
+
+
 def test_without_identification_the_mismatch_biases_the_phase():
     """The reason for it: the configured values 30 % off bias the phase by about 6 deg."""
     r, m = _run(load_config(), "float", 1.3)
