@@ -77,6 +77,19 @@ def test_the_envelopes_corners_identify_too(f_hz, v_pu):
     assert abs(m["zg_lg_h"] / (1.3 * cfg.plant.lg_h) - 1.0) < 0.01
 
 
+def test_after_a_trip_and_a_reset_the_next_start_identifies_again():
+    """A restart re-runs the identification from its own start (the values in use meanwhile: the
+    last identified); measured -0.30 deg after the restart against -0.14 at the cold start."""
+    cfg = _zg()
+    r, m = _run(cfg, "sil", 1.3, duration=2.0, events=[{"t": 0.6, "vdc_v": 900.0}, {"t": 0.7, "vdc_v": 700.0},
+                                                        {"t": 0.8, "reset": True}])
+    assert m["faults"] == ["dc_overvoltage"] and m["final_state"] == "RUN"
+    rg = r.data["rg_hat_ohm"]
+    changes = np.nonzero(np.diff(rg) != 0)[0] * cfg.ts_s
+    assert len(changes) == 2 and changes[0] < 0.6 < 0.8 < changes[1] < 1.3, changes
+    assert m["zg_state"] == "identified" and abs(m["final"]["phi_err_deg"]) < 1.0
+
+
 def test_without_identification_the_mismatch_biases_the_phase():
     """The reason for it: the configured values 30 % off bias the phase by about 6 deg."""
     r, m = _run(load_config(), "float", 1.3)
